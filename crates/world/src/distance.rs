@@ -1,0 +1,295 @@
+//! An exact Euclidean signed distance field of the obstacles of a height map, sampled on a 3D
+//! voxel grid and read back by trilinear interpolation (value and analytic gradient).
+//!
+//! Voxels are cubes of the map's cell size. A voxel is occupied when its centre lies below the
+//! surface of its column and the column is not bare ground, so the flat ground the actor walks
+//! on is *not* an obstacle here: the planner adds the ground and the map border itself where it
+//! wants them (obstacle cost) and leaves them out where it does not (line-of-sight cost).
+//! Off-map cells are occupied at every height. The squared distances are computed exactly by
+//! the separable lower-envelope transform of Felzenszwalb & Huttenlocher (2012), once for the
+//! free space and once for the occupied space, so the field is signed: positive outside,
+//! negative inside, zero on the surface (half a voxel from the voxel centres).
+
+use crate::{DVec3, HeightMap, ObjectClass};
+
+/// Signed distance to the nearest obstacle, in metres, on a voxel grid over a height map.
+#[derive(Clone, Debug)]
+pub struct DistanceField {
+    cols: usize,
+    rows: usize,
+    levels: usize,
+    cell: f64,
+    /// Signed distance at voxel centres, index `(k * rows + ys) * cols + c` with `ys` counted
+    /// from the south edge.
+    data: Vec<f32>,
+}
+
+const INF: f32 = 1e20;
+
+impl DistanceField {
+    /// Builds the field for `map`, with voxel levels up to `headroom` metres above the tallest
+    /// obstacle. Above that the field grows linearly with height, which is exact enough for a
+    /// cost that is zero beyond a few metres of clearance.
+    pub fn new(map: &HeightMap, headroom: f64) -> DistanceField {
+        let (rows, cols, s) = (map.rows(), map.cols(), map.cell());
+        let levels = (((map.max_height() + headroom.max(s)) / s).ceil() as usize).max(2);
+        let n = rows * cols * levels;
+        let mut occupied = vec![false; n];
+        for r in 0..rows {
+            let ys = rows - 1 - r;
+            for c in 0..cols {
+                let off = map.class(r, c) == ObjectClass::OffMap;
+                let h = map.h(r, c);
+                if !off && h <= 0.0 {
+                    continue;
+                }
+                for k in 0..levels {
+                    let zc = (k as f64 + 0.5) * s;
+                    if off || zc < h {
+                        occupied[(k * rows + ys) * cols + c] = true;
+                    }
+                }
+            }
+        }
+        let outside = squared_edt(&occupied, true, cols, rows, levels);
+        let inside = squared_edt(&occupied, false, cols, rows, levels);
+        let half = 0.5 * s as f32;
+        let sf = s as f32;
+        let data = (0..n)
+            .map(|i| {
+                if occupied[i] {
+                    -(inside[i].sqrt() * sf - half)
+                } else if outside[i] >= INF * 0.5 {
+                    // No obstacle anywhere: a large but finite clearance.
+                    1e6
+                } else {
+                    outside[i].sqrt() * sf - half
+                }
+            })
+            .collect();
+        DistanceField { cols, rows, levels, cell: s, data }
+    }
+
+    /// Height in metres of the highest voxel centre the field stores.
+    pub fn top(&self) -> f64 {
+        (self.levels as f64 - 0.5) * self.cell
+    }
+
+    #[inline]
+    fn at(&self, c: usize, ys: usize, k: usize) -> f64 {
+        self.data[(k * self.rows + ys) * self.cols + c] as f64
+    }
+
+    /// Signed distance (m) from `p` to the nearest obstacle: positive in free space.
+    #[inline]
+    pub fn distance(&self, p: DVec3) -> f64 {
+        self.distance_and_gradient(p).0
+    }
+
+    /// Signed distance and its gradient (∂d/∂x, ∂d/∂y, ∂d/∂z) at `p`, from the trilinear
+    /// interpolant of the voxel samples. Points beyond the map edge read the nearest edge
+    /// voxel; points above the top level add their height above it.
+    pub fn distance_and_gradient(&self, p: DVec3) -> (f64, DVec3) {
+        let s = self.cell;
+        let u = (p.x / s - 0.5).clamp(0.0, (self.cols - 1) as f64);
+        let v = (p.y / s - 0.5).clamp(0.0, (self.rows - 1) as f64);
+        let wz = p.z / s - 0.5;
+        let wmax = (self.levels - 1) as f64;
+        let w = wz.clamp(0.0, wmax);
+        let (c0, fu) = split(u, self.cols);
+        let (r0, fv) = split(v, self.rows);
+        let (k0, fw) = split(w, self.levels);
+        let c1 = (c0 + 1).min(self.cols - 1);
+        let r1 = (r0 + 1).min(self.rows - 1);
+        let k1 = (k0 + 1).min(self.levels - 1);
+        let d000 = self.at(c0, r0, k0);
+        let d100 = self.at(c1, r0, k0);
+        let d010 = self.at(c0, r1, k0);
+        let d110 = self.at(c1, r1, k0);
+        let d001 = self.at(c0, r0, k1);
+        let d101 = self.at(c1, r0, k1);
+        let d011 = self.at(c0, r1, k1);
+        let d111 = self.at(c1, r1, k1);
+        let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+        let x00 = lerp(d000, d100, fu);
+        let x10 = lerp(d010, d110, fu);
+        let x01 = lerp(d001, d101, fu);
+        let x11 = lerp(d011, d111, fu);
+        let y0 = lerp(x00, x10, fv);
+        let y1 = lerp(x01, x11, fv);
+        let mut d = lerp(y0, y1, fw);
+        // Derivatives of the interpolant with respect to the (unclamped) index coordinates.
+        let inside_u = p.x / s - 0.5 >= 0.0 && p.x / s - 0.5 <= (self.cols - 1) as f64;
+        let inside_v = p.y / s - 0.5 >= 0.0 && p.y / s - 0.5 <= (self.rows - 1) as f64;
+        let inside_w = wz >= 0.0 && wz <= wmax;
+        let du = {
+            let a = lerp(d100 - d000, d110 - d010, fv);
+            let b = lerp(d101 - d001, d111 - d011, fv);
+            lerp(a, b, fw)
+        };
+        let dv = {
+            let a = lerp(d010 - d000, d110 - d100, fu);
+            let b = lerp(d011 - d001, d111 - d101, fu);
+            lerp(a, b, fw)
+        };
+        let dw = y1 - y0;
+        let mut g = DVec3::new(
+            if inside_u && c1 != c0 { du / s } else { 0.0 },
+            if inside_v && r1 != r0 { dv / s } else { 0.0 },
+            if inside_w && k1 != k0 { dw / s } else { 0.0 },
+        );
+        if wz > wmax {
+            d += (wz - wmax) * s;
+            g.z = 1.0;
+        }
+        (d, g)
+    }
+}
+
+#[inline]
+fn split(x: f64, n: usize) -> (usize, f64) {
+    let i = (x.floor() as usize).min(n.saturating_sub(2));
+    (i, x - i as f64)
+}
+
+/// Squared Euclidean distance (in voxels²) from every voxel to the nearest voxel whose
+/// `occupied` flag equals `target`.
+fn squared_edt(occupied: &[bool], target: bool, nx: usize, ny: usize, nz: usize) -> Vec<f32> {
+    let mut d: Vec<f32> = occupied.iter().map(|&o| if o == target { 0.0 } else { INF }).collect();
+    let longest = nx.max(ny).max(nz);
+    let mut f = vec![0f32; longest];
+    let mut out = vec![0f32; longest];
+    let mut v = vec![0usize; longest];
+    let mut z = vec![0f32; longest + 1];
+    // Along x.
+    for k in 0..nz {
+        for y in 0..ny {
+            let base = (k * ny + y) * nx;
+            f[..nx].copy_from_slice(&d[base..base + nx]);
+            edt_1d(&f[..nx], &mut out[..nx], &mut v, &mut z);
+            d[base..base + nx].copy_from_slice(&out[..nx]);
+        }
+    }
+    // Along y.
+    for k in 0..nz {
+        for x in 0..nx {
+            for y in 0..ny {
+                f[y] = d[(k * ny + y) * nx + x];
+            }
+            edt_1d(&f[..ny], &mut out[..ny], &mut v, &mut z);
+            for y in 0..ny {
+                d[(k * ny + y) * nx + x] = out[y];
+            }
+        }
+    }
+    // Along z.
+    for y in 0..ny {
+        for x in 0..nx {
+            for k in 0..nz {
+                f[k] = d[(k * ny + y) * nx + x];
+            }
+            edt_1d(&f[..nz], &mut out[..nz], &mut v, &mut z);
+            for k in 0..nz {
+                d[(k * ny + y) * nx + x] = out[k];
+            }
+        }
+    }
+    d
+}
+
+/// One-dimensional squared distance transform of a sampled function (lower envelope of
+/// parabolas), Felzenszwalb & Huttenlocher. `out[q] = min_p (q − p)² + f[p]`.
+fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
+    let n = f.len();
+    if n == 0 {
+        return;
+    }
+    // Skip parabolas at infinity: they never form part of the envelope.
+    let mut k: isize = -1;
+    for q in 0..n {
+        if f[q] >= INF {
+            continue;
+        }
+        if k < 0 {
+            k = 0;
+            v[0] = q;
+            z[0] = -INF;
+            z[1] = INF;
+            continue;
+        }
+        loop {
+            let p = v[k as usize];
+            let s = ((f[q] + (q * q) as f32) - (f[p] + (p * p) as f32)) / (2.0 * (q as f32 - p as f32));
+            if s <= z[k as usize] {
+                k -= 1;
+                if k < 0 {
+                    break;
+                }
+            } else {
+                k += 1;
+                v[k as usize] = q;
+                z[k as usize] = s;
+                z[k as usize + 1] = INF;
+                break;
+            }
+        }
+        if k < 0 {
+            k = 0;
+            v[0] = q;
+            z[0] = -INF;
+            z[1] = INF;
+        }
+    }
+    if k < 0 {
+        out.iter_mut().for_each(|o| *o = INF);
+        return;
+    }
+    let mut j = 0usize;
+    for q in 0..n {
+        while z[j + 1] < q as f32 {
+            j += 1;
+        }
+        let p = v[j];
+        let dq = q as f32 - p as f32;
+        out[q] = dq * dq + f[p];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_to_a_block_matches_geometry() {
+        let mut m = HeightMap::flat(40, 40, 1.0);
+        // A block 10 m tall covering x in [10, 20), y in [10, 20).
+        m.fill_rect(10.0, 10.0, 20.0, 20.0, 10.0, ObjectClass::Building);
+        let df = DistanceField::new(&m, 8.0);
+        // 5 m east of the east face, at mid height.
+        let d = df.distance(DVec3::new(25.0, 15.0, 5.0));
+        assert!((d - 5.0).abs() < 0.3, "{d}");
+        // Diagonal from the corner (20, 20) at 3 m, 4 m: distance 5.
+        let d = df.distance(DVec3::new(23.0, 24.0, 5.0));
+        assert!((d - 5.0).abs() < 0.3, "{d}");
+        // Above the roof by 4 m.
+        let d = df.distance(DVec3::new(15.0, 15.0, 14.0));
+        assert!((d - 4.0).abs() < 0.3, "{d}");
+        // Inside the block: negative, about −2 m from the nearest face.
+        let d = df.distance(DVec3::new(12.0, 15.0, 5.0));
+        assert!(d < -1.5 && d > -2.5, "{d}");
+        // The ground is not an obstacle.
+        let d = df.distance(DVec3::new(35.0, 35.0, 0.2));
+        assert!(d > 10.0, "{d}");
+    }
+
+    #[test]
+    fn gradient_points_away_from_obstacle() {
+        let mut m = HeightMap::flat(40, 40, 1.0);
+        m.fill_rect(10.0, 10.0, 20.0, 20.0, 10.0, ObjectClass::Building);
+        let df = DistanceField::new(&m, 8.0);
+        let (_, g) = df.distance_and_gradient(DVec3::new(23.3, 15.2, 4.1));
+        assert!(g.x > 0.8 && g.y.abs() < 0.2, "{g}");
+        let (_, g) = df.distance_and_gradient(DVec3::new(15.2, 23.7, 4.1));
+        assert!(g.y > 0.8 && g.x.abs() < 0.2, "{g}");
+    }
+}

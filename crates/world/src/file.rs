@@ -1,0 +1,298 @@
+//! World files: `NAME.world.toml` (name, cell size, raster size, routes and the paths of its
+//! rasters) beside a float32 GeoTIFF height raster and an 8-bit GeoTIFF class raster.
+//! Loading checks everything and reports the file, the field and the reason; saving writes
+//! each file atomically (a temporary file renamed over the target), so a failed save never
+//! leaves a half-written world behind.
+//!
+//! ```toml
+//! name = "blockworld-train"
+//! description = "..."
+//! cell_size = 1.0            # metres per cell
+//! rows = 200                 # raster rows (north to south)
+//! cols = 60                  # raster columns (west to east)
+//! heights = "blockworld-train.height.tif"   # relative to this file
+//! classes = "blockworld-train.class.tif"    # optional: all ground when absent
+//! [routes]
+//! path = [[30.0, 5.0], [30.0, 195.0]]      # metres from the south-west corner
+//! ```
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tiff::decoder::{Decoder, DecodingResult, Limits};
+use tiff::encoder::{TiffEncoder, colortype};
+use tiff::tags::Tag;
+
+use crate::world::check_route;
+use crate::{DVec2, HeightMap, ObjectClass, Route, World, WorldError};
+
+/// The TOML document of a world file.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WorldToml {
+    name: String,
+    #[serde(default)]
+    description: String,
+    cell_size: f64,
+    rows: usize,
+    cols: usize,
+    heights: PathBuf,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    classes: Option<PathBuf>,
+    #[serde(default)]
+    routes: BTreeMap<String, Vec<[f64; 2]>>,
+}
+
+/// A raster read from a TIFF file, with the GeoTIFF georeferencing where present.
+#[derive(Clone, Debug)]
+pub struct Raster {
+    /// Columns.
+    pub cols: usize,
+    /// Rows.
+    pub rows: usize,
+    /// Values, row-major from the top (north) row.
+    pub values: Vec<f64>,
+    /// ModelPixelScale (x, y) if the file has it.
+    pub pixel_scale: Option<(f64, f64)>,
+    /// ModelTiepoint: the world coordinates of the top-left corner, if the file has it.
+    pub origin: Option<(f64, f64)>,
+    /// GDAL no-data value, if the file names one.
+    pub nodata: Option<f64>,
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> WorldError {
+    WorldError::Io { path: path.to_path_buf(), reason: e.to_string() }
+}
+
+/// Writes `path` atomically: `write` fills a temporary file beside it, which is then renamed
+/// over `path`. On error the temporary file is removed and `path` is untouched.
+pub fn atomic_write(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<(), WorldError> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    let file_name = path.file_name().ok_or_else(|| io_err(path, "not a file path"))?;
+    let tmp = dir.join(format!(".{}.{}.tmp", file_name.to_string_lossy(), std::process::id()));
+    let result = (|| {
+        let mut w = BufWriter::new(File::create(&tmp)?);
+        write(&mut w)?;
+        let f = w.into_inner().map_err(|e| e.into_error())?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io_err(path, e));
+    }
+    Ok(())
+}
+
+fn write_geotiff<W: Write + Seek>(w: W, map: &HeightMap, classes: bool) -> tiff::TiffResult<()> {
+    let mut enc = TiffEncoder::new(w)?;
+    let (cols, rows) = (map.cols() as u32, map.rows() as u32);
+    let s = map.cell();
+    let scale = [s, s, 0.0];
+    let tie = [0.0, 0.0, 0.0, 0.0, map.depth_m(), 0.0];
+    // GeoKeyDirectory: projected model, pixel-is-area, linear unit metre (EPSG 9001).
+    let keys: [u16; 16] = [1, 1, 0, 3, 1024, 0, 1, 1, 1025, 0, 1, 1, 3076, 0, 1, 9001];
+    if classes {
+        let mut img = enc.new_image::<colortype::Gray8>(cols, rows)?;
+        img.encoder().write_tag(Tag::ModelPixelScaleTag, &scale[..])?;
+        img.encoder().write_tag(Tag::ModelTiepointTag, &tie[..])?;
+        img.encoder().write_tag(Tag::GeoKeyDirectoryTag, &keys[..])?;
+        let data: Vec<u8> = map.classes().iter().map(|c| *c as u8).collect();
+        img.write_data(&data)
+    } else {
+        let mut img = enc.new_image::<colortype::Gray32Float>(cols, rows)?;
+        img.encoder().write_tag(Tag::ModelPixelScaleTag, &scale[..])?;
+        img.encoder().write_tag(Tag::ModelTiepointTag, &tie[..])?;
+        img.encoder().write_tag(Tag::GeoKeyDirectoryTag, &keys[..])?;
+        img.write_data(map.heights())
+    }
+}
+
+/// Reads the first image of a TIFF (GeoTIFF) file as numbers, whatever its sample type.
+pub fn read_raster(path: &Path) -> Result<Raster, WorldError> {
+    let file = File::open(path).map_err(|e| io_err(path, e))?;
+    let bad = |e: tiff::TiffError| WorldError::invalid(path, "raster", format!("not a readable TIFF: {e}"));
+    let mut dec = Decoder::new(BufReader::new(file)).map_err(bad)?.with_limits(Limits::default());
+    let (cols, rows) = dec.dimensions().map_err(bad)?;
+    let get_f64s = |dec: &mut Decoder<BufReader<File>>, tag| -> Option<Vec<f64>> {
+        dec.get_tag(tag).ok().and_then(|v| v.into_f64_vec().ok())
+    };
+    let pixel_scale = get_f64s(&mut dec, Tag::ModelPixelScaleTag).filter(|v| v.len() >= 2).map(|v| (v[0], v[1]));
+    let origin = get_f64s(&mut dec, Tag::ModelTiepointTag).filter(|v| v.len() >= 6).map(|v| (v[3] - v[0] * pixel_scale.map_or(1.0, |s| s.0), v[4]));
+    let nodata = dec.get_tag_ascii_string(Tag::GdalNodata).ok().and_then(|s| s.trim_matches(char::from(0)).trim().parse::<f64>().ok());
+    let img = dec.read_image().map_err(bad)?;
+    let values: Vec<f64> = match img {
+        DecodingResult::U8(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::U16(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::U32(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::I8(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::I16(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::I32(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::F32(v) => v.into_iter().map(f64::from).collect(),
+        DecodingResult::F64(v) => v,
+        other => {
+            return Err(WorldError::invalid(path, "raster", format!("unsupported sample type {:?}", std::mem::discriminant(&other))));
+        }
+    };
+    let (cols, rows) = (cols as usize, rows as usize);
+    if values.len() != cols * rows {
+        return Err(WorldError::invalid(
+            path,
+            "raster",
+            format!("has {} samples for {cols} × {rows} pixels (only single-band rasters are supported)", values.len()),
+        ));
+    }
+    Ok(Raster { cols, rows, values, pixel_scale, origin, nodata })
+}
+
+/// Saves `world` as `path` (a `NAME.world.toml`) with its rasters `NAME.height.tif` and
+/// `NAME.class.tif` beside it.
+pub fn save(world: &World, path: &Path) -> Result<(), WorldError> {
+    let stem = world_file_stem(path);
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let heights = PathBuf::from(format!("{stem}.height.tif"));
+    let classes = PathBuf::from(format!("{stem}.class.tif"));
+    atomic_write(&dir.join(&heights), |w| write_geotiff(w, &world.map, false).map_err(std::io::Error::other))?;
+    atomic_write(&dir.join(&classes), |w| write_geotiff(w, &world.map, true).map_err(std::io::Error::other))?;
+    let doc = WorldToml {
+        name: world.name.clone(),
+        description: world.description.clone(),
+        cell_size: world.map.cell(),
+        rows: world.map.rows(),
+        cols: world.map.cols(),
+        heights,
+        classes: Some(classes),
+        routes: world.routes.iter().map(|(k, r)| (k.clone(), r.points.iter().map(|p| [p.x, p.y]).collect())).collect(),
+    };
+    let text = toml::to_string(&doc).map_err(|e| io_err(path, e))?;
+    atomic_write(path, |w| w.write_all(text.as_bytes()))
+}
+
+/// The `NAME` of `NAME.world.toml` (or the file stem of any other name).
+pub fn world_file_stem(path: &Path) -> String {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    name.strip_suffix(".world.toml").or_else(|| name.strip_suffix(".toml")).unwrap_or(&name).to_string()
+}
+
+/// Loads and checks a world file and its rasters.
+pub fn load(path: &Path) -> Result<World, WorldError> {
+    let text = std::fs::read_to_string(path).map_err(|e| io_err(path, e))?;
+    let doc: WorldToml = toml::from_str(&text).map_err(|e| {
+        let msg = e.message().to_string();
+        // toml names the missing or unknown key in the message; keep it on one line.
+        WorldError::invalid(path, "toml", msg.replace('\n', " "))
+    })?;
+    if !(doc.cell_size.is_finite() && doc.cell_size > 0.0 && doc.cell_size <= 1000.0) {
+        return Err(WorldError::invalid(path, "cell_size", format!("must be in (0, 1000] metres, got {}", doc.cell_size)));
+    }
+    if doc.rows == 0 || doc.cols == 0 {
+        return Err(WorldError::invalid(path, "rows/cols", format!("must be positive, got {} × {}", doc.rows, doc.cols)));
+    }
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let hpath = dir.join(&doc.heights);
+    let h = read_raster(&hpath).map_err(|e| match e {
+        WorldError::Io { reason, .. } => WorldError::invalid(path, "heights", format!("{}: {reason}", hpath.display())),
+        other => other,
+    })?;
+    if h.rows != doc.rows || h.cols != doc.cols {
+        return Err(WorldError::invalid(
+            path,
+            "heights",
+            format!("raster {} is {} rows × {} cols, the file says rows = {}, cols = {}", hpath.display(), h.rows, h.cols, doc.rows, doc.cols),
+        ));
+    }
+    let classes: Vec<ObjectClass> = match &doc.classes {
+        None => vec![ObjectClass::Ground; doc.rows * doc.cols],
+        Some(cp) => {
+            let cpath = dir.join(cp);
+            let c = read_raster(&cpath).map_err(|e| match e {
+                WorldError::Io { reason, .. } => WorldError::invalid(path, "classes", format!("{}: {reason}", cpath.display())),
+                other => other,
+            })?;
+            if c.rows != doc.rows || c.cols != doc.cols {
+                return Err(WorldError::invalid(
+                    path,
+                    "classes",
+                    format!("raster {} is {} rows × {} cols, the file says rows = {}, cols = {}", cpath.display(), c.rows, c.cols, doc.rows, doc.cols),
+                ));
+            }
+            let mut out = Vec::with_capacity(c.values.len());
+            for (i, v) in c.values.iter().enumerate() {
+                let code = if *v >= 0.0 && *v <= 255.0 && v.fract() == 0.0 { ObjectClass::from_code(*v as u8) } else { None };
+                match code {
+                    Some(k) => out.push(k),
+                    None => {
+                        return Err(WorldError::invalid(
+                            path,
+                            "classes",
+                            format!("cell (row {}, col {}) of {} has unknown class code {v}", i / doc.cols, i % doc.cols, cpath.display()),
+                        ));
+                    }
+                }
+            }
+            out
+        }
+    };
+    for (i, v) in h.values.iter().enumerate() {
+        if !v.is_finite() || *v < 0.0 {
+            return Err(WorldError::invalid(
+                path,
+                "heights",
+                format!("cell (row {}, col {}) of {} has height {v}; heights must be finite and >= 0", i / doc.cols, i % doc.cols, hpath.display()),
+            ));
+        }
+    }
+    let heights: Vec<f32> = h.values.iter().map(|v| *v as f32).collect();
+    let map = HeightMap::from_rasters(doc.rows, doc.cols, doc.cell_size, heights, classes)
+        .map_err(|e| WorldError::invalid(path, "heights", e.to_string()))?;
+    let mut routes = BTreeMap::new();
+    for (name, pts) in doc.routes {
+        let route = Route { points: pts.iter().map(|p| DVec2::new(p[0], p[1])).collect() };
+        check_route(&map, &name, &route).map_err(|e| match e {
+            WorldError::Inconsistent { field, reason } => WorldError::invalid(path, field, reason),
+            other => other,
+        })?;
+        routes.insert(name, route);
+    }
+    Ok(World { name: doc.name, description: doc.description, map, routes })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_world() -> World {
+        let mut map = HeightMap::flat(30, 20, 1.0);
+        map.fill_rect(12.0, 5.0, 16.0, 25.0, 6.5, ObjectClass::Building);
+        map.fill_rect(2.0, 20.0, 4.0, 22.0, 2.0, ObjectClass::Tree);
+        let mut routes = BTreeMap::new();
+        routes.insert("walk".into(), Route { points: vec![DVec2::new(5.0, 2.0), DVec2::new(8.0, 28.0)] });
+        World { name: "small".into(), description: "test".into(), map, routes }
+    }
+
+    #[test]
+    fn save_load_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let w = small_world();
+        let p = dir.path().join("small.world.toml");
+        save(&w, &p).unwrap();
+        assert!(dir.path().join("small.height.tif").exists());
+        let back = load(&p).unwrap();
+        assert_eq!(back, w);
+    }
+
+    #[test]
+    fn mismatched_raster_size_is_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("small.world.toml");
+        save(&small_world(), &p).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap().replace("rows = 30", "rows = 31");
+        std::fs::write(&p, text).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("small.world.toml: heights: raster") && e.contains("30 rows"), "{e}");
+    }
+}

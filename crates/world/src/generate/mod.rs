@@ -1,0 +1,84 @@
+//! Built-in worlds of `SPEC.md` "Worlds", each generated deterministically from a fixed seed:
+//! the same name always gives the same height map and routes, bit for bit.
+
+mod bigmap;
+mod blockworld;
+mod neighborhood;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::{World, WorldError};
+
+/// A built-in world: its name, seed and one-line description.
+pub struct Builtin {
+    /// Name given to `--world`.
+    pub name: &'static str,
+    /// Generator seed (fixed: the world is part of the benchmark).
+    pub seed: u64,
+    /// What the world is.
+    pub description: &'static str,
+}
+
+/// Every built-in world, in the order `cinedrone worlds` lists them.
+pub const BUILTINS: [Builtin; 5] = [
+    Builtin { name: "blockworld-train", seed: 11, description: "straight walking path with blocks (2-15 m) alternating left and right; the paper's training map" },
+    Builtin { name: "blockworld-test1", seed: 12, description: "block world test map 1: another layout of blocks along a straight path" },
+    Builtin { name: "blockworld-test2", seed: 13, description: "block world test map 2: blocks along a path with two bends" },
+    Builtin { name: "bigmap", seed: 21, description: "480 x 160 m: city-like block section, two rows of lean pillars, three rows of hills" },
+    Builtin { name: "neighborhood", seed: 31, description: "suburban streets with gable-roofed houses, trees, bushes and parked cars (0.5 m cells)" },
+];
+
+/// Names of the built-in worlds.
+pub fn builtin_names() -> Vec<&'static str> {
+    BUILTINS.iter().map(|b| b.name).collect()
+}
+
+/// Generates the built-in world `name`.
+pub fn builtin(name: &str) -> Result<World, WorldError> {
+    let b = BUILTINS.iter().find(|b| b.name == name).ok_or_else(|| WorldError::UnknownWorld {
+        name: name.to_string(),
+        valid: builtin_names().join(", "),
+    })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(b.seed);
+    let (map, routes) = match name {
+        "blockworld-train" => blockworld::generate(&mut rng, false),
+        "blockworld-test1" => blockworld::generate(&mut rng, false),
+        "blockworld-test2" => blockworld::generate(&mut rng, true),
+        "bigmap" => bigmap::generate(&mut rng),
+        "neighborhood" => neighborhood::generate(&mut rng),
+        _ => unreachable!("every BUILTINS entry has a generator"),
+    };
+    let world = World { name: b.name.to_string(), description: b.description.to_string(), map, routes };
+    world.check_routes()?;
+    Ok(world)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_generates_with_valid_routes() {
+        for b in &BUILTINS {
+            let w = builtin(b.name).unwrap_or_else(|e| panic!("{}: {e}", b.name));
+            assert!(w.map.max_height() > 1.0, "{}", b.name);
+            assert!(!w.routes.is_empty());
+        }
+    }
+
+    #[test]
+    fn generation_is_deterministic() {
+        let a = builtin("bigmap").unwrap();
+        let b = builtin("bigmap").unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn routes_match_the_spec() {
+        let names = |w: &str| builtin(w).unwrap().route_names();
+        assert_eq!(names("blockworld-train"), ["path", "roam"]);
+        assert_eq!(names("bigmap"), ["block", "long", "mountain", "pillar", "roam"]);
+        assert_eq!(names("neighborhood"), ["test", "train", "roam"]);
+    }
+}
