@@ -1,1 +1,218 @@
-//! placeholder
+//! Camera trajectory planners. Given the drone's state and, over a horizon, the ideal shot
+//! positions and the forecast actor, a planner returns a trajectory of waypoints that the
+//! drone's controller then tracks. Two planners: [`DirectPlanner`], which flies straight at
+//! the ideal shot within the drone's limits and is blind to obstacles (the baseline), and
+//! CHOMP (see `chomp`), which optimises smoothness, clearance, line of sight and shot quality.
+
+mod direct;
+
+use cinedrone_world::{DVec3, DistanceField, HeightMap};
+use serde::{Deserialize, Serialize};
+
+pub use direct::{DirectConfig, DirectPlanner};
+
+/// The geometry a planner may look at.
+#[derive(Clone, Copy)]
+pub struct Scene<'a> {
+    /// The height map (bounds, surface heights).
+    pub map: &'a HeightMap,
+    /// Signed distance to obstacles (not the ground).
+    pub df: &'a DistanceField,
+}
+
+/// Kinematic limits of the drone, from the simulator's drone config.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    /// Max speed in m/s.
+    pub max_speed: f64,
+    /// Max acceleration in m/s².
+    pub max_accel: f64,
+    /// Body radius in m.
+    pub radius: f64,
+}
+
+/// What to plan for.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanRequest<'a> {
+    /// Time of the first waypoint (s).
+    pub t0: f64,
+    /// Waypoint spacing (s).
+    pub dt: f64,
+    /// Drone position now.
+    pub pos: DVec3,
+    /// Drone velocity now.
+    pub vel: DVec3,
+    /// Ideal shot position at t0 + k·dt for k = 0..=n (n + 1 entries).
+    pub shot: &'a [DVec3],
+    /// Forecast actor centre at the same times.
+    pub actor: &'a [DVec3],
+    /// Drone limits.
+    pub limits: Limits,
+}
+
+/// A planned trajectory: waypoints every `dt` seconds from `t0`, `points[0]` the start.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Time of `points[0]` (s).
+    pub t0: f64,
+    /// Waypoint spacing (s).
+    pub dt: f64,
+    /// Waypoints.
+    pub points: Vec<DVec3>,
+}
+
+impl Plan {
+    /// Reference position, velocity and acceleration at time `t`, from the piecewise-linear
+    /// path through the waypoints; held at the last waypoint past the end.
+    pub fn sample(&self, t: f64) -> (DVec3, DVec3, DVec3) {
+        let n = self.points.len();
+        if n < 2 {
+            return (self.points.first().copied().unwrap_or(DVec3::ZERO), DVec3::ZERO, DVec3::ZERO);
+        }
+        let u = ((t - self.t0) / self.dt).max(0.0);
+        let k = (u.floor() as usize).min(n - 2);
+        let f = (u - k as f64).min(1.0);
+        let p = self.points[k].lerp(self.points[k + 1], f);
+        let v = (self.points[k + 1] - self.points[k]) / self.dt;
+        let a = if k + 2 < n {
+            let v1 = (self.points[k + 2] - self.points[k + 1]) / self.dt;
+            (v1 - v) / self.dt
+        } else {
+            DVec3::ZERO
+        };
+        if u > (n - 1) as f64 {
+            return (self.points[n - 1], DVec3::ZERO, DVec3::ZERO);
+        }
+        (p, v, a)
+    }
+}
+
+/// A trajectory planner.
+pub trait Planner {
+    /// Name as given to `--planner`.
+    fn name(&self) -> &'static str;
+    /// Plans from the request's state over its horizon.
+    fn plan(&mut self, scene: &Scene, req: &PlanRequest) -> Plan;
+    /// Forgets any warm-start state (a new episode).
+    fn reset(&mut self);
+}
+
+/// Which planner to use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerKind {
+    /// Straight at the ideal shot, blind to obstacles.
+    Direct,
+}
+
+impl PlannerKind {
+    /// Every planner name.
+    pub const NAMES: [&'static str; 1] = ["direct"];
+
+    /// Parses a planner name.
+    pub fn parse(name: &str) -> Result<PlannerKind, String> {
+        match name {
+            "direct" => Ok(PlannerKind::Direct),
+            _ => Err(format!("unknown planner '{name}' (planners: {})", Self::NAMES.join(", "))),
+        }
+    }
+
+    /// The name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PlannerKind::Direct => "direct",
+        }
+    }
+}
+
+/// Planner settings (the `[planner]` table of a config file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Which planner flies the drone (default "direct").
+    pub kind: PlannerKind,
+    /// Planning horizon in s (default 8.0).
+    pub horizon_s: f64,
+    /// Waypoint spacing in s (default 0.2).
+    pub waypoint_dt_s: f64,
+    /// Replanning rate in Hz (default 2.0).
+    pub replan_hz: f64,
+    /// Settings of the direct planner.
+    pub direct: DirectConfig,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        PlannerConfig { kind: PlannerKind::Direct, horizon_s: 8.0, waypoint_dt_s: 0.2, replan_hz: 2.0, direct: DirectConfig::default() }
+    }
+}
+
+/// A bad planner configuration value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("planner.{field}: {reason}")]
+pub struct PlannerConfigError {
+    /// Field path inside `[planner]`.
+    pub field: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl PlannerConfig {
+    /// Number of waypoint intervals over the horizon.
+    pub fn intervals(&self) -> usize {
+        (self.horizon_s / self.waypoint_dt_s).round().max(1.0) as usize
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), PlannerConfigError> {
+        let err = |field: &str, reason: String| Err(PlannerConfigError { field: field.to_string(), reason });
+        if !(self.waypoint_dt_s.is_finite() && self.waypoint_dt_s > 0.0) {
+            return err("waypoint_dt_s", format!("must be > 0 s, got {}", self.waypoint_dt_s));
+        }
+        if !(self.horizon_s.is_finite() && self.horizon_s >= self.waypoint_dt_s) {
+            return err("horizon_s", format!("must be >= waypoint_dt_s, got {}", self.horizon_s));
+        }
+        if self.horizon_s / self.waypoint_dt_s > 1000.0 {
+            return err("horizon_s", format!("gives {} waypoints, at most 1000 are allowed", self.horizon_s / self.waypoint_dt_s));
+        }
+        if !(self.replan_hz.is_finite() && self.replan_hz > 0.0) {
+            return err("replan_hz", format!("must be > 0 Hz, got {}", self.replan_hz));
+        }
+        self.direct.validate().map_err(|(f, r)| PlannerConfigError { field: format!("direct.{f}"), reason: r })?;
+        Ok(())
+    }
+}
+
+/// One planner of any kind, so the simulator can hold and clone it without dynamic dispatch.
+#[derive(Clone, Debug)]
+pub enum AnyPlanner {
+    /// The direct planner.
+    Direct(DirectPlanner),
+}
+
+impl AnyPlanner {
+    /// The planner a config asks for.
+    pub fn from_config(cfg: &PlannerConfig) -> AnyPlanner {
+        match cfg.kind {
+            PlannerKind::Direct => AnyPlanner::Direct(DirectPlanner::new(cfg.direct.clone())),
+        }
+    }
+}
+
+impl Planner for AnyPlanner {
+    fn name(&self) -> &'static str {
+        match self {
+            AnyPlanner::Direct(p) => p.name(),
+        }
+    }
+    fn plan(&mut self, scene: &Scene, req: &PlanRequest) -> Plan {
+        match self {
+            AnyPlanner::Direct(p) => p.plan(scene, req),
+        }
+    }
+    fn reset(&mut self) {
+        match self {
+            AnyPlanner::Direct(p) => p.reset(),
+        }
+    }
+}

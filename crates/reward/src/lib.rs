@@ -1,1 +1,282 @@
-//! placeholder
+//! The rewards of the paper as pure functions: the hand-crafted reward of Eq. 1–4 (shot
+//! angle, presence ratio, shot-duration discount, collision punishment) and the mapping of a
+//! human's star rating to a reward (§III-C).
+//!
+//! **Invariant:** every reward here is a pure function of the frame metrics and a
+//! [`RewardConfig`]: no state, no randomness, no I/O.
+
+use serde::{Deserialize, Serialize};
+
+/// What the camera saw in one frame (10 Hz), as the reward needs it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FrameMetrics {
+    /// Tilt angle θ_t in radians: elevation of the camera seen from the actor's centre.
+    pub tilt: f64,
+    /// Presence ratio: visible actor area over image area, as a fraction (0.01 = 1 %).
+    pub presence: f64,
+    /// Fraction of the actor's sample points hidden from the camera (0 = fully visible).
+    pub occlusion: f64,
+    /// Whether the drone touched an obstacle or the ground, or left the map, in this frame.
+    pub collision: bool,
+}
+
+/// Parameters of the hand-crafted reward. Angles in degrees and ratios in percent, as in
+/// config files; the functions convert.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Optimal tilt angle θ_opt in degrees (default 20).
+    pub theta_opt_deg: f64,
+    /// Tilt tolerance θ_tol in degrees either side of θ_opt (default 15).
+    pub theta_tol_deg: f64,
+    /// Lower bound of a good presence ratio, in percent of the image (default 0.25).
+    pub pr_min_percent: f64,
+    /// Upper bound of a good presence ratio, in percent of the image (default 2.0).
+    pub pr_max_percent: f64,
+    /// Ideal shot length c_opt in decision steps (default 2).
+    pub c_opt: f64,
+    /// Reward of a frame outside the tilt or presence bounds (default −0.5).
+    pub out_of_bounds: f64,
+    /// Reward of a step with a collision (default −1.0).
+    pub collision: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            theta_opt_deg: 20.0,
+            theta_tol_deg: 15.0,
+            pr_min_percent: 0.25,
+            pr_max_percent: 2.0,
+            c_opt: 2.0,
+            out_of_bounds: -0.5,
+            collision: -1.0,
+        }
+    }
+}
+
+/// A bad reward configuration value: the field and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("reward.{field}: {reason}")]
+pub struct RewardConfigError {
+    /// Field name inside `[reward]`.
+    pub field: &'static str,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+impl RewardConfig {
+    /// Checks that every value is usable: finite, tolerances positive, bounds ordered.
+    pub fn validate(&self) -> Result<(), RewardConfigError> {
+        let err = |field, reason: String| Err(RewardConfigError { field, reason });
+        for (field, v) in [
+            ("theta_opt_deg", self.theta_opt_deg),
+            ("theta_tol_deg", self.theta_tol_deg),
+            ("pr_min_percent", self.pr_min_percent),
+            ("pr_max_percent", self.pr_max_percent),
+            ("c_opt", self.c_opt),
+            ("out_of_bounds", self.out_of_bounds),
+            ("collision", self.collision),
+        ] {
+            if !v.is_finite() {
+                return err(field, format!("must be a finite number, got {v}"));
+            }
+        }
+        if self.theta_tol_deg <= 0.0 {
+            return err("theta_tol_deg", format!("must be > 0 degrees, got {}", self.theta_tol_deg));
+        }
+        if !(-90.0..=90.0).contains(&self.theta_opt_deg) {
+            return err("theta_opt_deg", format!("must be within [-90, 90] degrees, got {}", self.theta_opt_deg));
+        }
+        if self.pr_min_percent < 0.0 {
+            return err("pr_min_percent", format!("must be >= 0, got {}", self.pr_min_percent));
+        }
+        if self.pr_max_percent <= self.pr_min_percent || self.pr_max_percent > 100.0 {
+            return err("pr_max_percent", format!("must be in (pr_min_percent, 100], got {}", self.pr_max_percent));
+        }
+        if self.c_opt < 1.0 {
+            return err("c_opt", format!("must be >= 1 step, got {}", self.c_opt));
+        }
+        Ok(())
+    }
+
+    /// θ_opt in radians.
+    pub fn theta_opt(&self) -> f64 {
+        self.theta_opt_deg.to_radians()
+    }
+
+    /// Whether the tilt lies within θ_opt ± θ_tol.
+    pub fn tilt_in_bounds(&self, tilt: f64) -> bool {
+        (tilt - self.theta_opt()).abs() <= self.theta_tol_deg.to_radians()
+    }
+
+    /// Whether the presence ratio (a fraction) lies within [pr_min, pr_max].
+    pub fn presence_in_bounds(&self, presence: f64) -> bool {
+        let pct = presence * 100.0;
+        pct >= self.pr_min_percent && pct <= self.pr_max_percent
+    }
+}
+
+/// Shot-angle reward R_sa (Eq. 1): 1 at θ_opt, falling linearly to 0 at θ_opt ± θ_tol, and
+/// the out-of-bounds value beyond.
+pub fn shot_angle_reward(cfg: &RewardConfig, tilt: f64) -> f64 {
+    let dev = (tilt - cfg.theta_opt()).abs();
+    let tol = cfg.theta_tol_deg.to_radians();
+    if dev <= tol { 1.0 - dev / tol } else { cfg.out_of_bounds }
+}
+
+/// Presence-ratio reward R_pr (Eq. 2): passes R_sa on when the presence ratio is inside the
+/// bounds, the out-of-bounds value otherwise.
+pub fn presence_reward(cfg: &RewardConfig, r_sa: f64, presence: f64) -> f64 {
+    if cfg.presence_in_bounds(presence) { r_sa } else { cfg.out_of_bounds }
+}
+
+/// Per-frame reward R_pr,i for one frame's metrics.
+pub fn frame_reward(cfg: &RewardConfig, m: &FrameMetrics) -> f64 {
+    presence_reward(cfg, shot_angle_reward(cfg, m.tilt), m.presence)
+}
+
+/// Shot-duration coefficient α_c (Eq. 3): c/c_opt up to c_opt, c_opt/c² after.
+pub fn alpha(c: u32, c_opt: f64) -> f64 {
+    let c = c as f64;
+    if c <= c_opt { c / c_opt } else { c_opt / (c * c) }
+}
+
+/// Discounted reward (Eq. 4): R_avg·α_c when R_avg ≥ 0, R_avg/α_c otherwise.
+pub fn discounted(r_avg: f64, alpha: f64) -> f64 {
+    if r_avg >= 0.0 { r_avg * alpha } else { r_avg / alpha }
+}
+
+/// The parts of one decision step's reward, kept for logging and analysis.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RewardBreakdown {
+    /// R_avg: the mean per-frame reward over the step.
+    pub r_avg: f64,
+    /// α_c for this step's repetition count.
+    pub alpha: f64,
+    /// R_discounted.
+    pub r_discounted: f64,
+    /// Whether the drone collided during the step.
+    pub collided: bool,
+    /// The step's reward R: the collision reward if it collided, R_discounted otherwise.
+    pub total: f64,
+}
+
+/// The hand-crafted reward R of one decision step (Eq. 5) from its frames and the repetition
+/// count `c` of the shot (this step included, so c ≥ 1). A step with a collision in any frame
+/// gets the collision reward whatever else happened.
+pub fn step_reward(cfg: &RewardConfig, frames: &[FrameMetrics], c: u32) -> RewardBreakdown {
+    let n = frames.len().max(1) as f64;
+    let r_avg = frames.iter().map(|f| frame_reward(cfg, f)).sum::<f64>() / n;
+    let a = alpha(c.max(1), cfg.c_opt);
+    let r_discounted = discounted(r_avg, a);
+    let collided = frames.iter().any(|f| f.collision);
+    RewardBreakdown { r_avg, alpha: a, r_discounted, collided, total: if collided { cfg.collision } else { r_discounted } }
+}
+
+/// A star rating that is not 0–5.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("a rating is 0 (collision) or 1-5 stars, got {0}")]
+pub struct BadRating(pub i64);
+
+/// The human reward of a rating (§III-C): 1–5 stars map linearly to −0.5 … +1.0; 0 stars
+/// (a collision) is −1.0.
+pub fn stars_to_reward(stars: i64) -> Result<f64, BadRating> {
+    match stars {
+        0 => Ok(-1.0),
+        1..=5 => Ok(-0.5 + (stars - 1) as f64 * 0.375),
+        _ => Err(BadRating(stars)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-12
+    }
+
+    #[test]
+    fn alpha_matches_the_paper_for_c_opt_2() {
+        assert!(close(alpha(1, 2.0), 0.5));
+        assert!(close(alpha(2, 2.0), 1.0));
+        assert!(close(alpha(3, 2.0), 2.0 / 9.0));
+        assert!(close(alpha(4, 2.0), 1.0 / 8.0));
+    }
+
+    #[test]
+    fn shot_angle_reward_decays_linearly_inside_tolerance() {
+        let cfg = RewardConfig::default();
+        assert!(close(shot_angle_reward(&cfg, 20f64.to_radians()), 1.0));
+        // 27.5° is half the tolerance away: 0.5.
+        assert!(close(shot_angle_reward(&cfg, 27.5f64.to_radians()), 0.5));
+        assert!(close(shot_angle_reward(&cfg, 12.5f64.to_radians()), 0.5));
+        assert!(shot_angle_reward(&cfg, 35f64.to_radians()).abs() < 1e-12);
+        assert!(close(shot_angle_reward(&cfg, 36f64.to_radians()), -0.5));
+        assert!(close(shot_angle_reward(&cfg, 4f64.to_radians()), -0.5));
+    }
+
+    #[test]
+    fn presence_outside_bounds_overrides_angle() {
+        let cfg = RewardConfig::default();
+        assert!(close(presence_reward(&cfg, 0.8, 0.01), 0.8));
+        assert!(close(presence_reward(&cfg, 0.8, 0.001), -0.5));
+        assert!(close(presence_reward(&cfg, 0.8, 0.03), -0.5));
+        // The bounds are inclusive.
+        assert!(close(presence_reward(&cfg, 0.8, 0.0025), 0.8));
+    }
+
+    #[test]
+    fn negative_average_is_divided_by_alpha() {
+        assert!(close(discounted(-0.2, 0.5), -0.4));
+        assert!(close(discounted(0.2, 0.5), 0.1));
+        assert!(close(discounted(-0.3, 2.0 / 9.0), -1.35));
+    }
+
+    #[test]
+    fn step_reward_worked_by_hand() {
+        let cfg = RewardConfig::default();
+        // 30 frames at the ideal angle and a good size, 30 frames half-tolerance off: R_avg = 0.75.
+        let good = FrameMetrics { tilt: 20f64.to_radians(), presence: 0.007, occlusion: 0.0, collision: false };
+        let half = FrameMetrics { tilt: 27.5f64.to_radians(), ..good };
+        let frames: Vec<_> = std::iter::repeat_n(good, 30).chain(std::iter::repeat_n(half, 30)).collect();
+        let r = step_reward(&cfg, &frames, 1);
+        assert!(close(r.r_avg, 0.75));
+        assert!(close(r.total, 0.375));
+        assert!(close(step_reward(&cfg, &frames, 2).total, 0.75));
+        assert!(close(step_reward(&cfg, &frames, 3).total, 0.75 * 2.0 / 9.0));
+        // All frames lost (presence 0): R_avg = −0.5, c = 4: −0.5 / (1/8) = −4.
+        let lost = FrameMetrics { presence: 0.0, ..good };
+        assert!(close(step_reward(&cfg, &[lost; 60], 4).total, -4.0));
+    }
+
+    #[test]
+    fn a_collision_step_is_minus_one_whatever_else_happened() {
+        let cfg = RewardConfig::default();
+        let good = FrameMetrics { tilt: 20f64.to_radians(), presence: 0.007, occlusion: 0.0, collision: false };
+        let mut frames = vec![good; 60];
+        frames[59].collision = true;
+        let r = step_reward(&cfg, &frames, 2);
+        assert!(r.collided);
+        assert!(close(r.total, -1.0));
+        assert!(close(r.r_discounted, 1.0));
+    }
+
+    #[test]
+    fn stars_map_linearly() {
+        assert_eq!(stars_to_reward(0), Ok(-1.0));
+        assert_eq!(stars_to_reward(1), Ok(-0.5));
+        assert_eq!(stars_to_reward(3), Ok(0.25));
+        assert_eq!(stars_to_reward(5), Ok(1.0));
+        assert!(stars_to_reward(6).is_err());
+        assert!(stars_to_reward(-1).is_err());
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let cfg = RewardConfig { theta_tol_deg: -1.0, ..Default::default() };
+        assert_eq!(cfg.validate().unwrap_err().field, "theta_tol_deg");
+        assert!(RewardConfig::default().validate().is_ok());
+    }
+}

@@ -1,0 +1,308 @@
+//! The actor: a walking person who follows a route polyline with smooth turns, or roams the
+//! walkable grid from one random reachable goal to the next along A* shortest paths. It also
+//! offers the drone's only knowledge of the future: a constant-velocity forecast from the
+//! positions observed over the last second.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use cinedrone_world::{DVec2, HeightMap, Route};
+use pathfinding::prelude::astar;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::ActorConfig;
+
+/// Labels of the 8-connected components of walkable cells (`u32::MAX` for unwalkable), so
+/// that a roaming goal is always reachable.
+#[derive(Clone, Debug)]
+pub struct Walkable {
+    labels: Vec<u32>,
+    cols: usize,
+    /// Walkable cells per label.
+    sizes: Vec<usize>,
+}
+
+impl Walkable {
+    /// Labels the walkable cells of `map`.
+    pub fn new(map: &HeightMap, max_height: f64) -> Walkable {
+        let (rows, cols) = (map.rows(), map.cols());
+        let mut labels = vec![u32::MAX; rows * cols];
+        let mut sizes = vec![];
+        let mut stack = vec![];
+        for start in 0..rows * cols {
+            if labels[start] != u32::MAX || !map.walkable(start / cols, start % cols, max_height) {
+                continue;
+            }
+            let label = sizes.len() as u32;
+            let mut size = 0;
+            labels[start] = label;
+            stack.push(start);
+            while let Some(i) = stack.pop() {
+                size += 1;
+                for (r, c) in neighbours(map, i / cols, i % cols, max_height) {
+                    let j = r * cols + c;
+                    if labels[j] == u32::MAX {
+                        labels[j] = label;
+                        stack.push(j);
+                    }
+                }
+            }
+            sizes.push(size);
+        }
+        Walkable { labels, cols, sizes }
+    }
+
+    /// Component label of cell (r, c), `None` if not walkable.
+    pub fn label(&self, r: usize, c: usize) -> Option<u32> {
+        let l = self.labels[r * self.cols + c];
+        (l != u32::MAX).then_some(l)
+    }
+
+    /// The label of the largest component.
+    pub fn largest(&self) -> Option<u32> {
+        (0..self.sizes.len()).max_by_key(|i| (self.sizes[*i], std::cmp::Reverse(*i))).map(|i| i as u32)
+    }
+}
+
+/// Walkable 8-neighbours of a cell; a diagonal step needs both cells beside it walkable so
+/// the path never cuts an obstacle's corner.
+fn neighbours(map: &HeightMap, r: usize, c: usize, max_h: f64) -> impl Iterator<Item = (usize, usize)> + '_ {
+    const D: [(i64, i64); 8] = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)];
+    let (rows, cols) = (map.rows() as i64, map.cols() as i64);
+    D.iter().filter_map(move |&(dr, dc)| {
+        let (nr, nc) = (r as i64 + dr, c as i64 + dc);
+        if nr < 0 || nc < 0 || nr >= rows || nc >= cols {
+            return None;
+        }
+        let (nr, nc) = (nr as usize, nc as usize);
+        if !map.walkable(nr, nc, max_h) {
+            return None;
+        }
+        if dr != 0 && dc != 0 && !(map.walkable(nr, c, max_h) && map.walkable(r, nc, max_h)) {
+            return None;
+        }
+        Some((nr, nc))
+    })
+}
+
+/// Shortest 8-connected path of cell centres from `a` to `b` over walkable cells (A*).
+pub fn shortest_path(map: &HeightMap, a: (usize, usize), b: (usize, usize), max_h: f64) -> Option<Vec<DVec2>> {
+    // Integer costs in millimetres so A* works on exact integers.
+    let straight = (map.cell() * 1000.0).round() as u64;
+    let diagonal = (map.cell() * 1000.0 * std::f64::consts::SQRT_2).round() as u64;
+    let heuristic = |&(r, c): &(usize, usize)| {
+        let dr = r.abs_diff(b.0) as u64;
+        let dc = c.abs_diff(b.1) as u64;
+        let (lo, hi) = (dr.min(dc), dr.max(dc));
+        lo * diagonal + (hi - lo) * straight
+    };
+    let (cells, _) = astar(
+        &a,
+        |&(r, c)| neighbours(map, r, c, max_h).map(move |(nr, nc)| ((nr, nc), if nr != r && nc != c { diagonal } else { straight })),
+        heuristic,
+        |p| *p == b,
+    )?;
+    Some(cells.into_iter().map(|(r, c)| map.cell_center(r, c)).collect())
+}
+
+/// How the actor chooses where to walk.
+#[derive(Clone, Debug)]
+enum Mode {
+    /// Follows a named route, turning back at either end.
+    Route { route: Arc<Route>, length: f64, s: f64, dir: f64 },
+    /// Walks A* paths to random reachable goals.
+    Roam { path: Arc<Route>, length: f64, s: f64, rng: ChaCha8Rng, label: u32 },
+}
+
+/// The actor's state. Cheap to clone (routes and paths are shared).
+#[derive(Clone, Debug)]
+pub struct Actor {
+    /// Feet position (x, y).
+    pub pos: DVec2,
+    /// Velocity (m/s).
+    pub vel: DVec2,
+    /// Smoothed heading, radians counter-clockwise from east.
+    pub heading: f64,
+    mode: Mode,
+    /// (time, position) of the last `forecast_window_s` seconds, oldest first.
+    history: VecDeque<(f64, DVec2)>,
+}
+
+impl Actor {
+    /// An actor on `route` starting at arc length `s0`, heading along it.
+    pub fn on_route(route: Arc<Route>, s0: f64, cfg: &ActorConfig) -> Actor {
+        let length = route.length();
+        let pos = route.point_at(s0);
+        let ahead = route.point_at(s0 + cfg.lookahead_m) - pos;
+        let heading = ahead.y.atan2(ahead.x);
+        Actor { pos, vel: DVec2::ZERO, heading, mode: Mode::Route { route, length, s: s0 + cfg.lookahead_m, dir: 1.0 }, history: VecDeque::new() }
+    }
+
+    /// A roaming actor standing at `pos`, choosing goals with `rng` within component `label`.
+    pub fn roaming(map: &HeightMap, walk: &Walkable, pos: DVec2, label: u32, mut rng: ChaCha8Rng, cfg: &ActorConfig) -> Actor {
+        let path = next_roam_path(map, walk, pos, label, &mut rng, cfg);
+        let length = path.length();
+        let ahead = path.point_at(cfg.lookahead_m) - pos;
+        let heading = if ahead.length() > 1e-9 { ahead.y.atan2(ahead.x) } else { 0.0 };
+        Actor {
+            pos,
+            vel: DVec2::ZERO,
+            heading,
+            mode: Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m, rng, label },
+            history: VecDeque::new(),
+        }
+    }
+
+    /// Walks one tick of `dt` seconds at time `t` (the time after the tick).
+    pub fn step(&mut self, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, t: f64, dt: f64) {
+        let ds = cfg.speed * dt;
+        // Move the carrot along the path; the actor walks toward it, so corners are rounded.
+        let target = match &mut self.mode {
+            Mode::Route { route, length, s, dir } => {
+                *s += *dir * ds;
+                if *s > *length {
+                    *s = 2.0 * *length - *s;
+                    *dir = -1.0;
+                } else if *s < 0.0 {
+                    *s = -*s;
+                    *dir = 1.0;
+                }
+                route.point_at(*s)
+            }
+            Mode::Roam { path, length, s, rng, label } => {
+                *s += ds;
+                if *s > *length + cfg.lookahead_m * 0.5 && (path.points.last().copied().unwrap_or(self.pos) - self.pos).length() < cfg.lookahead_m {
+                    let next = next_roam_path(map, walk, self.pos, *label, rng, cfg);
+                    *length = next.length();
+                    *path = Arc::new(next);
+                    *s = cfg.lookahead_m.min(*length);
+                }
+                path.point_at(*s)
+            }
+        };
+        let to = target - self.pos;
+        let dist = to.length();
+        let step = if dist > 1e-9 { to * (ds.min(dist) / dist) } else { DVec2::ZERO };
+        let new_pos = self.pos + step;
+        // Never step onto an unwalkable cell (a lookahead corner could cut one).
+        let new_pos = if map.walkable_at(new_pos, cfg.walkable_max_height) { new_pos } else { self.pos };
+        self.vel = (new_pos - self.pos) / dt;
+        self.pos = new_pos;
+        if self.vel.length() > 1e-6 {
+            let dir = self.vel.normalize();
+            let h = DVec2::new(self.heading.cos(), self.heading.sin());
+            let k = (dt / cfg.heading_tau_s).min(1.0);
+            let blended = h + (dir - h) * k;
+            if blended.length() > 1e-9 {
+                self.heading = blended.y.atan2(blended.x);
+            }
+        }
+        self.history.push_back((t, self.pos));
+        while self.history.front().is_some_and(|(t0, _)| t - *t0 > cfg.forecast_window_s + 1e-9) {
+            self.history.pop_front();
+        }
+    }
+
+    /// Records the current position as observed at time `t` (the start of an episode).
+    pub fn observe(&mut self, t: f64) {
+        self.history.clear();
+        self.history.push_back((t, self.pos));
+    }
+
+    /// Constant-velocity estimate from the observed positions of the last window.
+    pub fn forecast_velocity(&self) -> DVec2 {
+        match (self.history.front(), self.history.back()) {
+            (Some((t0, p0)), Some((t1, p1))) if t1 - t0 > 1e-9 => (*p1 - *p0) / (t1 - t0),
+            _ => DVec2::ZERO,
+        }
+    }
+
+    /// Forecast feet position `tau` seconds ahead (constant velocity).
+    pub fn forecast(&self, tau: f64) -> DVec2 {
+        self.pos + self.forecast_velocity() * tau
+    }
+
+    /// Heading implied by the forecast (the smoothed heading when standing still).
+    pub fn forecast_heading(&self) -> f64 {
+        let v = self.forecast_velocity();
+        if v.length() > 0.3 { v.y.atan2(v.x) } else { self.heading }
+    }
+}
+
+/// A path from `pos` to a random reachable goal within `roam_max_goal_m`.
+fn next_roam_path(map: &HeightMap, walk: &Walkable, pos: DVec2, label: u32, rng: &mut ChaCha8Rng, cfg: &ActorConfig) -> Route {
+    let start = map.cell_of(pos).unwrap_or((0, 0));
+    for _ in 0..200 {
+        let off = DVec2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * cfg.roam_max_goal_m;
+        if off.length() < cfg.roam_max_goal_m * 0.25 {
+            continue;
+        }
+        let Some(goal) = map.cell_of(pos + off) else { continue };
+        if walk.label(goal.0, goal.1) != Some(label) {
+            continue;
+        }
+        if let Some(mut pts) = shortest_path(map, start, goal, cfg.walkable_max_height) {
+            pts[0] = pos;
+            if pts.len() >= 2 {
+                return Route { points: pts };
+            }
+        }
+    }
+    // A tiny island with no goal far enough: stand still.
+    Route { points: vec![pos, pos] }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cinedrone_world::ObjectClass;
+    use rand::SeedableRng;
+
+    #[test]
+    fn route_follower_turns_smoothly_and_keeps_speed() {
+        let map = HeightMap::flat(100, 100, 1.0);
+        let walk = Walkable::new(&map, 0.3);
+        let route = Arc::new(Route { points: vec![DVec2::new(10.0, 10.0), DVec2::new(50.0, 10.0), DVec2::new(50.0, 60.0)] });
+        let cfg = ActorConfig::default();
+        let mut a = Actor::on_route(route, 0.0, &cfg);
+        let mut last_heading = a.heading;
+        for i in 1..=600 {
+            a.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
+            let turn = (a.heading - last_heading).abs();
+            assert!(turn < 0.35, "tick {i}: heading jumped by {turn}");
+            last_heading = a.heading;
+            assert!(a.vel.length() <= cfg.speed + 1e-9);
+        }
+        // After 60 s at 1.4 m/s the actor has gone round the corner and north.
+        assert!(a.pos.y > 40.0 && (a.pos.x - 50.0).abs() < 1.0, "{:?}", a.pos);
+        assert!((a.forecast_velocity() - DVec2::new(0.0, 1.4)).length() < 0.05);
+    }
+
+    #[test]
+    fn a_star_goes_around_a_wall() {
+        let mut map = HeightMap::flat(40, 40, 1.0);
+        map.fill_rect(19.0, 5.0, 21.0, 40.0, 5.0, ObjectClass::Building);
+        let a = map.cell_of(DVec2::new(10.5, 30.5)).unwrap();
+        let b = map.cell_of(DVec2::new(30.5, 30.5)).unwrap();
+        let path = shortest_path(&map, a, b, 0.3).unwrap();
+        assert!(path.iter().all(|p| map.walkable_at(*p, 0.3)));
+        assert!(path.iter().any(|p| p.y < 5.0), "must pass south of the wall");
+    }
+
+    #[test]
+    fn roaming_stays_on_walkable_ground() {
+        let mut map = HeightMap::flat(60, 60, 1.0);
+        map.fill_rect(20.0, 20.0, 40.0, 40.0, 8.0, ObjectClass::Building);
+        let walk = Walkable::new(&map, 0.3);
+        let cfg = ActorConfig { roam_max_goal_m: 40.0, ..Default::default() };
+        let label = walk.largest().unwrap();
+        let mut a = Actor::roaming(&map, &walk, DVec2::new(5.0, 5.0), label, ChaCha8Rng::seed_from_u64(3), &cfg);
+        let start = a.pos;
+        for i in 1..=1200 {
+            a.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
+            assert!(map.walkable_at(a.pos, 0.3));
+        }
+        assert!((a.pos - start).length() > 1.0);
+    }
+}

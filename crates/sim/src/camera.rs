@@ -1,0 +1,121 @@
+//! Per-frame camera metrics (`SPEC.md` "Camera"): the gimbal keeps the actor's centre in the
+//! image centre, so what matters is the tilt angle, how large the actor appears and how much
+//! of it the terrain hides.
+//!
+//! The presence ratio is the projected silhouette of the actor's cylinder (an orthographic
+//! projection perpendicular to the view ray, scaled by the pinhole focal length: accurate to
+//! a few per cent beyond 3 m) clipped to the image, times the visible fraction of a grid of
+//! sample points on the camera-facing half of the body.
+
+use cinedrone_reward::FrameMetrics;
+use cinedrone_world::{DVec2, DVec3, HeightMap, raycast::line_of_sight};
+
+use crate::config::{ActorConfig, CameraConfig};
+
+/// The actor's body: feet position and the height of the ground under it.
+#[derive(Clone, Copy, Debug)]
+pub struct Body {
+    /// Feet position (x, y).
+    pub feet: DVec2,
+    /// Ground height under the feet (m).
+    pub base: f64,
+}
+
+impl Body {
+    /// The body centre, half its height above the feet.
+    pub fn centre(&self, cfg: &ActorConfig) -> DVec3 {
+        self.feet.extend(self.base + cfg.height * 0.5)
+    }
+}
+
+/// Points on the camera-facing half of the actor's body used for visibility tests: a grid of
+/// `samples_across × samples_up`, spread over the silhouette's width and the body's height.
+pub fn visibility_samples(cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> Vec<DVec3> {
+    let mut out = Vec::with_capacity((camera.samples_across * camera.samples_up) as usize);
+    let to_cam = cam.truncate() - body.feet;
+    let toward = if to_cam.length() > 1e-9 { to_cam.normalize() } else { DVec2::X };
+    let side = DVec2::new(-toward.y, toward.x);
+    let (na, nu) = (camera.samples_across, camera.samples_up);
+    for j in 0..nu {
+        let z = body.base + (j as f64 + 0.5) / nu as f64 * actor.height;
+        for i in 0..na {
+            // Across in (-1, 1); the surface point facing the camera at that offset.
+            let u = (2.0 * (i as f64 + 0.5) / na as f64) - 1.0;
+            let xy = body.feet + side * (u * actor.radius) + toward * (actor.radius * (1.0 - u * u).max(0.0).sqrt());
+            out.push(xy.extend(z));
+        }
+    }
+    out
+}
+
+/// Projected silhouette area of the actor as a fraction of the image, before occlusion.
+pub fn silhouette_fraction(cam: DVec3, centre: DVec3, actor: &ActorConfig, camera: &CameraConfig) -> f64 {
+    let d = cam - centre;
+    let dist = d.length().max(1e-3);
+    let horiz = d.truncate().length();
+    let (sin_t, cos_t) = ((d.z / dist).abs(), horiz / dist);
+    let f = camera.focal_px();
+    let r = actor.radius;
+    // Cylinder seen at elevation t: a 2r × h·cos t rectangle plus the visible end cap.
+    let area_m2 = 2.0 * r * actor.height * cos_t + std::f64::consts::PI * r * r * sin_t;
+    let w_px = f * 2.0 * r / dist;
+    let h_px = f * (actor.height * cos_t + 2.0 * r * sin_t) / dist;
+    let clip = (camera.width as f64 / w_px).min(1.0) * (camera.height as f64 / h_px).min(1.0);
+    (area_m2 * f * f / (dist * dist) * clip / (camera.width as f64 * camera.height as f64)).min(1.0)
+}
+
+/// All metrics of one frame for a camera at `cam` filming `body`.
+pub fn frame_metrics(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig, collision: bool) -> FrameMetrics {
+    let centre = body.centre(actor);
+    let d = cam - centre;
+    let tilt = d.z.atan2(d.truncate().length());
+    let samples = visibility_samples(cam, body, actor, camera);
+    let hidden = samples.iter().filter(|p| !line_of_sight(map, cam, **p)).count();
+    let occlusion = hidden as f64 / samples.len() as f64;
+    let presence = silhouette_fraction(cam, centre, actor, camera) * (1.0 - occlusion);
+    FrameMetrics { tilt, presence, occlusion, collision }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cinedrone_reward::RewardConfig;
+    use cinedrone_world::ObjectClass;
+
+    #[test]
+    fn ideal_shot_in_open_ground_is_in_bounds() {
+        let map = HeightMap::flat(60, 60, 1.0);
+        let (a, c, r) = (ActorConfig::default(), CameraConfig::default(), RewardConfig::default());
+        let body = Body { feet: DVec2::new(30.0, 30.0), base: 0.0 };
+        let centre = body.centre(&a);
+        for az in [0.0f64, 1.0, 2.0, 4.0] {
+            let cam = centre + DVec3::new(8.0 * az.cos(), 8.0 * az.sin(), 8.0 * r.theta_opt().tan());
+            let m = frame_metrics(&map, cam, &body, &a, &c, false);
+            assert!(r.presence_in_bounds(m.presence), "presence {}", m.presence);
+            assert!((m.tilt - r.theta_opt()).abs() < 1e-9);
+            assert_eq!(m.occlusion, 0.0);
+        }
+    }
+
+    #[test]
+    fn a_wall_between_camera_and_actor_hides_it() {
+        let mut map = HeightMap::flat(60, 60, 1.0);
+        map.fill_rect(34.0, 20.0, 35.0, 40.0, 10.0, ObjectClass::Building);
+        let (a, c) = (ActorConfig::default(), CameraConfig::default());
+        let body = Body { feet: DVec2::new(30.0, 30.0), base: 0.0 };
+        let cam = DVec3::new(38.0, 30.0, 3.8);
+        let m = frame_metrics(&map, cam, &body, &a, &c, false);
+        assert_eq!(m.occlusion, 1.0);
+        assert_eq!(m.presence, 0.0);
+    }
+
+    #[test]
+    fn a_low_wall_hides_the_legs_only() {
+        let mut map = HeightMap::flat(60, 60, 1.0);
+        map.fill_rect(31.0, 20.0, 32.0, 40.0, 1.0, ObjectClass::Building);
+        let (a, c) = (ActorConfig::default(), CameraConfig::default());
+        let body = Body { feet: DVec2::new(30.0, 30.0), base: 0.0 };
+        let m = frame_metrics(&map, DVec3::new(38.0, 30.0, 2.0), &body, &a, &c, false);
+        assert!(m.occlusion > 0.2 && m.occlusion < 0.8, "{}", m.occlusion);
+    }
+}

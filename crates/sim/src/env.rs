@@ -1,0 +1,401 @@
+//! The shot-selection environment: every decision step the agent picks a shot mode, the
+//! planner and drone fly it for N frames while the actor walks, the camera metrics of every
+//! frame are scored by the hand-crafted reward. `reset(seed)` / `step(action)` in the usual
+//! RL shape; the whole state clones cheaply, which the oracle uses to try every future.
+//!
+//! **Invariant:** an episode is a pure function of the geometry, the config, the route and
+//! the seed passed to `reset`, and of the actions taken: nothing reads a clock or a global.
+
+use std::sync::Arc;
+
+use cinedrone_planner::{AnyPlanner, Limits, Plan, PlanRequest, Planner, Scene};
+use cinedrone_reward::{FrameMetrics, RewardBreakdown, step_reward};
+use cinedrone_world::{DVec2, DVec3, DistanceField, Route, StateCrop, World, state_crop};
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::actor::{Actor, Walkable};
+use crate::camera::{Body, frame_metrics};
+use crate::config::Config;
+use crate::drone::{Drone, collides};
+
+/// A world with everything derived from it once: distance field and walkable components.
+#[derive(Debug)]
+pub struct Geometry {
+    /// The world.
+    pub world: World,
+    /// Signed distance to obstacles.
+    pub df: DistanceField,
+    /// Walkable components for roaming.
+    pub walk: Walkable,
+}
+
+/// Metres of headroom the distance field stores above the tallest obstacle.
+const DF_HEADROOM_M: f64 = 10.0;
+
+impl Geometry {
+    /// Derives the geometry of `world` for actors configured by `cfg`.
+    pub fn new(world: World, cfg: &Config) -> Geometry {
+        let df = DistanceField::new(&world.map, DF_HEADROOM_M);
+        let walk = Walkable::new(&world.map, cfg.actor.walkable_max_height);
+        Geometry { world, df, walk }
+    }
+}
+
+/// The four shot modes (the action space), in action-index order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Shot {
+    /// Behind the actor (azimuth ψ + π).
+    Back = 0,
+    /// In front of the actor (azimuth ψ).
+    Front = 1,
+    /// On the actor's left (azimuth ψ + π/2).
+    Left = 2,
+    /// On the actor's right (azimuth ψ − π/2).
+    Right = 3,
+}
+
+impl Shot {
+    /// All shots, by action index.
+    pub const ALL: [Shot; 4] = [Shot::Back, Shot::Front, Shot::Left, Shot::Right];
+
+    /// The shot of an action index (0–3).
+    pub fn from_index(i: usize) -> Shot {
+        Shot::ALL[i % 4]
+    }
+    /// Action index.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Shot::Back => "back",
+            Shot::Front => "front",
+            Shot::Left => "left",
+            Shot::Right => "right",
+        }
+    }
+    /// Parses a name.
+    pub fn parse(s: &str) -> Option<Shot> {
+        Shot::ALL.into_iter().find(|x| x.name() == s)
+    }
+    /// Azimuth of the camera around the actor relative to its heading (radians).
+    pub fn azimuth_offset(self) -> f64 {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        match self {
+            Shot::Back => PI,
+            Shot::Front => 0.0,
+            Shot::Left => FRAC_PI_2,
+            Shot::Right => -FRAC_PI_2,
+        }
+    }
+    /// Whether switching between the two is a 180° switch.
+    pub fn opposite(self, other: Shot) -> bool {
+        matches!((self, other), (Shot::Back, Shot::Front) | (Shot::Front, Shot::Back) | (Shot::Left, Shot::Right) | (Shot::Right, Shot::Left))
+    }
+}
+
+/// What the agent observes (`SPEC.md` "State").
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Heading-aligned 24×24 height crop around the actor.
+    pub crop: StateCrop,
+    /// The current shot mode.
+    pub shot: Shot,
+    /// Steps the current shot has been flown in a row (0 at the start of an episode).
+    pub count: u32,
+    /// `count` over the episode length, in [0, 1].
+    pub count_norm: f32,
+}
+
+/// One simulated frame.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FrameRecord {
+    /// Time (s) since the episode began.
+    pub t: f64,
+    /// Actor feet position.
+    pub actor: DVec3,
+    /// Actor heading (rad).
+    pub heading: f64,
+    /// Drone position.
+    pub drone: DVec3,
+    /// Camera metrics.
+    pub metrics: FrameMetrics,
+}
+
+/// What happened in one decision step.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepInfo {
+    /// Step index in the episode, from 1.
+    pub step: u32,
+    /// Shot flown in this step.
+    pub shot: Shot,
+    /// Shot flown before it.
+    pub prev_shot: Shot,
+    /// Repetition count c of this step.
+    pub count: u32,
+    /// Whether the shot changed.
+    pub switched: bool,
+    /// Whether it changed by 180°.
+    pub switch_180: bool,
+    /// Reward and its parts.
+    pub reward: RewardBreakdown,
+    /// Every frame of the step (up to the collision, if any).
+    pub frames: Vec<FrameRecord>,
+}
+
+/// The result of `step`.
+#[derive(Clone, Debug)]
+pub struct StepOutcome {
+    /// The next observation.
+    pub obs: Observation,
+    /// The step's reward R.
+    pub reward: f64,
+    /// Whether the episode ended (collision or last step).
+    pub done: bool,
+    /// Details.
+    pub info: StepInfo,
+}
+
+#[derive(Clone, Debug)]
+struct State {
+    t: f64,
+    tick: u64,
+    step: u32,
+    actor: Actor,
+    drone: Drone,
+    planner: AnyPlanner,
+    plan: Plan,
+    shot: Shot,
+    count: u32,
+    done: bool,
+}
+
+/// The environment. Clone it to branch a simulation.
+#[derive(Clone, Debug)]
+pub struct Env {
+    geo: Arc<Geometry>,
+    cfg: Arc<Config>,
+    route_name: String,
+    route: Option<Arc<Route>>,
+    st: State,
+}
+
+impl Env {
+    /// An environment on `route_name` of the geometry's world (`roam` for roaming). Call
+    /// [`Env::reset`] before stepping.
+    pub fn new(geo: Arc<Geometry>, cfg: Arc<Config>, route_name: &str) -> Result<Env, cinedrone_world::WorldError> {
+        let route = geo.world.route(route_name)?.cloned().map(Arc::new);
+        let planner = AnyPlanner::from_config(&cfg.planner);
+        let st = State {
+            t: 0.0,
+            tick: 0,
+            step: 0,
+            actor: match &route {
+                Some(r) => Actor::on_route(r.clone(), 0.0, &cfg.actor),
+                None => Actor::on_route(Arc::new(Route { points: vec![DVec2::ZERO, DVec2::X] }), 0.0, &cfg.actor),
+            },
+            drone: Drone { pos: DVec3::ZERO, vel: DVec3::ZERO },
+            planner,
+            plan: Plan { t0: 0.0, dt: 1.0, points: vec![DVec3::ZERO] },
+            shot: Shot::Back,
+            count: 0,
+            done: true,
+        };
+        Ok(Env { geo, cfg, route_name: route_name.to_string(), route, st })
+    }
+
+    /// The geometry.
+    pub fn geometry(&self) -> &Arc<Geometry> {
+        &self.geo
+    }
+    /// The config.
+    pub fn config(&self) -> &Arc<Config> {
+        &self.cfg
+    }
+    /// The route's name.
+    pub fn route_name(&self) -> &str {
+        &self.route_name
+    }
+    /// Decision steps taken in this episode.
+    pub fn step_index(&self) -> u32 {
+        self.st.step
+    }
+    /// Whether the episode has ended.
+    pub fn done(&self) -> bool {
+        self.st.done
+    }
+    /// Current drone position.
+    pub fn drone_pos(&self) -> DVec3 {
+        self.st.drone.pos
+    }
+    /// Current actor feet position and heading.
+    pub fn actor_pose(&self) -> (DVec2, f64) {
+        (self.st.actor.pos, self.st.actor.heading)
+    }
+    /// The planner's current trajectory.
+    pub fn plan(&self) -> &Plan {
+        &self.st.plan
+    }
+
+    /// Starts a new episode from `seed`: the actor at a seeded random place on its route (or
+    /// a random walkable cell when roaming), walked for one forecast window so its heading
+    /// and forecast are established; the drone at rest at the ideal back shot, raised until
+    /// it is clear of obstacles.
+    pub fn reset(&mut self, seed: u64) -> Observation {
+        let cfg = self.cfg.clone();
+        let map = &self.geo.world.map;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let warmup = cfg.actor.forecast_window_s;
+        let episode_len = cfg.time.step_s * cfg.time.steps_per_episode as f64 + warmup;
+        let mut actor = match &self.route {
+            Some(route) => {
+                let length = route.length();
+                // Leave room behind for the back shot and ahead for the whole episode.
+                let lo = (cfg.shot.distance + 2.0).min(length * 0.25);
+                let hi = (length - episode_len * cfg.actor.speed - cfg.actor.lookahead_m).max(lo);
+                let s0 = if hi > lo { rng.random_range(lo..hi) } else { lo };
+                Actor::on_route(route.clone(), s0, &cfg.actor)
+            }
+            None => {
+                let label = self.geo.walk.largest();
+                let cells: Vec<(usize, usize)> = match label {
+                    Some(l) => (0..map.rows())
+                        .flat_map(|r| (0..map.cols()).map(move |c| (r, c)))
+                        .filter(|&(r, c)| self.geo.walk.label(r, c) == Some(l))
+                        .collect(),
+                    None => vec![(map.rows() / 2, map.cols() / 2)],
+                };
+                let (r, c) = cells[rng.random_range(0..cells.len())];
+                let walker_rng = ChaCha8Rng::seed_from_u64(rng.next_u64());
+                Actor::roaming(map, &self.geo.walk, map.cell_center(r, c), label.unwrap_or(0), walker_rng, &cfg.actor)
+            }
+        };
+        let dt = cfg.time.tick_s;
+        let warm_ticks = (warmup / dt).round() as u64;
+        actor.observe(-(warm_ticks as f64) * dt);
+        for k in 0..warm_ticks {
+            let t = -((warm_ticks - k - 1) as f64) * dt;
+            actor.step(map, &self.geo.walk, &cfg.actor, t, dt);
+        }
+        let mut pos = ideal_shot(&cfg, map, actor.pos, actor.heading, Shot::Back);
+        pos.x = pos.x.clamp(cfg.drone.radius + 0.1, map.width_m() - cfg.drone.radius - 0.1);
+        pos.y = pos.y.clamp(cfg.drone.radius + 0.1, map.depth_m() - cfg.drone.radius - 0.1);
+        while collides(map, pos, cfg.drone.radius) && pos.z < map.max_height() + 10.0 {
+            pos.z += 0.5;
+        }
+        let mut planner = AnyPlanner::from_config(&cfg.planner);
+        planner.reset();
+        self.st = State {
+            t: 0.0,
+            tick: 0,
+            step: 0,
+            actor,
+            drone: Drone { pos, vel: DVec3::ZERO },
+            planner,
+            plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![pos, pos] },
+            shot: Shot::Back,
+            count: 0,
+            done: false,
+        };
+        self.observe()
+    }
+
+    /// The current observation.
+    pub fn observe(&self) -> Observation {
+        let crop = state_crop(&self.geo.world.map, self.st.actor.pos, self.st.actor.heading);
+        Observation {
+            crop,
+            shot: self.st.shot,
+            count: self.st.count,
+            count_norm: (self.st.count as f32 / self.cfg.time.steps_per_episode as f32).min(1.0),
+        }
+    }
+
+    fn replan(&mut self) {
+        let cfg = &self.cfg;
+        let map = &self.geo.world.map;
+        let n = cfg.planner.intervals();
+        let wdt = cfg.planner.waypoint_dt_s;
+        let heading = self.st.actor.forecast_heading();
+        let mut shot = Vec::with_capacity(n + 1);
+        let mut actor = Vec::with_capacity(n + 1);
+        for k in 0..=n {
+            let feet = self.st.actor.forecast(k as f64 * wdt);
+            shot.push(ideal_shot(cfg, map, feet, heading, self.st.shot));
+            actor.push(feet.extend(ground_under(map, feet) + cfg.actor.height * 0.5));
+        }
+        let req = PlanRequest {
+            t0: self.st.t,
+            dt: wdt,
+            pos: self.st.drone.pos,
+            vel: self.st.drone.vel,
+            shot: &shot,
+            actor: &actor,
+            limits: Limits { max_speed: cfg.drone.max_speed, max_accel: cfg.drone.max_accel, radius: cfg.drone.radius },
+        };
+        let scene = Scene { map, df: &self.geo.df };
+        self.st.plan = self.st.planner.plan(&scene, &req);
+    }
+
+    /// Flies `action` for one decision step.
+    pub fn step(&mut self, action: Shot) -> StepOutcome {
+        let cfg = self.cfg.clone();
+        let prev = self.st.shot;
+        let switched = action != prev;
+        let count = if action == prev { self.st.count + 1 } else { 1 };
+        if self.st.done {
+            let info = StepInfo { step: self.st.step, shot: prev, prev_shot: prev, count: self.st.count, switched: false, switch_180: false, reward: RewardBreakdown::default(), frames: vec![] };
+            return StepOutcome { obs: self.observe(), reward: 0.0, done: true, info };
+        }
+        self.st.shot = action;
+        self.st.count = count;
+        self.st.step += 1;
+        let dt = cfg.time.tick_s;
+        let replan_every = ((1.0 / (cfg.planner.replan_hz * dt)).round() as u64).max(1);
+        let n = cfg.time.frames_per_step();
+        let mut frames = Vec::with_capacity(n);
+        for i in 0..n {
+            // A new shot mode is planned at once; otherwise at the replanning rate.
+            if i == 0 || self.st.tick % replan_every == 0 {
+                self.replan();
+            }
+            let map = &self.geo.world.map;
+            self.st.actor.step(map, &self.geo.walk, &cfg.actor, self.st.t + dt, dt);
+            self.st.drone.track(&self.st.plan, self.st.t, dt, &cfg.drone);
+            self.st.t += dt;
+            self.st.tick += 1;
+            let collision = collides(map, self.st.drone.pos, cfg.drone.radius);
+            let body = Body { feet: self.st.actor.pos, base: ground_under(map, self.st.actor.pos) };
+            let metrics = frame_metrics(map, self.st.drone.pos, &body, &cfg.actor, &cfg.camera, collision);
+            frames.push(FrameRecord { t: self.st.t, actor: body.feet.extend(body.base), heading: self.st.actor.heading, drone: self.st.drone.pos, metrics });
+            if collision {
+                break;
+            }
+        }
+        let metrics: Vec<FrameMetrics> = frames.iter().map(|f| f.metrics).collect();
+        let reward = step_reward(&cfg.reward, &metrics, count);
+        let done = reward.collided || self.st.step >= cfg.time.steps_per_episode;
+        self.st.done = done;
+        let info = StepInfo { step: self.st.step, shot: action, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(action), reward, frames };
+        StepOutcome { obs: self.observe(), reward: reward.total, done, info }
+    }
+}
+
+/// Height of the walkable surface under a point (0 off the map).
+fn ground_under(map: &cinedrone_world::HeightMap, p: DVec2) -> f64 {
+    let h = map.height_at(p);
+    if h.is_finite() { h } else { 0.0 }
+}
+
+/// The ideal camera position of `shot` for an actor with feet at `feet` and heading
+/// `heading`: at the shot distance horizontally, at elevation θ_opt above the actor's centre.
+pub fn ideal_shot(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, heading: f64, shot: Shot) -> DVec3 {
+    let az = heading + shot.azimuth_offset();
+    let d = cfg.shot.distance;
+    let centre_z = ground_under(map, feet) + cfg.actor.height * 0.5;
+    DVec3::new(feet.x + d * az.cos(), feet.y + d * az.sin(), centre_z + d * cfg.reward.theta_opt().tan())
+}
