@@ -1,0 +1,65 @@
+//! Glue shared by the subcommands: resolving `--world`, `--config` and `--planner` into the
+//! library's types, building environments and policies, and progress bars.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use cinedrone_planner::PlannerKind;
+use cinedrone_sim::{BUILTIN_POLICIES, Config, Env, Geometry, Policy, builtin_policy};
+use cinedrone_world::{World, generate};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// A built-in world by name, or a world file by path.
+pub fn load_world(arg: &str) -> Result<World> {
+    let path = Path::new(arg);
+    if arg.ends_with(".toml") || path.is_file() {
+        return Ok(cinedrone_world::file::load(path)?);
+    }
+    Ok(generate::builtin(arg)?)
+}
+
+/// The config from an optional TOML file, with `--planner` applied on top.
+pub fn load_config(file: Option<&PathBuf>, planner: Option<&str>) -> Result<Config> {
+    let mut cfg = match file {
+        Some(p) => Config::from_file(p)?,
+        None => Config::default(),
+    };
+    if let Some(name) = planner {
+        cfg.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
+    }
+    Ok(cfg)
+}
+
+/// An environment on `route` (the world's first route when `None`).
+pub fn make_env(world: World, cfg: Config, route: Option<&str>) -> Result<Env> {
+    let route = match route {
+        Some(r) => r.to_string(),
+        None => world.route_names().into_iter().next().expect("every world has roam"),
+    };
+    let geo = Arc::new(Geometry::new(world, &cfg));
+    Ok(Env::new(geo, Arc::new(cfg), &route)?)
+}
+
+/// A factory for the policy named `name`.
+pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sync>> {
+    if builtin_policy(name).is_none() {
+        bail!("unknown policy '{name}' (policies: {})", BUILTIN_POLICIES.join(", "));
+    }
+    let name = name.to_string();
+    Ok(Box::new(move || builtin_policy(&name).expect("checked above")))
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal).
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Writes text to a file atomically, with context.
+pub fn write_text(path: &Path, text: &str) -> Result<()> {
+    use std::io::Write;
+    cinedrone_world::file::atomic_write(path, |w| w.write_all(text.as_bytes())).with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,99 @@
+//! `cinedrone eval`: runs policies for N episodes and prints the evaluation record — a table
+//! by default, exactly one JSON object with `--json`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use cinedrone_sim::{EvalRecord, evaluate};
+use clap::Args;
+
+use crate::common::{load_config, load_world, make_env, policy_factory, progress, write_text};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Built-in world name or path to a NAME.world.toml file.
+    #[arg(long)]
+    world: String,
+    /// Route (default: the world's first route).
+    #[arg(long)]
+    route: Option<String>,
+    /// Policy, or several separated by commas: random, back, front, left, right, oracle.
+    #[arg(long, default_value = "random")]
+    policy: String,
+    /// Episodes per policy.
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Evaluation seed: episode i starts from a seed derived from it.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Planner: direct (default from the config).
+    #[arg(long)]
+    planner: Option<String>,
+    /// Config file (TOML); absent keys take their defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print one JSON object (the evaluation record; `{"records": [...]}` for several policies).
+    #[arg(long)]
+    json: bool,
+    /// Also write the record(s) to this JSON file, and the resolved config beside it.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
+    let world = load_world(&a.world)?;
+    let world_name = world.name.clone();
+    let cfg = load_config(a.config.as_ref(), a.planner.as_deref())?;
+    let config_toml = cfg.to_toml();
+    let env = make_env(world, cfg, a.route.as_deref())?;
+    let policies: Vec<&str> = a.policy.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+    let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
+    let mut records = vec![];
+    let mut secs = vec![];
+    for (name, make) in policies.iter().zip(&factories) {
+        let pb = progress(a.episodes as u64, name);
+        let t = Instant::now();
+        let rec = evaluate(&env, &world_name, name, make.as_ref(), a.episodes, a.seed, &|| pb.inc(1));
+        pb.finish_and_clear();
+        secs.push(t.elapsed().as_secs_f64());
+        records.push(rec);
+    }
+    let json = if records.len() == 1 { serde_json::to_string(&records[0])? } else { serde_json::to_string(&serde_json::json!({ "records": records }))? };
+    if let Some(out) = &a.out {
+        write_text(out, &format!("{json}\n"))?;
+        write_text(&out.with_extension("config.toml"), &config_toml)?;
+    }
+    if a.json {
+        println!("{json}");
+    } else {
+        print_table(&records, &secs);
+    }
+    Ok(())
+}
+
+fn print_table(records: &[EvalRecord], secs: &[f64]) {
+    let r0 = &records[0];
+    println!("{} / {}, planner {}, {} episodes, seed {}", r0.world, r0.route, r0.planner, r0.episodes, r0.seed);
+    println!(
+        "{:<10} {:>11} {:>6} {:>9} {:>9} {:>8} {:>8} {:>7} {:>6} {:>9} {:>7}",
+        "policy", "reward/step", "std", "collision", "occluded", "tilt ok", "pres ok", "switch", "180°", "shot len", "wall s"
+    );
+    for (r, s) in records.iter().zip(secs) {
+        println!(
+            "{:<10} {:>11.4} {:>6.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>7.3} {:>6} {:>9.2} {:>7.1}",
+            r.policy,
+            r.mean_reward_per_step,
+            r.std_reward_per_step,
+            r.collision_rate,
+            r.occluded_frame_rate,
+            r.tilt_in_bounds_rate,
+            r.presence_in_bounds_rate,
+            r.switch_rate,
+            r.switch_180_rate.map(|x| format!("{x:.3}")).unwrap_or_else(|| "-".into()),
+            r.mean_shot_length_steps,
+            s
+        );
+    }
+}
