@@ -25,6 +25,8 @@ struct Cli {
 enum Cmd {
     /// List the built-in worlds and their routes.
     Worlds(worlds::WorldsArgs),
+    /// Write a world (built-in or file) as a NAME.world.toml file with GeoTIFF rasters.
+    Export(worlds::ExportArgs),
     /// Draw a shaded top-down map of a world with its routes, or of one episode.
     Map(maps::MapArgs),
     /// Evaluate policies on a world and route and print the evaluation record.
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Worlds(a) => worlds::run(a),
+        Cmd::Export(a) => worlds::export(a),
         Cmd::Map(a) => maps::run(a),
         Cmd::Eval(a) => eval::run(a),
         Cmd::Bench(a) => bench::run(a),

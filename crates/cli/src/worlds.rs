@@ -1,6 +1,8 @@
 //! `cinedrone worlds`: the built-in worlds with their sizes and routes.
 
-use anyhow::Result;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
 use cinedrone_world::generate::{BUILTINS, builtin};
 use clap::Args;
 use serde::Serialize;
@@ -64,5 +66,22 @@ pub fn run(a: WorldsArgs) -> Result<()> {
         println!("{:<18} {:>11} {:>6}  {}", w.name, format!("{:.0}x{:.0}", w.width_m, w.depth_m), w.cell_m, routes.join(", "));
         println!("{:<18} {}", "", w.description);
     }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// Built-in world name or path to a NAME.world.toml file.
+    #[arg(long)]
+    world: String,
+    /// Output world file (DIR/NAME.world.toml); the rasters go beside it.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn export(a: ExportArgs) -> Result<()> {
+    let w = crate::common::load_world(&a.world)?;
+    cinedrone_world::file::save(&w, &a.out).with_context(|| format!("saving {}", a.out.display()))?;
+    eprintln!("wrote {} ({} x {} cells of {} m)", a.out.display(), w.map.cols(), w.map.rows(), w.map.cell());
     Ok(())
 }

@@ -176,13 +176,8 @@ impl Config {
     /// Parses a TOML document (absent tables and keys take their defaults).
     pub fn from_toml(text: &str, path: Option<&Path>) -> Result<Config, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-            let key = e.span().and_then(|s| key_at(text, s.start));
-            ConfigError {
-                path: path.map(Path::to_path_buf),
-                field: key.unwrap_or_else(|| line.map(|l| format!("line {l}")).unwrap_or_else(|| "toml".into())),
-                reason: e.message().replace('\n', " "),
-            }
+            let (field, reason) = cinedrone_world::file::toml_error(text, &e);
+            ConfigError { path: path.map(Path::to_path_buf), field, reason }
         })?;
         cfg.validate().map_err(|mut e| {
             e.path = path.map(Path::to_path_buf);
@@ -253,29 +248,6 @@ impl Config {
         self.planner.validate().map_err(|e| ConfigError { path: None, field: format!("planner.{}", e.field), reason: e.reason })?;
         Ok(())
     }
-}
-
-/// The dotted key whose value or name starts at byte `pos`, found by reading the table
-/// headers and `key =` lines before it.
-fn key_at(text: &str, pos: usize) -> Option<String> {
-    let mut table = String::new();
-    let mut offset = 0;
-    for line in text.split_inclusive('\n') {
-        let end = offset + line.len();
-        let t = line.trim();
-        if t.starts_with('[') {
-            table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
-        }
-        if pos >= offset && pos < end {
-            let key = t.split('=').next()?.trim();
-            if key.is_empty() || key.starts_with('[') {
-                return None;
-            }
-            return Some(if table.is_empty() { key.to_string() } else { format!("{table}.{key}") });
-        }
-        offset = end;
-    }
-    None
 }
 
 #[cfg(test)]

@@ -178,13 +178,45 @@ pub fn world_file_stem(path: &Path) -> String {
     name.strip_suffix(".world.toml").or_else(|| name.strip_suffix(".toml")).unwrap_or(&name).to_string()
 }
 
+/// The field a TOML parse error is about and its one-line reason: the dotted key at the
+/// error's position (table headers and `key =` lines before it), or for a missing field the
+/// field's name, or the line number when neither is known.
+pub fn toml_error(text: &str, e: &toml::de::Error) -> (String, String) {
+    let reason = e.message().replace('\n', " ");
+    let span = e.span();
+    if let Some(rest) = reason.strip_prefix("missing field `") {
+        let name = rest.split('`').next().unwrap_or(rest);
+        return (name.to_string(), "missing field (required)".to_string());
+    }
+    let mut table = String::new();
+    let mut offset = 0;
+    if let Some(span) = span.clone() {
+        for line in text.split_inclusive('\n') {
+            let end = offset + line.len();
+            let t = line.trim();
+            if t.starts_with('[') {
+                table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            }
+            if span.start >= offset && span.start < end {
+                let key = t.split('=').next().unwrap_or("").trim();
+                if !key.is_empty() && !key.starts_with('[') && t.contains('=') {
+                    return (if table.is_empty() { key.to_string() } else { format!("{table}.{key}") }, reason);
+                }
+                break;
+            }
+            offset = end;
+        }
+    }
+    let line = span.map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+    (line.map(|l| format!("line {l}")).unwrap_or_else(|| "toml".into()), reason)
+}
+
 /// Loads and checks a world file and its rasters.
 pub fn load(path: &Path) -> Result<World, WorldError> {
     let text = std::fs::read_to_string(path).map_err(|e| io_err(path, e))?;
     let doc: WorldToml = toml::from_str(&text).map_err(|e| {
-        let msg = e.message().to_string();
-        // toml names the missing or unknown key in the message; keep it on one line.
-        WorldError::invalid(path, "toml", msg.replace('\n', " "))
+        let (field, reason) = toml_error(&text, &e);
+        WorldError::invalid(path, field, reason)
     })?;
     if !(doc.cell_size.is_finite() && doc.cell_size > 0.0 && doc.cell_size <= 1000.0) {
         return Err(WorldError::invalid(path, "cell_size", format!("must be in (0, 1000] metres, got {}", doc.cell_size)));
