@@ -4,11 +4,14 @@
 //! the ideal shot within the drone's limits and is blind to obstacles (the baseline), and
 //! CHOMP (see `chomp`), which optimises smoothness, clearance, line of sight and shot quality.
 
+mod banded;
+pub mod chomp;
 mod direct;
 
 use cinedrone_world::{DVec3, DistanceField, HeightMap};
 use serde::{Deserialize, Serialize};
 
+pub use chomp::{ChompConfig, ChompPlanner};
 pub use direct::{DirectConfig, DirectPlanner};
 
 /// The geometry a planner may look at.
@@ -103,16 +106,19 @@ pub trait Planner {
 pub enum PlannerKind {
     /// Straight at the ideal shot, blind to obstacles.
     Direct,
+    /// CHOMP: smooth, clear of obstacles, line of sight kept, near the ideal shot.
+    Chomp,
 }
 
 impl PlannerKind {
     /// Every planner name.
-    pub const NAMES: [&'static str; 1] = ["direct"];
+    pub const NAMES: [&'static str; 2] = ["chomp", "direct"];
 
     /// Parses a planner name.
     pub fn parse(name: &str) -> Result<PlannerKind, String> {
         match name {
             "direct" => Ok(PlannerKind::Direct),
+            "chomp" => Ok(PlannerKind::Chomp),
             _ => Err(format!("unknown planner '{name}' (planners: {})", Self::NAMES.join(", "))),
         }
     }
@@ -121,6 +127,7 @@ impl PlannerKind {
     pub fn name(self) -> &'static str {
         match self {
             PlannerKind::Direct => "direct",
+            PlannerKind::Chomp => "chomp",
         }
     }
 }
@@ -129,7 +136,7 @@ impl PlannerKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlannerConfig {
-    /// Which planner flies the drone (default "direct").
+    /// Which planner flies the drone (default "chomp").
     pub kind: PlannerKind,
     /// Planning horizon in s (default 8.0).
     pub horizon_s: f64,
@@ -139,11 +146,20 @@ pub struct PlannerConfig {
     pub replan_hz: f64,
     /// Settings of the direct planner.
     pub direct: DirectConfig,
+    /// Settings of CHOMP.
+    pub chomp: ChompConfig,
 }
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        PlannerConfig { kind: PlannerKind::Direct, horizon_s: 8.0, waypoint_dt_s: 0.2, replan_hz: 2.0, direct: DirectConfig::default() }
+        PlannerConfig {
+            kind: PlannerKind::Chomp,
+            horizon_s: 8.0,
+            waypoint_dt_s: 0.2,
+            replan_hz: 2.0,
+            direct: DirectConfig::default(),
+            chomp: ChompConfig::default(),
+        }
     }
 }
 
@@ -179,6 +195,7 @@ impl PlannerConfig {
             return err("replan_hz", format!("must be > 0 Hz, got {}", self.replan_hz));
         }
         self.direct.validate().map_err(|(f, r)| PlannerConfigError { field: format!("direct.{f}"), reason: r })?;
+        self.chomp.validate().map_err(|(f, r)| PlannerConfigError { field: format!("chomp.{f}"), reason: r })?;
         Ok(())
     }
 }
@@ -188,6 +205,8 @@ impl PlannerConfig {
 pub enum AnyPlanner {
     /// The direct planner.
     Direct(DirectPlanner),
+    /// CHOMP.
+    Chomp(ChompPlanner),
 }
 
 impl AnyPlanner {
@@ -195,6 +214,7 @@ impl AnyPlanner {
     pub fn from_config(cfg: &PlannerConfig) -> AnyPlanner {
         match cfg.kind {
             PlannerKind::Direct => AnyPlanner::Direct(DirectPlanner::new(cfg.direct.clone())),
+            PlannerKind::Chomp => AnyPlanner::Chomp(ChompPlanner::new(cfg.chomp.clone())),
         }
     }
 }
@@ -203,16 +223,19 @@ impl Planner for AnyPlanner {
     fn name(&self) -> &'static str {
         match self {
             AnyPlanner::Direct(p) => p.name(),
+            AnyPlanner::Chomp(p) => p.name(),
         }
     }
     fn plan(&mut self, scene: &Scene, req: &PlanRequest) -> Plan {
         match self {
             AnyPlanner::Direct(p) => p.plan(scene, req),
+            AnyPlanner::Chomp(p) => p.plan(scene, req),
         }
     }
     fn reset(&mut self) {
         match self {
             AnyPlanner::Direct(p) => p.reset(),
+            AnyPlanner::Chomp(p) => p.reset(),
         }
     }
 }

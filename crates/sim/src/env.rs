@@ -20,6 +20,32 @@ use crate::camera::{Body, frame_metrics};
 use crate::config::Config;
 use crate::drone::{Drone, collides};
 
+/// A [`PlanRequest`] that owns its horizon, as [`Env::plan_request`] builds it.
+#[derive(Clone, Debug)]
+pub struct OwnedPlanRequest {
+    /// Time of the first waypoint (s).
+    pub t0: f64,
+    /// Waypoint spacing (s).
+    pub dt: f64,
+    /// Drone position.
+    pub pos: DVec3,
+    /// Drone velocity.
+    pub vel: DVec3,
+    /// Ideal shot positions over the horizon.
+    pub shot: Vec<DVec3>,
+    /// Forecast actor centres over the horizon.
+    pub actor: Vec<DVec3>,
+    /// Drone limits.
+    pub limits: Limits,
+}
+
+impl OwnedPlanRequest {
+    /// The borrowed request planners take.
+    pub fn as_request(&self) -> PlanRequest<'_> {
+        PlanRequest { t0: self.t0, dt: self.dt, pos: self.pos, vel: self.vel, shot: &self.shot, actor: &self.actor, limits: self.limits }
+    }
+}
+
 /// A world with everything derived from it once: distance field and walkable components.
 #[derive(Debug)]
 pub struct Geometry {
@@ -315,7 +341,9 @@ impl Env {
         }
     }
 
-    fn replan(&mut self) {
+    /// The request the planner gets next: the drone's state and, over the horizon, the
+    /// ideal shot positions and actor centres of the constant-velocity forecast.
+    pub fn plan_request(&self) -> OwnedPlanRequest {
         let cfg = &self.cfg;
         let map = &self.geo.world.map;
         let n = cfg.planner.intervals();
@@ -328,17 +356,26 @@ impl Env {
             shot.push(ideal_shot(cfg, map, feet, heading, self.st.shot));
             actor.push(feet.extend(ground_under(map, feet) + cfg.actor.height * 0.5));
         }
-        let req = PlanRequest {
+        OwnedPlanRequest {
             t0: self.st.t,
             dt: wdt,
             pos: self.st.drone.pos,
             vel: self.st.drone.vel,
-            shot: &shot,
-            actor: &actor,
+            shot,
+            actor,
             limits: Limits { max_speed: cfg.drone.max_speed, max_accel: cfg.drone.max_accel, radius: cfg.drone.radius },
-        };
-        let scene = Scene { map, df: &self.geo.df };
-        self.st.plan = self.st.planner.plan(&scene, &req);
+        }
+    }
+
+    /// The planner in its current (warm-started) state.
+    pub fn planner(&self) -> &AnyPlanner {
+        &self.st.planner
+    }
+
+    fn replan(&mut self) {
+        let req = self.plan_request();
+        let scene = Scene { map: &self.geo.world.map, df: &self.geo.df };
+        self.st.plan = self.st.planner.plan(&scene, &req.as_request());
     }
 
     /// Flies `action` for one decision step.

@@ -11,6 +11,6 @@ pub mod eval;
 pub mod policy;
 
 pub use config::{Config, ConfigError};
-pub use env::{Env, FrameRecord, Geometry, Observation, Shot, StepInfo, StepOutcome};
+pub use env::{Env, FrameRecord, Geometry, Observation, OwnedPlanRequest, Shot, StepInfo, StepOutcome};
 pub use eval::{EvalRecord, evaluate, run_episode};
 pub use policy::{BUILTIN_POLICIES, Policy, builtin_policy};

@@ -1,13 +1,15 @@
 //! The paper's large map: three sections side by side, west to east — a city-like block
 //! section (a street grid of varying widths with several block shapes), a pillar section (two
 //! rows of lean pillars of varying heights either side of a corridor) and a mountain section
-//! (three rows of hills, height and shape random within a range). Routes `block`, `pillar`,
-//! `mountain` and `long` (through all three).
+//! (three rows of hills, height and shape random within a range, with two passes through
+//! the middle row). Routes `block`, `pillar` (a slalom through gaps in the rows), `mountain`
+//! (along a valley and through both passes) and `long` (through all three).
 
 use std::collections::BTreeMap;
 
 use rand::Rng;
 
+use crate::heightmap::point_segment_distance;
 use crate::{DVec2, HeightMap, ObjectClass, Route};
 
 const COLS: usize = 480;
@@ -27,23 +29,25 @@ pub fn generate(rng: &mut impl Rng) -> (HeightMap, BTreeMap<String, Route>) {
     pillars(&mut map, rng);
     mountains(&mut map, rng);
 
-    // Block route: along street centre lines with three turns, ending at the section's edge.
-    let ya = ys[ys.len() / 2 - 1];
-    let yb = ys[ys.len() / 2];
-    let xa = xs[1];
+    // Block route: a staircase along street centre lines, turning at every junction between
+    // the second street from the west and the last but one, then along the corridor's line
+    // to the pillar section.
+    let mut block = vec![DVec2::new(3.0, ys[0])];
+    let (mut i, mut j) = (1usize, 0usize);
+    while i + 1 < xs.len() {
+        block.push(DVec2::new(xs[i], ys[j]));
+        j = if j + 1 < ys.len() && ys[j + 1] <= CORRIDOR_Y + 20.0 { j + 1 } else { j.saturating_sub(1) };
+        block.push(DVec2::new(xs[i], ys[j]));
+        i += 1;
+    }
     let xb = xs[xs.len() - 2];
-    let block = vec![
-        DVec2::new(3.0, ya),
-        DVec2::new(xa, ya),
-        DVec2::new(xa, yb),
-        DVec2::new(xb, yb),
-        DVec2::new(xb, CORRIDOR_Y),
-        DVec2::new(BLOCK_END + 4.0, CORRIDOR_Y),
-    ];
-    let pillar = vec![DVec2::new(PILLAR_START - 6.0, CORRIDOR_Y), DVec2::new(PILLAR_END + 6.0, CORRIDOR_Y)];
-    let mountain = valley_route(VALLEY_Y[0], rng);
+    let yb = ys[j];
+    block.push(DVec2::new(xb, CORRIDOR_Y));
+    block.push(DVec2::new(BLOCK_END + 4.0, CORRIDOR_Y));
+    let pillar = slalom();
+    let mountain = valley_route(rng);
     let mut long = block.clone();
-    long.push(DVec2::new(PILLAR_END + 6.0, CORRIDOR_Y));
+    long.extend(pillar.iter().skip(1).copied());
     long.push(DVec2::new(PILLAR_END + 6.0, VALLEY_Y[0]));
     long.extend(mountain.iter().skip(1).copied());
     // The joins between sections are open ground; make sure the street the block route uses
@@ -66,27 +70,27 @@ fn city(map: &mut HeightMap, rng: &mut impl Rng) -> (Vec<f64>, Vec<f64>) {
     let (ys, ylots) = streets(ROWS as f64, rng);
     for &(x0, x1) in &xlots {
         for &(y0, y1) in &ylots {
-            lot(map, rng, x0 + 1.0, y0 + 1.0, x1 - 1.0, y1 - 1.0);
+            lot(map, rng, x0 + 0.5, y0 + 0.5, x1 - 0.5, y1 - 0.5);
         }
     }
     // Streets are roads (drawn after the lots so the last partial lot cannot overlap them).
     for x in &xs {
-        map.carve_segment(DVec2::new(*x, 0.0), DVec2::new(*x, ROWS as f64), 3.0, ObjectClass::Road);
+        map.carve_segment(DVec2::new(*x, 0.0), DVec2::new(*x, ROWS as f64), 2.0, ObjectClass::Road);
     }
     for y in &ys {
-        map.carve_segment(DVec2::new(0.0, *y), DVec2::new(BLOCK_END, *y), 3.0, ObjectClass::Road);
+        map.carve_segment(DVec2::new(0.0, *y), DVec2::new(BLOCK_END, *y), 2.0, ObjectClass::Road);
     }
     (xs, ys)
 }
 
-/// Alternating street (6–14 m) and lot (14–30 m) widths from the section edge up to `limit`:
+/// Alternating street (4–10 m) and lot (14–30 m) widths from the section edge up to `limit`:
 /// street centre lines and lot extents.
 fn streets(limit: f64, rng: &mut impl Rng) -> (Vec<f64>, Vec<(f64, f64)>) {
     let mut centres = vec![];
     let mut lots = vec![];
     let mut p = 0.0;
     loop {
-        let w = rng.random_range(6.0..14.0);
+        let w = rng.random_range(4.0..10.0);
         centres.push(p + w / 2.0);
         p += w;
         let lot = rng.random_range(14.0..30.0);
@@ -126,25 +130,58 @@ fn lot(map: &mut HeightMap, rng: &mut impl Rng, x0: f64, y0: f64, x1: f64, y1: f
     }
 }
 
-/// Two rows of lean pillars either side of the corridor.
+/// Half the distance between the two pillar rows, and how far the slalom swings out (m).
+const ROW_HALF: f64 = 6.0;
+const SWING: f64 = 8.5;
+/// x spacing of the slalom's turning points (m).
+const SLALOM_STEP: f64 = 18.0;
+
+/// The slalom through the pillar section: turning points alternately south and north of both
+/// rows, so every leg crosses both rows through a gap left for it.
+fn slalom() -> Vec<DVec2> {
+    let mut pts = vec![DVec2::new(PILLAR_START - 6.0, CORRIDOR_Y)];
+    let mut x = PILLAR_START + 6.0;
+    let mut south = true;
+    while x < PILLAR_END - 4.0 {
+        pts.push(DVec2::new(x, CORRIDOR_Y + if south { -SWING } else { SWING }));
+        south = !south;
+        x += SLALOM_STEP;
+    }
+    pts.push(DVec2::new(PILLAR_END + 6.0, CORRIDOR_Y));
+    pts
+}
+
+/// Two rows of lean pillars of varying heights, with gaps where the slalom crosses.
 fn pillars(map: &mut HeightMap, rng: &mut impl Rng) {
+    let route = slalom();
     for side in [-1.0, 1.0] {
-        let mut x = PILLAR_START + rng.random_range(0.0..4.0);
+        let y_row = CORRIDOR_Y + side * ROW_HALF;
+        let mut x = PILLAR_START + rng.random_range(0.0..3.0);
         while x < PILLAR_END {
             let r = rng.random_range(0.6..1.3);
             let h = rng.random_range(4.0..25.0);
-            let y = CORRIDOR_Y + side * rng.random_range(5.0..8.0);
+            let y = y_row + rng.random_range(-1.0..1.0);
             let c = DVec2::new(x, y);
-            map.fill_with(x - r, y - r, x + r, y + r, |p| ((p - c).length() <= r).then_some((h, ObjectClass::Pillar)));
-            x += rng.random_range(5.0..10.0);
+            // Leave a gap where the slalom passes: at least a metre between route and pillar.
+            let clear = route.windows(2).map(|w| point_segment_distance(c, w[0], w[1])).fold(f64::INFINITY, f64::min);
+            if clear > r + 1.0 {
+                map.fill_with(x - r, y - r, x + r, y + r, |p| ((p - c).length() <= r).then_some((h, ObjectClass::Pillar)));
+            }
+            x += rng.random_range(3.0..5.5);
         }
     }
 }
 
-/// Three rows of hills, leaving the two valleys between them walkable.
+/// x of the two passes through the middle row of hills between the two valleys (m).
+const PASSES: [f64; 2] = [372.0, 436.0];
+/// Half-width of the pass at its floor (m).
+const PASS_HALF: f64 = 2.5;
+
+/// Three rows of hills, leaving the two valleys between them walkable, and a pass through
+/// the middle row.
 fn mountains(map: &mut HeightMap, rng: &mut impl Rng) {
     let row_y = [28.0, 80.0, 132.0];
-    for y_row in row_y {
+    for (row, y_row) in row_y.into_iter().enumerate() {
         let mut x = MOUNTAIN_START + 18.0 + rng.random_range(0.0..6.0);
         while x < COLS as f64 - 12.0 {
             let rx = rng.random_range(10.0..20.0);
@@ -159,7 +196,16 @@ fn mountains(map: &mut HeightMap, rng: &mut impl Rng) {
                     return None;
                 }
                 // A peaked hill: steep near the top, flattening into the valley.
-                let z = h * (1.0 - rho).powf(peak);
+                let mut z = h * (1.0 - rho).powf(peak);
+                // The pass cuts the middle row: its walls rise with the distance from its axis.
+                if row == 1 {
+                    let off = PASSES.iter().map(|x| (p.x - x).abs()).fold(f64::INFINITY, f64::min);
+                    if off < PASS_HALF {
+                        z = 0.0;
+                    } else if off < PASS_HALF + 8.0 {
+                        z = z.min((off - PASS_HALF) * 3.0);
+                    }
+                }
                 (z >= 0.05).then_some((z, ObjectClass::Rock))
             });
             x += rx + rng.random_range(14.0..26.0);
@@ -167,14 +213,22 @@ fn mountains(map: &mut HeightMap, rng: &mut impl Rng) {
     }
 }
 
-/// A route along a valley with a slight meander.
-fn valley_route(y: f64, rng: &mut impl Rng) -> Vec<DVec2> {
-    let mut pts = vec![DVec2::new(MOUNTAIN_START - 6.0, y)];
+/// The mountain route: along the first valley with a slight meander, north through the
+/// first pass, east along the second valley, south through the second pass and east again.
+fn valley_route(rng: &mut impl Rng) -> Vec<DVec2> {
+    let (y0, y1) = (VALLEY_Y[0], VALLEY_Y[1]);
+    let mut pts = vec![DVec2::new(MOUNTAIN_START - 6.0, y0)];
     let mut x = MOUNTAIN_START + 20.0;
-    while x < COLS as f64 - 10.0 {
-        pts.push(DVec2::new(x, y + rng.random_range(-1.0..1.0)));
-        x += 30.0;
+    while x < PASSES[0] - 12.0 {
+        pts.push(DVec2::new(x, y0 + rng.random_range(-1.0..1.0)));
+        x += 25.0;
     }
-    pts.push(DVec2::new(COLS as f64 - 4.0, y));
+    pts.extend([
+        DVec2::new(PASSES[0], y0),
+        DVec2::new(PASSES[0], y1),
+        DVec2::new(PASSES[1], y1),
+        DVec2::new(PASSES[1], y0),
+        DVec2::new(COLS as f64 - 4.0, y0),
+    ]);
     pts
 }

@@ -1,6 +1,6 @@
 //! A suburban neighbourhood after Unreal Engine's "Neighborhood" scene: a grid of streets,
 //! houses with gable roofs set back from the road, trees, bushes and cars parked at the
-//! kerb. 0.5 m cells, 200 × 150 m. Routes `train` and `test` walk different streets.
+//! kerb, and rows of street trees. 0.5 m cells, 200 × 150 m. Routes `train` and `test` walk different streets.
 
 use std::collections::BTreeMap;
 
@@ -57,7 +57,7 @@ pub fn generate(rng: &mut impl Rng) -> (HeightMap, BTreeMap<String, Route>) {
     for y in EW {
         map.carve_segment(DVec2::new(0.0, y), DVec2::new(W, y), ROAD_HALF, ObjectClass::Road);
     }
-    // Houses: rejection sampling of axis-aligned footprints set back 4-8 m from the road.
+    // Houses: rejection sampling of axis-aligned footprints set back 2.5-10 m from the road.
     let mut houses: Vec<Rect> = vec![];
     for _ in 0..4000 {
         let (fw, fd) = if rng.random_bool(0.5) { (rng.random_range(9.0..15.0), rng.random_range(8.0..12.0)) } else { (rng.random_range(8.0..12.0), rng.random_range(9.0..15.0)) };
@@ -65,27 +65,24 @@ pub fn generate(rng: &mut impl Rng) -> (HeightMap, BTreeMap<String, Route>) {
         let y0 = rng.random_range(2.0..D - 2.0 - fd);
         let r = Rect { x0, y0, x1: x0 + fw, y1: y0 + fd };
         let clearance = r.street_clearance() - ROAD_HALF;
-        if !(4.0..=12.0).contains(&clearance) || houses.iter().any(|h| h.grown(3.0).overlaps(&r)) {
+        if !(2.5..=10.0).contains(&clearance) || houses.iter().any(|h| h.grown(3.0).overlaps(&r)) {
             continue;
         }
         houses.push(r);
         house(&mut map, rng, r);
     }
+    street_trees(&mut map, rng, &houses);
     // Trees and bushes in the yards, never on the road or touching a house.
     for i in 0..900 {
         let p = DVec2::new(rng.random_range(1.0..W - 1.0), rng.random_range(1.0..D - 1.0));
-        let tree = i % 3 == 0;
-        let radius = if tree { rng.random_range(1.8..3.5) } else { rng.random_range(0.6..1.3) };
+        let is_tree = i % 3 == 0;
+        let radius = if is_tree { rng.random_range(1.8..3.5) } else { rng.random_range(0.6..1.3) };
         let footprint = Rect { x0: p.x - radius, y0: p.y - radius, x1: p.x + radius, y1: p.y + radius };
         if footprint.street_clearance() < ROAD_HALF + 1.0 || houses.iter().any(|h| h.grown(0.5).overlaps(&footprint)) {
             continue;
         }
-        if tree {
-            let h = rng.random_range(5.0..12.0);
-            map.fill_with(footprint.x0, footprint.y0, footprint.x1, footprint.y1, |q| {
-                let rho = (q - p).length() / radius;
-                (rho < 1.0).then(|| (h * (1.0 - rho * rho).sqrt().max(0.35), ObjectClass::Tree))
-            });
+        if is_tree {
+            tree(&mut map, p, radius, rng.random_range(5.0..12.0));
         } else {
             let h = rng.random_range(0.8..1.6);
             map.fill_with(footprint.x0, footprint.y0, footprint.x1, footprint.y1, |q| {
@@ -102,6 +99,43 @@ pub fn generate(rng: &mut impl Rng) -> (HeightMap, BTreeMap<String, Route>) {
     routes.insert("train".to_string(), pts(&train));
     routes.insert("test".to_string(), pts(&test));
     (map, routes)
+}
+
+/// A tree: a dome of `radius` and height `h` (2.5D: the crown reaches down to the ground).
+fn tree(map: &mut HeightMap, p: DVec2, radius: f64, h: f64) {
+    map.fill_with(p.x - radius, p.y - radius, p.x + radius, p.y + radius, |q| {
+        let rho = (q - p).length() / radius;
+        (rho < 1.0).then(|| (h * (1.0 - rho * rho).sqrt().max(0.35), ObjectClass::Tree))
+    });
+}
+
+/// Rows of street trees along both kerbs of every street, clear of junctions and houses.
+fn street_trees(map: &mut HeightMap, rng: &mut impl Rng, houses: &[Rect]) {
+    let place = |map: &mut HeightMap, rng: &mut dyn rand::RngCore, p: DVec2, radius: f64| {
+        let fp = Rect { x0: p.x - radius, y0: p.y - radius, x1: p.x + radius, y1: p.y + radius };
+        if fp.street_clearance() < ROAD_HALF + 0.2 || houses.iter().any(|h| h.grown(0.5).overlaps(&fp)) || !(0.0..W).contains(&p.x) || !(0.0..D).contains(&p.y) {
+            return;
+        }
+        tree(map, p, radius, rng.random_range(6.0..11.0));
+    };
+    for side in [-1.0, 1.0] {
+        for x in NS {
+            let mut y = rng.random_range(3.0..9.0);
+            while y < D - 2.0 {
+                let r = rng.random_range(1.6..2.6);
+                place(map, rng, DVec2::new(x + side * (ROAD_HALF + r + 0.3), y), r);
+                y += rng.random_range(9.0..16.0);
+            }
+        }
+        for y in EW {
+            let mut x = rng.random_range(3.0..9.0);
+            while x < W - 2.0 {
+                let r = rng.random_range(1.6..2.6);
+                place(map, rng, DVec2::new(x, y + side * (ROAD_HALF + r + 0.3)), r);
+                x += rng.random_range(9.0..16.0);
+            }
+        }
+    }
 }
 
 /// A house: walls 3–6 m, a gable roof 2–4 m high with its ridge along the longer side.

@@ -1,0 +1,592 @@
+//! CHOMP (Ratliff et al. 2009) for the camera, after Bonatti et al. 2018/2019 and `SPEC.md`
+//! "Planner": waypoints every `dt` over the horizon, optimised by covariant gradient descent
+//! on J = J_smooth + λ_obs·J_obs + λ_occ·J_occ + λ_shot·J_shot.
+//!
+//! - J_smooth = ½Σ (w_vel/dt)‖ξ_k − ξ_{k−1}‖² + ½Σ (w_acc/dt³)‖ξ_{k+1} − 2ξ_k + ξ_{k−1}‖²:
+//!   velocity and acceleration integrals by finite differences, including the drone's current
+//!   position and velocity as fixed boundary values (ξ_0 = p, ξ_{−1} = p − v·dt). Its Hessian
+//!   is the constant pentadiagonal A = KᵀK.
+//! - J_shot = ½Σ‖ξ_k − s_k‖²: the ideal shot positions for the forecast actor.
+//! - J_obs = Σ_k c(d)·‖ξ̇‖dt, evaluated at `obs_substeps` points of each segment so a thin wall
+//!   cannot hide between two waypoints; d is the clearance of the drone's body: the distance
+//!   to the nearest obstacle, the ground or the map edge, minus the body radius.
+//! - J_occ = Σ_k [∫₀¹ c(d(p(τ)))‖dp/dτ‖dτ]·‖ξ̇‖dt along the line of sight from ξ_k to the
+//!   forecast actor's centre, stopping `actor_gap_m` short of the actor; d is the distance to
+//!   obstacles only (the ground the actor stands on does not occlude).
+//! - c is CHOMP's cost with clearance ε: 0 beyond ε, (d−ε)²/(2ε) inside, −d + ε/2 in collision.
+//!
+//! The speed ‖ξ̇‖ weighting the two integrals is floored at `min_speed` (so a hovering drone
+//! still feels an obstacle). Every gradient here is the exact gradient of the discretised J,
+//! which the tests check against finite differences.
+//!
+//! Each iteration takes ξ ← ξ − (1/η)·M⁻¹∇J with M = A + λ_shot·I, factored once per
+//! configuration (banded Cholesky), shortened where needed so that no waypoint moves more
+//! than a trust radius and J decreases (Armijo backtracking): the obstacle costs are steep
+//! enough that a full step can diverge. Plans warm-start from the previous plan shifted in time,
+//! stop at an iteration cap or when the largest waypoint update is below a threshold, are
+//! kept inside the map, and finally pass through the drone's speed and acceleration limits,
+//! so what the controller receives is flyable.
+
+use std::sync::Arc;
+
+use cinedrone_world::DVec3;
+use serde::{Deserialize, Serialize};
+
+use crate::banded::{BandedCholesky, BandedSpd};
+use crate::{Plan, PlanRequest, Planner, Scene};
+
+/// CHOMP weights and limits (the `[planner.chomp]` table).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChompConfig {
+    /// Weight of the shot term λ_shot (default 1.0).
+    pub lambda_shot: f64,
+    /// Weight of the obstacle term λ_obs (default 100.0).
+    pub lambda_obs: f64,
+    /// Weight of the occlusion term λ_occ (default 10.0).
+    pub lambda_occ: f64,
+    /// Velocity weight of the smoothness term, in s (default 0.05).
+    pub w_vel: f64,
+    /// Acceleration weight of the smoothness term, in s³ (default 1.0).
+    pub w_acc: f64,
+    /// Obstacle clearance ε of the drone's body in m (default 1.5).
+    pub epsilon_obs_m: f64,
+    /// Line-of-sight clearance ε in m (default 1.0).
+    pub epsilon_occ_m: f64,
+    /// Step size divisor η of the covariant update (default 1.0).
+    pub eta: f64,
+    /// Trust region: the most any waypoint moves in one iteration, in m (default 2.0).
+    pub max_step_m: f64,
+    /// Iteration cap per plan (default 15).
+    pub max_iterations: u32,
+    /// Stop when no waypoint moves more than this in an iteration, in m (default 0.02).
+    pub tolerance_m: f64,
+    /// Points per segment at which the obstacle cost is evaluated (default 2).
+    pub obs_substeps: u32,
+    /// Samples along each line of sight (default 6).
+    pub occ_samples: u32,
+    /// The line of sight stops this far short of the actor's centre, in m (default 0.5).
+    pub actor_gap_m: f64,
+    /// Floor of the speed weighting the obstacle and occlusion integrals, in m/s (default 2.0):
+    /// without it a slow drone would barely feel an obstacle or an occluder.
+    pub min_speed: f64,
+}
+
+impl Default for ChompConfig {
+    fn default() -> Self {
+        ChompConfig {
+            lambda_shot: 1.0,
+            lambda_obs: 100.0,
+            lambda_occ: 10.0,
+            w_vel: 0.05,
+            w_acc: 1.0,
+            epsilon_obs_m: 1.5,
+            epsilon_occ_m: 1.0,
+            eta: 1.0,
+            max_step_m: 2.0,
+            max_iterations: 15,
+            tolerance_m: 0.02,
+            obs_substeps: 2,
+            occ_samples: 6,
+            actor_gap_m: 0.5,
+            min_speed: 2.0,
+        }
+    }
+}
+
+impl ChompConfig {
+    pub(crate) fn validate(&self) -> Result<(), (&'static str, String)> {
+        let nonneg = [("lambda_obs", self.lambda_obs), ("lambda_occ", self.lambda_occ), ("w_vel", self.w_vel), ("actor_gap_m", self.actor_gap_m), ("min_speed", self.min_speed)];
+        for (f, v) in nonneg {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((f, format!("must be a number >= 0, got {v}")));
+            }
+        }
+        let pos = [
+            ("lambda_shot", self.lambda_shot),
+            ("w_acc", self.w_acc),
+            ("epsilon_obs_m", self.epsilon_obs_m),
+            ("epsilon_occ_m", self.epsilon_occ_m),
+            ("eta", self.eta),
+            ("max_step_m", self.max_step_m),
+            ("tolerance_m", self.tolerance_m),
+        ];
+        for (f, v) in pos {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((f, format!("must be a number > 0, got {v}")));
+            }
+        }
+        if self.max_iterations == 0 || self.max_iterations > 10_000 {
+            return Err(("max_iterations", format!("must be 1-10000, got {}", self.max_iterations)));
+        }
+        if !(1..=64).contains(&self.obs_substeps) {
+            return Err(("obs_substeps", format!("must be 1-64, got {}", self.obs_substeps)));
+        }
+        if !(1..=256).contains(&self.occ_samples) {
+            return Err(("occ_samples", format!("must be 1-256, got {}", self.occ_samples)));
+        }
+        Ok(())
+    }
+}
+
+/// Bound on how fast the interpolated distance field changes per metre.
+const LIPSCHITZ: f64 = 1.7320508075688772;
+
+/// CHOMP's cost of a clearance `d` with threshold `eps`, and its derivative.
+#[inline]
+pub fn clearance_cost(d: f64, eps: f64) -> (f64, f64) {
+    if d >= eps {
+        (0.0, 0.0)
+    } else if d > 0.0 {
+        ((d - eps) * (d - eps) / (2.0 * eps), (d - eps) / eps)
+    } else {
+        (-d + eps / 2.0, -1.0)
+    }
+}
+
+/// The parts of J for one trajectory.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Costs {
+    /// J_smooth.
+    pub smooth: f64,
+    /// J_shot (unweighted).
+    pub shot: f64,
+    /// J_obs (unweighted).
+    pub obs: f64,
+    /// J_occ (unweighted).
+    pub occ: f64,
+    /// J, weighted sum.
+    pub total: f64,
+}
+
+/// The metric M = A + λ_shot·I for one horizon and waypoint spacing, factored.
+#[derive(Debug)]
+struct Metric {
+    n: usize,
+    dt: f64,
+    a: BandedSpd,
+    chol: BandedCholesky,
+}
+
+/// What the last plan took.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlanStats {
+    /// Iterations run.
+    pub iterations: u32,
+    /// J of the initial (warm-start) trajectory.
+    pub initial_cost: f64,
+    /// J of the optimised trajectory (before the dynamic limits pass).
+    pub final_cost: f64,
+}
+
+/// The CHOMP planner. Clones share the factored metric.
+#[derive(Clone, Debug)]
+pub struct ChompPlanner {
+    cfg: ChompConfig,
+    metric: Option<Arc<Metric>>,
+    last: Option<Plan>,
+    stats: PlanStats,
+}
+
+/// The problem of one plan: everything the cost needs.
+pub struct Problem<'a> {
+    scene: &'a Scene<'a>,
+    req: &'a PlanRequest<'a>,
+    cfg: &'a ChompConfig,
+    /// ξ_{−1} and ξ_0: the fixed boundary.
+    before: DVec3,
+    start: DVec3,
+}
+
+impl<'a> Problem<'a> {
+    /// The problem of planning `req` in `scene` with `cfg`.
+    pub fn new(scene: &'a Scene<'a>, req: &'a PlanRequest<'a>, cfg: &'a ChompConfig) -> Self {
+        Problem { scene, req, cfg, before: req.pos - req.vel * req.dt, start: req.pos }
+    }
+
+    /// Number of free waypoints.
+    pub fn n(&self) -> usize {
+        self.req.shot.len() - 1
+    }
+
+    /// Waypoint k of the full sequence (−1, 0 fixed; 1..=n free, from `x[k − 1]`).
+    #[inline]
+    fn at(&self, x: &[DVec3], k: isize) -> DVec3 {
+        match k {
+            -1 => self.before,
+            0 => self.start,
+            _ => x[k as usize - 1],
+        }
+    }
+
+    /// Clearance of the drone's body at `p` and its gradient: distance to obstacles, the
+    /// ground or the map edge, whichever is nearest, minus the body radius.
+    fn body_clearance(&self, p: DVec3) -> (f64, DVec3) {
+        let (mut d, mut g) = self.scene.df.distance_and_gradient(p);
+        if p.z < d {
+            d = p.z;
+            g = DVec3::Z;
+        }
+        let map = self.scene.map;
+        for (dist, grad) in [(p.x, DVec3::X), (map.width_m() - p.x, -DVec3::X), (p.y, DVec3::Y), (map.depth_m() - p.y, -DVec3::Y)] {
+            if dist < d {
+                d = dist;
+                g = grad;
+            }
+        }
+        (d - self.req.limits.radius, g)
+    }
+
+    /// The floored speed weight S_k = sqrt(‖Δ‖² + (v_min·dt)²) of segment k and ∂S/∂Δ.
+    #[inline]
+    fn speed_weight(&self, delta: DVec3) -> (f64, DVec3) {
+        let floor = self.cfg.min_speed * self.req.dt;
+        let s = (delta.length_squared() + floor * floor).sqrt();
+        if s > 0.0 { (s, delta / s) } else { (0.0, DVec3::ZERO) }
+    }
+
+    /// Line-of-sight integral I from `p` to the actor centre `a` and its gradient wrt `p`.
+    fn sight(&self, p: DVec3, a: DVec3) -> (f64, DVec3) {
+        let gap = self.cfg.actor_gap_m;
+        let dvec = a - p;
+        let len = dvec.length();
+        if len <= gap + 1e-9 {
+            return (0.0, DVec3::ZERO);
+        }
+        let e = dvec / len;
+        let shrink = 1.0 - gap / len;
+        // Early exit, exact: the interpolated field changes by at most √3 per metre (each
+        // voxel difference is at most one cell), so if the segment's midpoint is that far
+        // clear, every sample is beyond ε and the cost and its gradient are zero.
+        let seg = len - gap;
+        let mid = p + dvec * (0.5 * shrink);
+        if self.scene.df.distance(mid) >= self.cfg.epsilon_occ_m + LIPSCHITZ * 0.5 * seg {
+            return (0.0, DVec3::ZERO);
+        }
+        let m = self.cfg.occ_samples as usize;
+        let (mut csum, mut gsum) = (0.0, DVec3::ZERO);
+        for j in 0..m {
+            let tau = (j as f64 + 0.5) / m as f64;
+            let q = p + dvec * (tau * shrink);
+            let (d, gd) = self.scene.df.distance_and_gradient(q);
+            let (c, dc) = clearance_cost(d, self.cfg.epsilon_occ_m);
+            csum += c;
+            if dc != 0.0 {
+                // Jᵀ·v with J = (1 − τ·shrink)·I − τ·(gap/len)·e·eᵀ, the Jacobian of q wrt p.
+                let v = gd * dc;
+                gsum += v * (1.0 - tau * shrink) - e * (tau * gap / len * e.dot(v));
+            }
+        }
+        let cmean = csum / m as f64;
+        (seg * cmean, -e * cmean + gsum * (seg / m as f64))
+    }
+
+    /// J and, if `grad` is given, ∇J (one entry per free waypoint).
+    pub fn evaluate(&self, x: &[DVec3], mut grad: Option<&mut [DVec3]>) -> Costs {
+        let n = self.n();
+        let cfg = self.cfg;
+        let dt = self.req.dt;
+        if let Some(g) = grad.as_deref_mut() {
+            g.iter_mut().for_each(|v| *v = DVec3::ZERO);
+        }
+        let add = |grad: &mut Option<&mut [DVec3]>, k: isize, v: DVec3| {
+            if k >= 1 {
+                if let Some(g) = grad.as_deref_mut() {
+                    g[k as usize - 1] += v;
+                }
+            }
+        };
+        let mut costs = Costs::default();
+        // Smoothness.
+        let wv = cfg.w_vel / dt;
+        let wa = cfg.w_acc / (dt * dt * dt);
+        for k in 1..=n as isize {
+            let d = self.at(x, k) - self.at(x, k - 1);
+            costs.smooth += 0.5 * wv * d.length_squared();
+            add(&mut grad, k, d * wv);
+            add(&mut grad, k - 1, -d * wv);
+        }
+        for k in 0..n as isize {
+            let d = self.at(x, k + 1) - self.at(x, k) * 2.0 + self.at(x, k - 1);
+            costs.smooth += 0.5 * wa * d.length_squared();
+            add(&mut grad, k + 1, d * wa);
+            add(&mut grad, k, -d * (2.0 * wa));
+            add(&mut grad, k - 1, d * wa);
+        }
+        // Shot.
+        for k in 1..=n {
+            let e = x[k - 1] - self.req.shot[k];
+            costs.shot += 0.5 * e.length_squared();
+            add(&mut grad, k as isize, e * cfg.lambda_shot);
+        }
+        // Obstacles, arc-length weighted, at sub-steps of every segment.
+        let m = cfg.obs_substeps as usize;
+        for k in 1..=n as isize {
+            let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
+            let delta = p1 - p0;
+            let (s, ds) = self.speed_weight(delta);
+            let (mut cmean, mut g0, mut g1) = (0.0, DVec3::ZERO, DVec3::ZERO);
+            // Early exit as in `sight`: a segment whose end is clear by more than ε plus its
+            // length (times the field's Lipschitz bound) costs nothing.
+            let (d_end, _) = self.body_clearance(p1);
+            let skip = d_end >= cfg.epsilon_obs_m + LIPSCHITZ * delta.length();
+            for j in (1..=m).filter(|_| !skip) {
+                let f = j as f64 / m as f64;
+                let (d, gd) = self.body_clearance(p0 + delta * f);
+                let (c, dc) = clearance_cost(d, cfg.epsilon_obs_m);
+                cmean += c / m as f64;
+                if dc != 0.0 {
+                    g1 += gd * (dc * f / m as f64);
+                    g0 += gd * (dc * (1.0 - f) / m as f64);
+                }
+            }
+            costs.obs += s * cmean;
+            add(&mut grad, k, (g1 * s + ds * cmean) * cfg.lambda_obs);
+            add(&mut grad, k - 1, (g0 * s - ds * cmean) * cfg.lambda_obs);
+        }
+        // Occlusion: line of sight from every waypoint to the forecast actor.
+        if cfg.lambda_occ > 0.0 {
+            for k in 1..=n as isize {
+                let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
+                let (s, ds) = self.speed_weight(p1 - p0);
+                let (i, gi) = self.sight(p1, self.req.actor[k as usize]);
+                costs.occ += i * s;
+                add(&mut grad, k, (gi * s + ds * i) * cfg.lambda_occ);
+                add(&mut grad, k - 1, (-ds * i) * cfg.lambda_occ);
+            }
+        }
+        costs.total = costs.smooth + cfg.lambda_shot * costs.shot + cfg.lambda_obs * costs.obs + cfg.lambda_occ * costs.occ;
+        costs
+    }
+}
+
+impl ChompPlanner {
+    /// A CHOMP planner with these settings.
+    pub fn new(cfg: ChompConfig) -> Self {
+        ChompPlanner { cfg, metric: None, last: None, stats: PlanStats::default() }
+    }
+
+    /// Statistics of the last plan.
+    pub fn stats(&self) -> PlanStats {
+        self.stats
+    }
+
+    /// The Hessian A of J_smooth over n free waypoints spaced dt, and M = A + λ_shot·I factored.
+    fn metric(&mut self, n: usize, dt: f64) -> Arc<Metric> {
+        if let Some(m) = &self.metric {
+            if m.n == n && m.dt == dt {
+                return m.clone();
+            }
+        }
+        let wv = self.cfg.w_vel / dt;
+        let wa = self.cfg.w_acc / (dt * dt * dt);
+        let mut a = BandedSpd::zeros(n, 2);
+        // Each finite-difference row r contributes w·r·rᵀ over the free waypoints it touches
+        // (indices ≥ 1 of the full sequence map to 0-based i = k − 1).
+        let mut add_row = |coef: &[(isize, f64)], w: f64| {
+            for &(ki, ci) in coef {
+                for &(kj, cj) in coef {
+                    // `add` fills both (i, j) and (j, i), so visit each unordered pair once.
+                    if ki >= 1 && kj >= 1 && ki >= kj {
+                        a.add(ki as usize - 1, kj as usize - 1, w * ci * cj);
+                    }
+                }
+            }
+        };
+        for k in 1..=n as isize {
+            add_row(&[(k, 1.0), (k - 1, -1.0)], wv);
+        }
+        for k in 0..n as isize {
+            add_row(&[(k + 1, 1.0), (k, -2.0), (k - 1, 1.0)], wa);
+        }
+        let mut m = a.clone();
+        for i in 0..n {
+            m.add(i, i, self.cfg.lambda_shot);
+        }
+        let chol = m.cholesky().expect("A + λ_shot·I is positive definite for λ_shot > 0");
+        let metric = Arc::new(Metric { n, dt, a, chol });
+        self.metric = Some(metric.clone());
+        metric
+    }
+
+    /// The optimised free waypoints (before the dynamic limits pass) for `req`.
+    pub fn optimize(&mut self, scene: &Scene, req: &PlanRequest) -> Vec<DVec3> {
+        let n = req.shot.len() - 1;
+        let metric = self.metric(n, req.dt);
+        debug_assert_eq!(metric.a.n(), n);
+        let cfg = self.cfg.clone();
+        let problem = Problem::new(scene, req, &cfg);
+        // Warm start: the last plan shifted to the new start time, else a straight blend from
+        // the drone to the ideal shots.
+        let mut x: Vec<DVec3> = match &self.last {
+            Some(last) => (1..=n).map(|k| last.sample(req.t0 + k as f64 * req.dt).0).collect(),
+            None => (1..=n).map(|k| req.pos.lerp(req.shot[k], k as f64 / n as f64)).collect(),
+        };
+        self.bound(scene, req, &mut x);
+        let mut grad = vec![DVec3::ZERO; n];
+        let mut col = vec![0.0; n];
+        let mut cost = problem.evaluate(&x, Some(&mut grad)).total;
+        let initial = cost;
+        let mut iterations = 0;
+        let mut step = vec![DVec3::ZERO; n];
+        let mut trial = vec![DVec3::ZERO; n];
+        let mut trial_grad = vec![DVec3::ZERO; n];
+        for _ in 0..cfg.max_iterations {
+            iterations += 1;
+            // The covariant direction M⁻¹∇J, one axis at a time (M is the same for x, y, z).
+            for axis in 0..3 {
+                for i in 0..n {
+                    col[i] = grad[i][axis];
+                }
+                metric.chol.solve(&mut col);
+                for i in 0..n {
+                    step[i][axis] = col[i] / cfg.eta;
+                }
+            }
+            // Trust region: the obstacle terms are not quadratic, and a full step into a
+            // steep one can throw waypoints far away, so no waypoint moves more than
+            // max_step_m in one iteration...
+            let largest = step.iter().map(|v| v.length()).fold(0.0f64, f64::max);
+            let mut scale = if largest > cfg.max_step_m { cfg.max_step_m / largest } else { 1.0 };
+            // ...and the step is halved until J decreases enough (Armijo), which makes every
+            // iteration a descent step.
+            let slope: f64 = grad.iter().zip(&step).map(|(g, d)| g.dot(*d)).sum();
+            let mut accepted = false;
+            for _ in 0..10 {
+                for i in 0..n {
+                    trial[i] = x[i] - step[i] * scale;
+                }
+                self.bound(scene, req, &mut trial);
+                // The trial's gradient comes with its cost: most trials are accepted.
+                let c = problem.evaluate(&trial, Some(&mut trial_grad)).total;
+                if c <= cost - 1e-4 * scale * slope {
+                    accepted = true;
+                    cost = c;
+                    break;
+                }
+                scale *= 0.5;
+            }
+            if !accepted {
+                break;
+            }
+            std::mem::swap(&mut x, &mut trial);
+            std::mem::swap(&mut grad, &mut trial_grad);
+            if largest * scale < cfg.tolerance_m {
+                break;
+            }
+        }
+        self.stats = PlanStats { iterations, initial_cost: initial, final_cost: cost };
+        x
+    }
+
+    /// Keeps waypoints inside [`plan_bounds`].
+    fn bound(&self, scene: &Scene, req: &PlanRequest, x: &mut [DVec3]) {
+        let b = plan_bounds(scene, req);
+        for p in x.iter_mut() {
+            if !p.is_finite() {
+                *p = req.pos;
+            }
+            *p = p.clamp(b.lo, b.hi);
+        }
+    }
+}
+
+/// An axis-aligned box the drone's centre must stay in.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds {
+    /// Lower corner.
+    pub lo: DVec3,
+    /// Upper corner.
+    pub hi: DVec3,
+}
+
+/// Re-times `x` (free waypoints after `pos`) so that its finite-difference speeds and
+/// accelerations, starting from velocity `vel`, stay within the limits and the drone stays
+/// inside `bounds`: each waypoint is approached as closely as the limits allow, and the speed
+/// toward a bound never exceeds what the drone can still brake from before reaching it.
+pub fn within_limits(pos: DVec3, vel: DVec3, x: &[DVec3], dt: f64, max_speed: f64, max_accel: f64, bounds: Bounds) -> Vec<DVec3> {
+    let mut out = Vec::with_capacity(x.len());
+    let (mut p, mut v) = (pos, vel.clamp_length_max(max_speed));
+    // Braking deceleration per axis: up to three axes may brake at once and share the
+    // vector limit.
+    let a_brake = max_accel * 0.5;
+    for target in x {
+        let mut v_want = (*target - p) / dt;
+        let mut braking = [false; 3];
+        // The fastest speed toward a bound from which the drone can still stop in time, and
+        // that never passes it within one step.
+        let cap = |axis: usize, toward_lo: bool| {
+            let room = (if toward_lo { p[axis] - bounds.lo[axis] } else { bounds.hi[axis] - p[axis] }).max(0.0);
+            // The discrete braking curve: v such that after one step at v the drone can
+            // still stop within the room left, v² = 2·a·(room − v·dt).
+            let ad = a_brake * dt;
+            (-ad + (ad * ad + 2.0 * a_brake * room).sqrt()).min(room / dt)
+        };
+        for axis in 0..3 {
+            let c = cap(axis, v_want[axis] < 0.0);
+            if v_want[axis].abs() > c {
+                v_want[axis] = c * v_want[axis].signum();
+            }
+            // Already too fast toward a bound: this axis must brake first.
+            if v[axis].abs() > cap(axis, v[axis] < 0.0) {
+                braking[axis] = true;
+            }
+        }
+        // Braking axes get their acceleration first; the others share what is left.
+        let a_all = (v_want - v) / dt;
+        let (mut a_brk, mut a_free) = (DVec3::ZERO, a_all);
+        for axis in 0..3 {
+            if braking[axis] {
+                a_brk[axis] = a_all[axis];
+                a_free[axis] = 0.0;
+            }
+        }
+        let a_brk = a_brk.clamp_length_max(max_accel);
+        let budget = (max_accel * max_accel - a_brk.length_squared()).max(0.0).sqrt();
+        let a = a_brk + a_free.clamp_length_max(budget);
+        // Clamping the speed after the acceleration is a projection onto the speed ball,
+        // which contains v, so the change in velocity (the acceleration) only shrinks.
+        v = (v + a * dt).clamp_length_max(max_speed);
+        let next = p + v * dt;
+        // The braking cap keeps the drone inside; this clamp only guards the rare case the
+        // drone starts outside (it then moves straight back in).
+        let clamped = next.clamp(bounds.lo, bounds.hi);
+        if clamped != next {
+            v = (clamped - p) / dt;
+        }
+        p = clamped;
+        out.push(p);
+    }
+    out
+}
+
+/// Where a plan may go: inside the map and above the ground with the body's radius and a
+/// 0.2 m margin to spare, and no higher than the distance field's top.
+pub fn plan_bounds(scene: &Scene, req: &PlanRequest) -> Bounds {
+    let m = req.limits.radius + 0.2;
+    let map = scene.map;
+    let lo = DVec3::splat(m);
+    let hi = DVec3::new(map.width_m() - m, map.depth_m() - m, scene.df.top().max(m + 1.0)).max(lo);
+    Bounds { lo, hi }
+}
+
+impl Planner for ChompPlanner {
+    fn name(&self) -> &'static str {
+        "chomp"
+    }
+
+    fn plan(&mut self, scene: &Scene, req: &PlanRequest) -> Plan {
+        let x = self.optimize(scene, req);
+        let feasible = within_limits(req.pos, req.vel, &x, req.dt, req.limits.max_speed, req.limits.max_accel, plan_bounds(scene, req));
+        let mut points = Vec::with_capacity(feasible.len() + 1);
+        points.push(req.pos);
+        points.extend(feasible);
+        let plan = Plan { t0: req.t0, dt: req.dt, points };
+        self.last = Some(plan.clone());
+        plan
+    }
+
+    fn reset(&mut self) {
+        self.last = None;
+    }
+}

@@ -1,0 +1,164 @@
+//! CHOMP's contract: exact gradients, clearance from walls, lines of sight kept where the
+//! direct planner loses them, flyable accelerations, and plans that stay on the map.
+
+use cinedrone_planner::chomp::{ChompConfig, ChompPlanner, Problem, clearance_cost};
+use cinedrone_planner::{DirectConfig, DirectPlanner, Limits, PlanRequest, Planner, Scene};
+use cinedrone_world::raycast::line_of_sight;
+use cinedrone_world::{DVec3, DistanceField, HeightMap, ObjectClass};
+
+const LIMITS: Limits = Limits { max_speed: 5.0, max_accel: 3.0, radius: 0.5 };
+
+fn request<'a>(pos: DVec3, vel: DVec3, shot: &'a [DVec3], actor: &'a [DVec3]) -> PlanRequest<'a> {
+    PlanRequest { t0: 0.0, dt: 0.2, pos, vel, shot, actor, limits: LIMITS }
+}
+
+/// Checks ∇J of one configuration against central differences of J.
+fn check_gradient(cfg: &ChompConfig, map: &HeightMap) {
+    let df = DistanceField::new(map, 8.0);
+    let scene = Scene { map, df: &df };
+    let n = 40;
+    let shot: Vec<DVec3> = (0..=n).map(|k| DVec3::new(12.0 + 0.3 * k as f64, 20.0, 3.8)).collect();
+    let actor: Vec<DVec3> = (0..=n).map(|k| DVec3::new(20.0 + 0.28 * k as f64, 20.0, 0.9)).collect();
+    let req = request(DVec3::new(11.0, 19.3, 3.3), DVec3::new(1.0, 0.5, 0.0), &shot, &actor);
+    let problem = Problem::new(&scene, &req, cfg);
+    // A wavy trajectory through the obstacle's clearance zone, off the voxel grid points.
+    let x: Vec<DVec3> = (1..=n).map(|k| DVec3::new(11.0 + 0.37 * k as f64, 19.3 + 0.9 * (k as f64 * 0.4).sin(), 3.3 + 0.03 * k as f64)).collect();
+    let mut grad = vec![DVec3::ZERO; n];
+    problem.evaluate(&x, Some(&mut grad));
+    let h = 1e-5;
+    let mut worst: f64 = 0.0;
+    for i in 0..n {
+        for axis in 0..3 {
+            let mut xp = x.clone();
+            let mut xm = x.clone();
+            xp[i][axis] += h;
+            xm[i][axis] -= h;
+            let fd = (problem.evaluate(&xp, None).total - problem.evaluate(&xm, None).total) / (2.0 * h);
+            let err = (fd - grad[i][axis]).abs() / (1.0 + fd.abs());
+            worst = worst.max(err);
+        }
+    }
+    assert!(worst < 1e-4, "worst relative gradient error {worst}");
+}
+
+fn pillar_map() -> HeightMap {
+    let mut map = HeightMap::flat(40, 60, 1.0);
+    map.fill_rect(15.0, 17.0, 18.0, 21.0, 6.0, ObjectClass::Pillar);
+    map
+}
+
+#[test]
+fn each_cost_gradient_matches_finite_differences() {
+    let map = pillar_map();
+    let base = ChompConfig::default();
+    // Each term alone (the smoothness term is always there), then all together.
+    let only = |obs: f64, occ: f64, shot: f64| ChompConfig { lambda_obs: obs, lambda_occ: occ, lambda_shot: shot, ..base.clone() };
+    check_gradient(&only(0.0, 0.0, 1e-9), &map);
+    check_gradient(&only(0.0, 0.0, 1.0), &map);
+    check_gradient(&only(1.0, 0.0, 1e-9), &map);
+    check_gradient(&only(0.0, 1.0, 1e-9), &map);
+    check_gradient(&base, &map);
+}
+
+#[test]
+fn clearance_cost_is_chomps() {
+    let eps = 2.0;
+    assert_eq!(clearance_cost(3.0, eps), (0.0, 0.0));
+    assert_eq!(clearance_cost(1.0, eps), (0.25, -0.5));
+    assert_eq!(clearance_cost(-1.0, eps), (2.0, -1.0));
+    // Continuous at 0 and at ε.
+    assert!((clearance_cost(1e-9, eps).0 - clearance_cost(-1e-9, eps).0).abs() < 1e-8);
+}
+
+/// Smallest body clearance along a plan, sampled finely between waypoints.
+fn min_clearance(df: &DistanceField, points: &[DVec3]) -> f64 {
+    let mut m = f64::INFINITY;
+    for w in points.windows(2) {
+        for j in 0..=10 {
+            let p = w[0].lerp(w[1], j as f64 / 10.0);
+            m = m.min(df.distance(p) - LIMITS.radius);
+        }
+    }
+    m
+}
+
+#[test]
+fn plan_clears_a_wall_between_drone_and_goal() {
+    let mut map = HeightMap::flat(60, 60, 1.0);
+    // A wall 4.5 m tall, 3 m thick, across the whole straight line.
+    map.fill_rect(16.0, 10.0, 19.0, 50.0, 4.5, ObjectClass::Building);
+    let df = DistanceField::new(&map, 8.0);
+    let scene = Scene { map: &map, df: &df };
+    let cfg = ChompConfig::default();
+    let shot = vec![DVec3::new(26.0, 30.0, 4.0); 41];
+    let actor = vec![DVec3::new(34.0, 30.0, 0.9); 41];
+    let req = request(DVec3::new(9.0, 30.0, 4.0), DVec3::ZERO, &shot, &actor);
+    let mut chomp = ChompPlanner::new(cfg.clone());
+    // Replanning as the simulator does lets the warm start converge.
+    let mut plan = chomp.plan(&scene, &req);
+    for _ in 0..5 {
+        plan = chomp.plan(&scene, &req);
+    }
+    let clear = min_clearance(&df, &plan.points);
+    assert!(clear >= cfg.epsilon_obs_m / 2.0, "clearance {clear}");
+    // And it gets past the wall.
+    assert!(plan.points.last().unwrap().x > 20.0, "{:?}", plan.points.last());
+}
+
+#[test]
+fn occlusion_term_keeps_the_line_of_sight_where_direct_loses_it() {
+    // A tall pillar between the ideal shot and the actor.
+    let mut map = HeightMap::flat(60, 60, 1.0);
+    map.fill_rect(23.0, 29.0, 25.0, 31.0, 12.0, ObjectClass::Pillar);
+    let df = DistanceField::new(&map, 8.0);
+    let scene = Scene { map: &map, df: &df };
+    let actor_c = DVec3::new(30.0, 30.0, 0.9);
+    let shot = vec![DVec3::new(20.0, 30.0, 3.8); 41];
+    let actor = vec![actor_c; 41];
+    let start = DVec3::new(20.0, 26.0, 3.8);
+    let req = request(start, DVec3::ZERO, &shot, &actor);
+    let mut direct = DirectPlanner::new(DirectConfig::default());
+    let d = direct.plan(&scene, &req);
+    let mut chomp = ChompPlanner::new(ChompConfig::default());
+    let mut c = chomp.plan(&scene, &req);
+    for _ in 0..5 {
+        c = chomp.plan(&scene, &req);
+    }
+    let end = |pts: &[DVec3]| *pts.last().unwrap();
+    assert!(!line_of_sight(&map, end(&d.points), actor_c), "direct ends behind the pillar");
+    assert!(line_of_sight(&map, end(&c.points), actor_c), "CHOMP keeps the actor in view: {:?}", end(&c.points));
+    // Without the occlusion term CHOMP would sit behind the pillar too.
+    let mut blind = ChompPlanner::new(ChompConfig { lambda_occ: 0.0, ..Default::default() });
+    let mut b = blind.plan(&scene, &req);
+    for _ in 0..5 {
+        b = blind.plan(&scene, &req);
+    }
+    assert!(!line_of_sight(&map, end(&b.points), actor_c));
+}
+
+#[test]
+fn accelerations_stay_within_the_limits_and_the_plan_stays_on_the_map() {
+    let map = pillar_map();
+    let df = DistanceField::new(&map, 8.0);
+    let scene = Scene { map: &map, df: &df };
+    // A goal far off the map's west edge and a fast start toward it, with room to brake.
+    let shot = vec![DVec3::new(-30.0, 5.0, 3.8); 41];
+    let actor = vec![DVec3::new(-20.0, 5.0, 0.9); 41];
+    let req = request(DVec3::new(10.0, 30.0, 3.0), DVec3::new(-4.0, 2.0, 0.0), &shot, &actor);
+    let mut chomp = ChompPlanner::new(ChompConfig::default());
+    for _ in 0..3 {
+        let plan = chomp.plan(&scene, &req);
+        let mut v_prev = req.vel;
+        for w in plan.points.windows(2) {
+            let v = (w[1] - w[0]) / plan.dt;
+            assert!(v.length() <= LIMITS.max_speed + 1e-6, "speed {}", v.length());
+            let acc = ((v - v_prev) / plan.dt).length();
+            assert!(acc <= LIMITS.max_accel + 1e-6, "acceleration {acc} at {:?}", w[1]);
+            v_prev = v;
+        }
+        for p in &plan.points {
+            assert!(map.contains(p.truncate()), "left the map at {p:?}");
+            assert!(p.z >= 0.0);
+        }
+    }
+}
