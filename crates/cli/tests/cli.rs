@@ -116,7 +116,8 @@ fn same_seed_gives_byte_identical_json() {
 
 #[test]
 fn oracle_is_at_least_as_good_as_back_and_random() {
-    let v = json(&cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", "oracle,back,random", "--episodes", "6", "--json"]));
+    // The direct planner keeps the exhaustive search quick; the search is the same for any.
+    let v = json(&cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", "oracle,back,random", "--episodes", "6", "--planner", "direct", "--json"]));
     let r: Vec<f64> = v["records"].as_array().unwrap().iter().map(|r| r["mean_reward_per_step"].as_f64().unwrap()).collect();
     assert!(r[0] >= r[1] - 1e-9 && r[0] >= r[2] - 1e-9, "oracle {} back {} random {}", r[0], r[1], r[2]);
 }
