@@ -307,12 +307,7 @@ impl Env {
             let t = -((warm_ticks - k - 1) as f64) * dt;
             actor.step(map, &self.geo.walk, &cfg.actor, t, dt);
         }
-        let mut pos = ideal_shot(&cfg, map, actor.pos, actor.heading, Shot::Back);
-        pos.x = pos.x.clamp(cfg.drone.radius + 0.1, map.width_m() - cfg.drone.radius - 0.1);
-        pos.y = pos.y.clamp(cfg.drone.radius + 0.1, map.depth_m() - cfg.drone.radius - 0.1);
-        while collides(map, pos, cfg.drone.radius) && pos.z < map.max_height() + 10.0 {
-            pos.z += 0.5;
-        }
+        let pos = start_position(&cfg, map, actor.pos, actor.heading);
         let mut planner = AnyPlanner::from_config(&cfg.planner);
         planner.reset();
         self.st = State {
@@ -422,6 +417,38 @@ impl Env {
     }
 }
 
+/// Where the drone starts: the ideal back shot, raised until it is clear of obstacles. Where
+/// that is impossible (over off-map cells, which are walls of unbounded height, or inside a
+/// tree row), the nearest clear place on the way from there toward the actor, then the same
+/// for the other shots; the raised back shot if nothing is clear.
+fn start_position(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, heading: f64) -> DVec3 {
+    let r = cfg.drone.radius;
+    let ceiling = map.max_height() + 10.0;
+    let raised = |mut p: DVec3| {
+        p.x = p.x.clamp(r + 0.1, map.width_m() - r - 0.1);
+        p.y = p.y.clamp(r + 0.1, map.depth_m() - r - 0.1);
+        while collides(map, p, r) && p.z < ceiling {
+            p.z += 0.5;
+        }
+        p
+    };
+    let centre = ideal_shot(cfg, map, feet, heading, Shot::Back);
+    let first = raised(centre);
+    if !collides(map, first, r) {
+        return first;
+    }
+    for shot in [Shot::Back, Shot::Left, Shot::Right, Shot::Front] {
+        let ideal = ideal_shot(cfg, map, feet, heading, shot);
+        for frac in [1.0, 0.8, 0.6, 0.45] {
+            let p = raised(DVec3::new(feet.x + (ideal.x - feet.x) * frac, feet.y + (ideal.y - feet.y) * frac, ideal.z));
+            if !collides(map, p, r) {
+                return p;
+            }
+        }
+    }
+    first
+}
+
 /// Height of the walkable surface under a point (0 off the map).
 fn ground_under(map: &cinedrone_world::HeightMap, p: DVec2) -> f64 {
     let h = map.height_at(p);
@@ -435,4 +462,64 @@ pub fn ideal_shot(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, h
     let d = cfg.shot.distance;
     let centre_z = ground_under(map, feet) + cfg.actor.height * 0.5;
     DVec3::new(feet.x + d * az.cos(), feet.y + d * az.sin(), centre_z + d * cfg.reward.theta_opt().tan())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cinedrone_world::{HeightMap, ObjectClass};
+    use std::collections::BTreeMap;
+
+    fn edge_world() -> World {
+        // The west part of the map is unmapped (off-map): a back shot of an actor walking east
+        // from near it would start over off-map cells.
+        let mut map = HeightMap::flat(40, 60, 1.0);
+        map.fill_rect(0.0, 0.0, 16.0, 40.0, 0.0, ObjectClass::Ground);
+        for r in 0..40 {
+            for c in 0..16 {
+                map.set(r, c, 0.0, ObjectClass::OffMap);
+            }
+        }
+        let mut routes = BTreeMap::new();
+        routes.insert("east".into(), Route { points: vec![DVec2::new(17.0, 20.0), DVec2::new(58.0, 20.0)] });
+        World { name: "edge".into(), description: String::new(), map, routes }
+    }
+
+    #[test]
+    fn the_drone_starts_clear_even_next_to_unmapped_ground() {
+        let cfg = Config::default();
+        let geo = Arc::new(Geometry::new(edge_world(), &cfg));
+        for route in ["east", "roam"] {
+            let mut env = Env::new(geo.clone(), Arc::new(cfg.clone()), route).unwrap();
+            for seed in 0..40 {
+                env.reset(seed);
+                let p = env.drone_pos();
+                assert!(!collides(&geo.world.map, p, cfg.drone.radius), "{route} seed {seed}: starts in collision at {p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn episodes_are_deterministic_and_clone_branches_agree() {
+        let cfg = Config::default();
+        let world = cinedrone_world::generate::builtin("blockworld-test1").unwrap();
+        let geo = Arc::new(Geometry::new(world, &cfg));
+        let mut a = Env::new(geo.clone(), Arc::new(cfg.clone()), "path").unwrap();
+        let mut b = a.clone();
+        a.reset(9);
+        b.reset(9);
+        let branch = a.clone();
+        for shot in [Shot::Left, Shot::Left, Shot::Front] {
+            let (ra, rb) = (a.step(shot), b.step(shot));
+            assert_eq!(ra.reward.to_bits(), rb.reward.to_bits());
+            assert_eq!(ra.obs, rb.obs);
+        }
+        // A clone taken earlier replays the same future.
+        let mut c = branch;
+        assert_eq!(c.step(Shot::Left).info.frames.last().unwrap().drone, {
+            let mut d = Env::new(geo, Arc::new(cfg), "path").unwrap();
+            d.reset(9);
+            d.step(Shot::Left).info.frames.last().unwrap().drone
+        });
+    }
 }
