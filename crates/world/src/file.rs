@@ -122,7 +122,12 @@ pub fn read_raster(path: &Path) -> Result<Raster, WorldError> {
         dec.get_tag(tag).ok().and_then(|v| v.into_f64_vec().ok())
     };
     let pixel_scale = get_f64s(&mut dec, Tag::ModelPixelScaleTag).filter(|v| v.len() >= 2).map(|v| (v[0], v[1]));
-    let origin = get_f64s(&mut dec, Tag::ModelTiepointTag).filter(|v| v.len() >= 6).map(|v| (v[3] - v[0] * pixel_scale.map_or(1.0, |s| s.0), v[4]));
+    // The tie point maps raster pixel (I, J) to model (X, Y); the top-left corner is
+    // (X − I·sx, Y + J·sy).
+    let origin = get_f64s(&mut dec, Tag::ModelTiepointTag).filter(|v| v.len() >= 6).map(|v| {
+        let (sx, sy) = pixel_scale.unwrap_or((1.0, 1.0));
+        (v[3] - v[0] * sx, v[4] + v[1] * sy)
+    });
     let nodata = dec.get_tag_ascii_string(Tag::GdalNodata).ok().and_then(|s| s.trim_matches(char::from(0)).trim().parse::<f64>().ok());
     let img = dec.read_image().map_err(bad)?;
     let values: Vec<f64> = match img {
