@@ -1,1 +1,35 @@
+//! The DQN shot-selection agent of the paper (§III-B..D, Algorithm 1), in burn on the CPU:
+//! every 6 s it picks the shot mode (back, front, left, right) from a height crop around the
+//! actor, the current shot and its repetition count.
+//!
+//! Read top to bottom, as CleanRL's `dqn.py`:
+//! - [`config`]: [`AgentConfig`] (the `[agent]` table) and [`TrainConfig`] (with the
+//!   simulator's config);
+//! - [`net`]: the three-lane Q-network and how observations become its inputs;
+//! - [`dqn`]: the ε schedule and the loop — act, step, store, learn, log;
+//! - [`replay`], [`checkpoint`], [`weights`]: experience replay, resumable checkpoints and
+//!   SafeTensors weight files;
+//! - [`policy`]: [`DqnPolicy`], the trained greedy policy for `cinedrone eval`;
+//! - [`run`]: a whole training run in a directory, as `cinedrone train` does it;
+//! - [`plot`]: the reward curve.
+//!
+//! Everything runs on burn's Flex CPU backend on one thread and is deterministic for a seed.
 
+pub mod checkpoint;
+pub mod config;
+pub mod dqn;
+pub mod error;
+pub mod net;
+pub mod plot;
+pub mod policy;
+pub mod replay;
+pub mod run;
+pub mod speed;
+pub mod weights;
+
+pub use config::{AgentConfig, TrainConfig};
+pub use dqn::{Dqn, EpisodeLog};
+pub use error::AgentError;
+pub use net::{NetShape, QNet, State};
+pub use policy::DqnPolicy;
+pub use run::{TrainJob, TrainReport, train};

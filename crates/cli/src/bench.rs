@@ -1,5 +1,6 @@
 //! `cinedrone bench`: speed figures as ratios — the real-time factor of the simulation
-//! (simulated seconds per wall second, one thread).
+//! (simulated seconds per wall second, one thread), and with `render` the camera renderer's
+//! frames per second against a 15 fps clip.
 
 use std::time::Instant;
 
@@ -14,7 +15,9 @@ use crate::common::{load_world, make_env, progress};
 
 #[derive(Args)]
 pub struct BenchArgs {
-    /// What to measure: sim.
+    /// What to measure: sim (real-time factor), planner (CHOMP plans per second, real-time
+    /// factor against direct), render (camera frames per second), or agent (DQN update and
+    /// forward pass).
     what: String,
     /// Episodes per world.
     #[arg(long, default_value_t = 40)]
@@ -27,7 +30,10 @@ pub struct BenchArgs {
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.what.as_str() {
         "sim" => bench_sim(&a),
-        other => bail!("unknown benchmark '{other}' (benchmarks: sim)"),
+        "planner" => bench_planner(&a),
+        "render" => crate::film::bench_render(),
+        "agent" => bench_agent(),
+        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent)"),
     }
 }
 
@@ -60,5 +66,69 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
         println!("{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}", w, r, sim, wall, sim / wall);
     }
     println!("{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}", "all", "", sim_total, wall_total, sim_total / wall_total);
+    Ok(())
+}
+
+/// The DQN's speed on one thread: one minibatch update (batch 32 and 256) and one
+/// single-state forward pass, each the median of repeated timings.
+fn bench_agent() -> Result<()> {
+    use cinedrone_agent::speed;
+    println!("DQN speed, one thread (burn Flex CPU backend), default network ({} parameters)", speed::num_params());
+    for batch in [32, 256] {
+        println!("update, batch {batch:<4} {:>10.3} ms", speed::update_time(batch, 200).as_secs_f64() * 1e3);
+    }
+    println!("forward, 1 state     {:>10.2} us  (burn)", speed::forward_time(20_000).as_secs_f64() * 1e6);
+    println!("forward, 1 state     {:>10.2} us  (plain Rust copy of the weights: what the policy uses)", speed::fast_forward_time(20_000).as_secs_f64() * 1e6);
+    Ok(())
+}
+
+/// CHOMP's plans per second on requests (and warm starts) captured from real episodes, and
+/// the real-time factor of the whole simulation with CHOMP against the direct planner.
+fn bench_planner(a: &BenchArgs) -> Result<()> {
+    use cinedrone_planner::{Planner, Scene};
+    use cinedrone_sim::Shot;
+    let cases = [("blockworld-train", "path"), ("bigmap", "long"), ("neighborhood", "train")];
+    println!("CHOMP plans on one thread: requests and warm starts captured every decision step of {} random-policy episodes per world", a.episodes);
+    println!("{:<18} {:<6} {:>8} {:>12} {:>12}", "world", "route", "plans", "µs per plan", "plans per s");
+    let (mut plans_total, mut secs_total) = (0usize, 0.0f64);
+    for (w, r) in cases {
+        let mut env = make_env(load_world(w)?, Config::default(), Some(r))?;
+        let mut captured = vec![];
+        let mut policy = RandomPolicy::default();
+        for i in 0..a.episodes {
+            env.reset(episode_seed(11, i));
+            cinedrone_sim::Policy::reset(&mut policy, i);
+            loop {
+                let obs = env.observe();
+                let shot: Shot = cinedrone_sim::Policy::act(&mut policy, &env, &obs);
+                let out = env.step(shot);
+                if out.done {
+                    break;
+                }
+                captured.push((env.planner().clone(), env.plan_request()));
+            }
+        }
+        let geo = env.geometry().clone();
+        let scene = Scene { map: &geo.world.map, df: &geo.df };
+        let reps = 5;
+        let t = Instant::now();
+        for _ in 0..reps {
+            for (planner, req) in &captured {
+                let mut p = planner.clone();
+                std::hint::black_box(p.plan(&scene, &req.as_request()));
+            }
+        }
+        let secs = t.elapsed().as_secs_f64();
+        let n = captured.len() * reps;
+        plans_total += n;
+        secs_total += secs;
+        println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", w, r, n, secs / n as f64 * 1e6, n as f64 / secs);
+    }
+    println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", "all", "", plans_total, secs_total / plans_total as f64 * 1e6, plans_total as f64 / secs_total);
+    println!();
+    for planner in ["direct", "chomp"] {
+        bench_sim(&BenchArgs { what: "sim".into(), episodes: a.episodes, planner: planner.into() })?;
+        println!();
+    }
     Ok(())
 }

@@ -41,10 +41,15 @@ pub fn make_env(world: World, cfg: Config, route: Option<&str>) -> Result<Env> {
     Ok(Env::new(geo, Arc::new(cfg), &route)?)
 }
 
-/// A factory for the policy named `name`.
+/// A factory for the policy named `name`: a built-in, or a trained model (a `cinedrone
+/// train` output directory or its `model.safetensors`), loaded once and cloned per episode.
 pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sync>> {
     if builtin_policy(name).is_none() {
-        bail!("unknown policy '{name}' (policies: {})", BUILTIN_POLICIES.join(", "));
+        if cinedrone_agent::policy::looks_like_model(name) {
+            let policy = cinedrone_agent::DqnPolicy::load(Path::new(name)).with_context(|| format!("loading policy '{name}'"))?;
+            return Ok(Box::new(move || Box::new(policy.clone()) as Box<dyn Policy>));
+        }
+        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file)", BUILTIN_POLICIES.join(", "));
     }
     let name = name.to_string();
     Ok(Box::new(move || builtin_policy(&name).expect("checked above")))

@@ -1,0 +1,52 @@
+//! What can go wrong: every error names the file and says what is wrong with it.
+
+use std::path::PathBuf;
+
+use cinedrone_sim::ConfigError;
+
+/// An agent error.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// A config file that could not be read or is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A weight file that is missing, truncated, corrupt or does not fit the network.
+    #[error("{}: {reason}", path.display())]
+    Weights {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A checkpoint that is missing, damaged or belongs to another run.
+    #[error("{}: {reason}", path.display())]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A file that could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The world or route.
+    #[error(transparent)]
+    World(#[from] cinedrone_world::WorldError),
+}
+
+impl AgentError {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> AgentError {
+        AgentError::Io { path: path.into(), source }
+    }
+    pub(crate) fn weights(path: impl Into<PathBuf>, reason: impl Into<String>) -> AgentError {
+        AgentError::Weights { path: path.into(), reason: reason.into() }
+    }
+    pub(crate) fn checkpoint(path: impl Into<PathBuf>, reason: impl Into<String>) -> AgentError {
+        AgentError::Checkpoint { path: path.into(), reason: reason.into() }
+    }
+}

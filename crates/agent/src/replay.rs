@@ -1,0 +1,144 @@
+//! Experience replay (Algorithm 1's "ER"): a ring buffer of transitions (s, a, R, s', done),
+//! the oldest dropped first once it is full.
+
+use std::io::{self, Read, Write};
+
+use cinedrone_world::crop::CROP_CELLS;
+
+use crate::net::State;
+
+/// One decision step as the agent saw it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    /// State before the step.
+    pub s: State,
+    /// Action taken (shot index).
+    pub a: u8,
+    /// Reward R of the step.
+    pub r: f32,
+    /// State after the step.
+    pub s2: State,
+    /// Whether the episode ended with this step (collision or last step): y = R.
+    pub done: bool,
+}
+
+/// A ring buffer of transitions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Replay {
+    capacity: usize,
+    items: Vec<Transition>,
+    /// Where the next push goes once full.
+    next: usize,
+}
+
+impl Replay {
+    /// An empty replay holding at most `capacity` transitions.
+    pub fn new(capacity: usize) -> Replay {
+        Replay { capacity: capacity.max(1), items: Vec::new(), next: 0 }
+    }
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+    /// Whether it holds none.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+    /// Capacity.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    /// Stores a transition, dropping the oldest when full.
+    pub fn push(&mut self, t: Transition) {
+        if self.items.len() < self.capacity {
+            self.items.push(t);
+        } else {
+            self.items[self.next] = t;
+            self.next = (self.next + 1) % self.capacity;
+        }
+    }
+    /// Transition `i` (storage order).
+    pub fn get(&self, i: usize) -> &Transition {
+        &self.items[i]
+    }
+
+    /// Writes the replay in a compact binary form.
+    pub fn write_to(&self, w: &mut impl Write) -> io::Result<()> {
+        w.write_all(&(self.capacity as u64).to_le_bytes())?;
+        w.write_all(&(self.next as u64).to_le_bytes())?;
+        w.write_all(&(self.items.len() as u64).to_le_bytes())?;
+        for t in &self.items {
+            for s in [&t.s, &t.s2] {
+                w.write_all(&s.crop)?;
+                w.write_all(&[s.shot])?;
+                w.write_all(&s.count_norm.to_le_bytes())?;
+            }
+            w.write_all(&[t.a, t.done as u8])?;
+            w.write_all(&t.r.to_le_bytes())?;
+        }
+        Ok(())
+    }
+
+    /// Reads what [`Replay::write_to`] wrote.
+    pub fn read_from(r: &mut impl Read) -> io::Result<Replay> {
+        let bad = |what: &str| io::Error::new(io::ErrorKind::InvalidData, format!("replay: {what}"));
+        let mut u64b = [0u8; 8];
+        let mut read_u64 = |r: &mut dyn Read| -> io::Result<u64> {
+            r.read_exact(&mut u64b)?;
+            Ok(u64::from_le_bytes(u64b))
+        };
+        let capacity = read_u64(r)? as usize;
+        let next = read_u64(r)? as usize;
+        let len = read_u64(r)? as usize;
+        if capacity == 0 || len > capacity || capacity > 100_000_000 || (len < capacity && next != 0) || next >= capacity.max(1) {
+            return Err(bad("inconsistent header"));
+        }
+        let mut items = Vec::with_capacity(len);
+        let mut f4 = [0u8; 4];
+        for _ in 0..len {
+            let mut states = [State { crop: [0; CROP_CELLS], shot: 0, count_norm: 0.0 }; 2];
+            for s in &mut states {
+                r.read_exact(&mut s.crop)?;
+                let mut b = [0u8; 1];
+                r.read_exact(&mut b)?;
+                s.shot = b[0];
+                r.read_exact(&mut f4)?;
+                s.count_norm = f32::from_le_bytes(f4);
+            }
+            let mut ad = [0u8; 2];
+            r.read_exact(&mut ad)?;
+            r.read_exact(&mut f4)?;
+            if ad[0] > 3 || ad[1] > 1 || states.iter().any(|s| s.shot > 3) {
+                return Err(bad("bad transition"));
+            }
+            items.push(Transition { s: states[0], a: ad[0], r: f32::from_le_bytes(f4), s2: states[1], done: ad[1] == 1 });
+        }
+        Ok(Replay { capacity, items, next })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(k: u8) -> Transition {
+        let s = State { crop: [k; CROP_CELLS], shot: k % 4, count_norm: k as f32 / 10.0 };
+        Transition { s, a: k % 4, r: k as f32 * 0.5, s2: s, done: k % 2 == 0 }
+    }
+
+    #[test]
+    fn ring_buffer_drops_oldest_and_round_trips() {
+        let mut r = Replay::new(3);
+        for k in 0..5 {
+            r.push(t(k));
+        }
+        assert_eq!(r.len(), 3);
+        let held: Vec<u8> = (0..3).map(|i| r.get(i).a).collect();
+        assert_eq!(held, vec![3 % 4, 4 % 4, 2]);
+        let mut buf = vec![];
+        r.write_to(&mut buf).unwrap();
+        let back = Replay::read_from(&mut buf.as_slice()).unwrap();
+        assert_eq!(back, r);
+        assert!(Replay::read_from(&mut &buf[..buf.len() - 1]).is_err());
+    }
+}

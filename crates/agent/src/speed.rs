@@ -1,0 +1,95 @@
+//! Speed measurements of the network (for `cinedrone bench agent` and the Criterion
+//! benches): one minibatch update and one single-state forward pass on synthetic states.
+
+use std::time::{Duration, Instant};
+
+use cinedrone_world::CROP_CELLS;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::TrainConfig;
+use crate::dqn::{Dqn, infer_device};
+use crate::net::{FastNet, NetShape, QNet, State};
+use crate::replay::Transition;
+
+/// Parameters of the default network.
+pub fn num_params() -> usize {
+    NetShape::of(&TrainConfig::default().agent).num_params()
+}
+
+/// `n` random transitions (crops of blocks up to 15 m, random shots, counts and rewards).
+pub fn random_transitions(n: usize, seed: u64) -> Vec<Transition> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let state = |rng: &mut ChaCha8Rng| {
+        let mut crop = [0u8; CROP_CELLS];
+        for c in crop.iter_mut() {
+            *c = if rng.random_bool(0.3) { rng.random_range(10..75) } else { 0 };
+        }
+        State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0..=5) as f32 / 5.0 }
+    };
+    (0..n).map(|_| Transition { s: state(&mut rng), a: rng.random_range(0..4), r: rng.random_range(-1.0..1.0), s2: state(&mut rng), done: rng.random_bool(0.2) }).collect()
+}
+
+/// A learner with the default config and a target copy, ready for [`Dqn::update`].
+pub fn update_fixture() -> (Dqn, QNet) {
+    let dqn = Dqn::new(&TrainConfig::default(), 1);
+    let target = dqn.greedy_net();
+    (dqn, target)
+}
+
+fn median(mut v: Vec<Duration>) -> Duration {
+    v.sort();
+    v[v.len() / 2]
+}
+
+/// Median wall time of one update on a minibatch of `batch` (targets, forward, backward,
+/// Adam step), over `iters` updates after a warm-up.
+pub fn update_time(batch: usize, iters: usize) -> Duration {
+    let (mut dqn, target) = update_fixture();
+    let data = random_transitions(batch, 2);
+    for _ in 0..10 {
+        dqn.update(&data, &target);
+    }
+    median(
+        (0..iters.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                std::hint::black_box(dqn.update(&data, &target));
+                t.elapsed()
+            })
+            .collect(),
+    )
+}
+
+/// Mean wall time of one single-state forward pass (encoding included) on the inference
+/// device, over `iters` passes after a warm-up.
+pub fn forward_time(iters: usize) -> Duration {
+    let dev = infer_device();
+    let (dqn, _) = update_fixture();
+    let net = dqn.greedy_net();
+    let s = random_transitions(1, 3)[0].s;
+    for _ in 0..200 {
+        std::hint::black_box(net.q_values(&s, &dev));
+    }
+    let t = Instant::now();
+    for _ in 0..iters.max(1) {
+        std::hint::black_box(net.q_values(&s, &dev));
+    }
+    t.elapsed() / iters.max(1) as u32
+}
+
+/// Mean wall time of one single-state forward pass by the plain-Rust [`FastNet`] (what the
+/// policy and the training's action selection use), over `iters` passes.
+pub fn fast_forward_time(iters: usize) -> Duration {
+    let (dqn, _) = update_fixture();
+    let net = FastNet::of(&dqn.net);
+    let s = random_transitions(1, 3)[0].s;
+    for _ in 0..200 {
+        std::hint::black_box(net.q_values(std::hint::black_box(&s)));
+    }
+    let t = Instant::now();
+    for _ in 0..iters.max(1) {
+        std::hint::black_box(net.q_values(std::hint::black_box(&s)));
+    }
+    t.elapsed() / iters.max(1) as u32
+}

@@ -1,0 +1,101 @@
+//! `cinedrone train`: trains the DQN shot-selection agent (paper Algorithm 1) on one world
+//! and route and leaves the run in `--out DIR`: `model.safetensors`, `config.toml` (the
+//! resolved config, `[agent]` included), `metrics.csv`, `reward_curve.svg`/`.png` and the
+//! resumable `checkpoint.bin`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use cinedrone_agent::config::files;
+use cinedrone_agent::run::recent_reward;
+use cinedrone_agent::{TrainConfig, TrainJob};
+use cinedrone_planner::PlannerKind;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::common::load_world;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Built-in world name or path to a NAME.world.toml file.
+    #[arg(long)]
+    world: String,
+    /// Route (default: the world's first route).
+    #[arg(long)]
+    route: Option<String>,
+    /// Train until this many episodes are done.
+    #[arg(long, default_value_t = 300)]
+    episodes: u64,
+    /// Seed of the run: initial weights, exploration and episode i's start (seeded from it and i).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Config file (TOML): the simulator's tables and an optional [agent] table; absent keys
+    /// take their defaults. With --resume, the checkpoint's config is used unless this is given.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Planner (default from the config).
+    #[arg(long)]
+    planner: Option<String>,
+    /// Continue the interrupted run in --out from its checkpoint (weights, optimiser, replay,
+    /// generator, episode count); it ends with the same model as an uninterrupted run.
+    #[arg(long)]
+    resume: bool,
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
+    let world = load_world(&a.world)?;
+    let route = match &a.route {
+        Some(r) => r.clone(),
+        None => world.route_names().into_iter().next().expect("every world has roam"),
+    };
+    // An explicit config (file and/or planner); without one a fresh run takes the defaults
+    // and a resumed run its checkpoint's.
+    let config = if a.config.is_some() || a.planner.is_some() {
+        let mut cfg = match &a.config {
+            Some(p) => TrainConfig::from_file(p)?,
+            None => TrainConfig::default(),
+        };
+        if let Some(name) = &a.planner {
+            cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
+        }
+        Some(cfg)
+    } else {
+        None
+    };
+    let pb = ProgressBar::new(a.episodes);
+    pb.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
+    pb.set_prefix("train");
+    let job = TrainJob { world, route: route.clone(), config, seed: a.seed, episodes: a.episodes, out: a.out.clone(), resume: a.resume };
+    let report = cinedrone_agent::train(job, &mut |log, dqn| {
+        if pb.position() == 0 && log.episode > 0 {
+            pb.set_position(log.episode);
+            pb.reset_eta();
+        }
+        let window = dqn.cfg.curve_episodes_per_point as usize;
+        pb.set_message(format!("reward/step {:+.3} (last {window}) eps {:.2}", recent_reward(&dqn.log, window), log.epsilon));
+        pb.inc(1);
+    })
+    .with_context(|| format!("training in {}", a.out.display()))?;
+    pb.finish_and_clear();
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
+    println!(
+        "trained {} / {}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}",
+        a.world,
+        route,
+        report.config.sim.planner.kind.name(),
+        a.seed,
+        report.episodes,
+        report.wall_s,
+        report.config.agent.curve_episodes_per_point,
+        report.final_reward_per_step
+    );
+    println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT].map(|f| a.out.join(f).display().to_string()).join(", "));
+    Ok(())
+}

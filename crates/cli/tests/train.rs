@@ -1,0 +1,146 @@
+//! Integration tests of `cinedrone train` and of `eval --policy DIR`: a smoke training run
+//! writes every file, its model evaluates like any policy, bad weight files exit 2 with a
+//! clear message, and a resumed run ends with the same model, byte for byte, as an
+//! uninterrupted one. A small network, short episodes and the direct planner keep it fast.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn cinedrone(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn ok(o: &Output) -> String {
+    assert!(o.status.success(), "failed: {}", stderr(o));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Asserts exit code 2 with an `error:` line containing every needle.
+fn fails_with(o: &Output, needles: &[&str]) {
+    assert_eq!(o.status.code(), Some(2), "stderr {}", stderr(o));
+    let err = stderr(o);
+    let line = err.lines().find(|l| l.starts_with("error:")).unwrap_or_else(|| panic!("no error line: {err}"));
+    for n in needles {
+        assert!(line.contains(n), "'{n}' not in: {line}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+const SMALL: &str = "[time]\nstep_s = 2.0\nsteps_per_episode = 3\n\n[planner]\nkind = \"direct\"\n\n[agent]\nmap_hidden = [16]\nshot_hidden = [4]\ncount_hidden = [2]\njoint_hidden = [8]\nbatch_size = 4\ncheckpoint_every_episodes = 2\ncurve_episodes_per_point = 2\nepsilon_decay_episodes = 4\n";
+
+fn small_config(dir: &Path) -> String {
+    let p = dir.join("small.toml");
+    std::fs::write(&p, SMALL).unwrap();
+    p.display().to_string()
+}
+
+fn train(out: &Path, cfg: &str, episodes: u32, extra: &[&str]) -> Output {
+    let episodes = episodes.to_string();
+    let out = out.display().to_string();
+    let mut args = vec!["train", "--world", "blockworld-train", "--route", "path", "--episodes", &episodes, "--seed", "3", "--out", &out, "--config", cfg];
+    args.extend_from_slice(extra);
+    cinedrone(&args)
+}
+
+#[test]
+fn smoke_training_writes_every_file_and_evaluates() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small_config(tmp.path());
+    let out = tmp.path().join("run");
+    let text = ok(&train(&out, &cfg, 6, &[]));
+    assert!(text.contains("6 episodes"), "{text}");
+    for f in ["model.safetensors", "config.toml", "metrics.csv", "reward_curve.svg", "reward_curve.png", "checkpoint.bin"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 7, "{csv}");
+    assert!(lines[0].starts_with("episode,steps,mean_reward_per_step,return,epsilon,loss"), "{csv}");
+    assert!(lines[1].starts_with("1,") && lines[6].starts_with("6,"), "{csv}");
+    let resolved = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(resolved.contains("[agent]") && resolved.contains("map_hidden = [16]") && resolved.contains("steps_per_episode = 3"), "{resolved}");
+    assert!(std::fs::read_to_string(out.join("reward_curve.svg")).unwrap().contains("<svg"));
+    assert_eq!(&std::fs::read(out.join("reward_curve.png")).unwrap()[1..4], b"PNG");
+
+    // The trained model evaluates like any policy, from the directory or the file.
+    let dir = out.display().to_string();
+    let file = out.join("model.safetensors").display().to_string();
+    let rec = ok(&cinedrone(&["eval", "--world", "blockworld-test1", "--route", "path", "--policy", &dir, "--episodes", "3", "--planner", "direct", "--json"]));
+    let rec: serde_json::Value = serde_json::from_str(rec.trim()).expect("one JSON record");
+    assert_eq!(rec["policy"], dir.as_str());
+    assert_eq!(rec["episodes"], 3);
+    assert!(rec["mean_reward_per_step"].as_f64().unwrap().is_finite());
+    let two = ok(&cinedrone(&["eval", "--world", "blockworld-test1", "--route", "path", "--policy", &format!("{file},random"), "--episodes", "2", "--planner", "direct", "--json"]));
+    let two: serde_json::Value = serde_json::from_str(two.trim()).unwrap();
+    assert_eq!(two["records"].as_array().unwrap().len(), 2);
+
+    // Running again into the same directory without --resume is refused.
+    fails_with(&train(&out, &cfg, 6, &[]), &["checkpoint.bin", "--resume"]);
+}
+
+#[test]
+fn bad_weight_files_exit_2_with_a_clear_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small_config(tmp.path());
+    let out = tmp.path().join("run");
+    ok(&train(&out, &cfg, 2, &[]));
+    let good = std::fs::read(out.join("model.safetensors")).unwrap();
+    let eval = |policy: &Path| cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", &policy.display().to_string(), "--episodes", "1", "--planner", "direct"]);
+
+    let truncated = tmp.path().join("truncated.safetensors");
+    std::fs::write(&truncated, &good[..good.len() / 2]).unwrap();
+    fails_with(&eval(&truncated), &["truncated.safetensors", "truncated or corrupt"]);
+
+    let corrupt = tmp.path().join("corrupt.safetensors");
+    let mut bytes = good.clone();
+    for b in bytes.iter_mut().skip(8).take(40) {
+        *b = b'#';
+    }
+    std::fs::write(&corrupt, &bytes).unwrap();
+    fails_with(&eval(&corrupt), &["corrupt.safetensors", "truncated or corrupt"]);
+
+    let empty = tmp.path().join("empty.safetensors");
+    std::fs::write(&empty, b"").unwrap();
+    fails_with(&eval(&empty), &["empty.safetensors", "truncated or corrupt"]);
+
+    // Weights of the small network beside a config of the default one.
+    let mismatch = tmp.path().join("mismatch");
+    std::fs::create_dir(&mismatch).unwrap();
+    std::fs::write(mismatch.join("model.safetensors"), &good).unwrap();
+    std::fs::write(mismatch.join("config.toml"), "[agent]\n").unwrap();
+    fails_with(&eval(&mismatch), &["model.safetensors", "does not fit the network"]);
+
+    let missing = tmp.path().join("nothing-here.safetensors");
+    fails_with(&eval(&missing), &["nothing-here.safetensors"]);
+
+    fails_with(&cinedrone(&["eval", "--world", "blockworld-train", "--policy", "randum", "--episodes", "1"]), &["unknown policy 'randum'", "random", "trained model"]);
+}
+
+#[test]
+fn a_resumed_run_ends_with_the_same_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small_config(tmp.path());
+    let whole = tmp.path().join("whole");
+    ok(&train(&whole, &cfg, 6, &[]));
+    // Interrupted after 4 episodes (the checkpoint of episode 4), then resumed to 6, the
+    // second time without --config: the checkpoint's config is used.
+    let parts = tmp.path().join("parts");
+    ok(&train(&parts, &cfg, 4, &[]));
+    let out = parts.display().to_string();
+    let text = ok(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "6", "--seed", "3", "--out", &out, "--resume"]));
+    assert!(text.contains("resumed at episode 4"), "{text}");
+    for f in ["model.safetensors", "metrics.csv"] {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(parts.join(f)).unwrap(), "{f} differs after resuming");
+    }
+    // A resume that asks for another seed is refused.
+    fails_with(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "8", "--seed", "4", "--out", &out, "--resume"]), &["checkpoint.bin", "--seed"]);
+    // A damaged checkpoint is refused.
+    let ck = parts.join("checkpoint.bin");
+    let bytes = std::fs::read(&ck).unwrap();
+    std::fs::write(&ck, &bytes[..bytes.len() - 10]).unwrap();
+    fails_with(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "8", "--seed", "3", "--out", &out, "--resume"]), &["checkpoint.bin", "truncated or damaged"]);
+}
