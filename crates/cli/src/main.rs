@@ -16,7 +16,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-// mimalloc: burn allocates for every tensor operation; with mimalloc the DQN forward pass and update run ~1.8x faster than with the system allocator.
+// mimalloc: burn allocates for every tensor operation, and the DQN forward pass runs ~1.4-1.8x faster with mimalloc than with the system allocator.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
