@@ -14,7 +14,9 @@ use cinedrone_sim::{Config, ConfigError};
 use serde::{Deserialize, Serialize};
 
 /// Everything the DQN agent and its training are configured by (`SPEC.md` "Agent"). The
-/// defaults learn the block world within 300 episodes (see `docs/results.md`).
+/// defaults learn the block world within 300 episodes (see `docs/results.md`): the paper's
+/// network, Adam with PyTorch's defaults, Huber loss, and Algorithm 1 with an update round
+/// (one pass over the whole replay in minibatches of 32) after every episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AgentConfig {
@@ -43,7 +45,12 @@ pub struct AgentConfig {
     pub huber_delta: f32,
 
     // --- Algorithm 1 ------------------------------------------------------------------
-    /// Discount factor γ of the target y = R + γ·max_a' Q(s', a') (default 0.9).
+    /// Discount factor γ of the target y = R + γ·max_a' Q(s', a') (default 0.3). The paper
+    /// does not give it. An episode is only 5 steps and its end is a time limit the state
+    /// does not show (c is the count of the current shot, not the step), so with γ near 1
+    /// the targets of one state disagree with the steps left; 0.3 looks one or two steps
+    /// ahead (worth it: staying at c = 1 pays at c = 2) and learns the block world best
+    /// (see `docs/results.md`).
     pub gamma: f32,
     /// ε of the ε-greedy policy at the first episode (default 1.0).
     pub epsilon_start: f64,
@@ -85,7 +92,7 @@ impl Default for AgentConfig {
             adam_beta2: 0.999,
             adam_epsilon: 1e-8,
             huber_delta: 1.0,
-            gamma: 0.9,
+            gamma: 0.3,
             epsilon_start: 1.0,
             epsilon_end: 0.05,
             epsilon_decay_episodes: 150,
