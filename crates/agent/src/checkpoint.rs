@@ -79,7 +79,7 @@ fn encode_log(log: &[EpisodeLog]) -> Vec<u8> {
 
 fn decode_log(b: &[u8]) -> Option<Vec<EpisodeLog>> {
     const N: usize = 8 + 4 + 8 + 8 + 1 + 8 + 4 + 1;
-    if b.len() % N != 0 {
+    if !b.len().is_multiple_of(N) {
         return None;
     }
     let u64_at = |s: &[u8], o: usize| u64::from_le_bytes(s[o..o + 8].try_into().unwrap());

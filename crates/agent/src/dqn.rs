@@ -44,7 +44,7 @@ pub fn init_seed(seed: u64) -> u64 {
 
 /// Seed of the exploration and shuffling generator, derived from the run's seed.
 pub fn rng_seed(seed: u64) -> u64 {
-    mix_seed(seed ^ 0xE9_5EED_0F_E9_5EED)
+    mix_seed(seed ^ 0x00E9_5EED_0FE9_5EED)
 }
 
 /// The CPU device the network trains on (Flex, one thread, with autodiff).
@@ -177,7 +177,7 @@ impl Dqn {
             }
         }
         // learn
-        let (loss, updates) = if (i + 1) % self.cfg.update_every_episodes == 0 { self.learn() } else { (None, 0) };
+        let (loss, updates) = if (i + 1).is_multiple_of(self.cfg.update_every_episodes) { self.learn() } else { (None, 0) };
         // log
         self.episode += 1;
         let log = EpisodeLog { episode: i, steps, total_reward: total, epsilon, loss, updates, collided };

@@ -123,7 +123,7 @@ mod tests {
 
     fn t(k: u8) -> Transition {
         let s = State { crop: [k; CROP_CELLS], shot: k % 4, count_norm: k as f32 / 10.0 };
-        Transition { s, a: k % 4, r: k as f32 * 0.5, s2: s, done: k % 2 == 0 }
+        Transition { s, a: k % 4, r: k as f32 * 0.5, s2: s, done: k.is_multiple_of(2) }
     }
 
     #[test]
@@ -134,7 +134,7 @@ mod tests {
         }
         assert_eq!(r.len(), 3);
         let held: Vec<u8> = (0..3).map(|i| r.get(i).a).collect();
-        assert_eq!(held, vec![3 % 4, 4 % 4, 2]);
+        assert_eq!(held, vec![3, 0, 2]);
         let mut buf = vec![];
         r.write_to(&mut buf).unwrap();
         let back = Replay::read_from(&mut buf.as_slice()).unwrap();

@@ -125,7 +125,7 @@ pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Re
     while dqn.episode < job.episodes {
         let log = dqn.run_episode(&mut env);
         on_episode(&log, &dqn);
-        if dqn.episode % every == 0 && dqn.episode < job.episodes {
+        if dqn.episode.is_multiple_of(every) && dqn.episode < job.episodes {
             write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
         }
     }

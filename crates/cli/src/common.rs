@@ -22,7 +22,9 @@ pub fn load_world(arg: &str) -> Result<World> {
 /// The config from an optional TOML file, with `--planner` applied on top.
 pub fn load_config(file: Option<&PathBuf>, planner: Option<&str>) -> Result<Config> {
     let mut cfg = match file {
-        Some(p) => Config::from_file(p)?,
+        // A training run's config.toml carries an `[agent]` table beside the simulator's; reading
+        // it as a training config lets every command take that file as it is.
+        Some(p) => cinedrone_agent::TrainConfig::from_file(p)?.sim,
         None => Config::default(),
     };
     if let Some(name) = planner {

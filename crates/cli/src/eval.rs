@@ -18,7 +18,8 @@ pub struct EvalArgs {
     /// Route (default: the world's first route).
     #[arg(long)]
     route: Option<String>,
-    /// Policy, or several separated by commas: random, back, front, left, right, oracle.
+    /// Policy, or several separated by commas: random, back, front, left, right, oracle, or a
+    /// trained model (a `cinedrone train` output DIR or DIR/model.safetensors).
     #[arg(long, default_value = "random")]
     policy: String,
     /// Episodes per policy.
@@ -30,7 +31,8 @@ pub struct EvalArgs {
     /// Planner: direct (default from the config).
     #[arg(long)]
     planner: Option<String>,
-    /// Config file (TOML); absent keys take their defaults.
+    /// Config file (TOML); absent keys take their defaults. A training run's config.toml works
+    /// as it is (its `[agent]` table is checked and ignored).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Print one JSON object (the evaluation record; `{"records": [...]}` for several policies).

@@ -31,7 +31,8 @@ pub struct FilmArgs {
     /// Route (default: the world's first route; `roam` for the roaming actor).
     #[arg(long)]
     route: Option<String>,
-    /// Policy that picks the shots: random, back, front, left, right, oracle.
+    /// Policy that picks the shots: random, back, front, left, right, oracle, or a trained
+    /// model (a `cinedrone train` output DIR or DIR/model.safetensors).
     #[arg(long)]
     policy: String,
     /// Seed of the episode (episode 0 of `eval --seed S`).
@@ -66,7 +67,8 @@ pub struct SnapshotArgs {
     /// Route (default: the world's first route; `roam` for the roaming actor).
     #[arg(long)]
     route: Option<String>,
-    /// Policy that picks the shots: random, back, front, left, right, oracle.
+    /// Policy that picks the shots: random, back, front, left, right, oracle, or a trained
+    /// model (a `cinedrone train` output DIR or DIR/model.safetensors).
     #[arg(long)]
     policy: String,
     /// Seed of the episode (episode 0 of `eval --seed S`).

@@ -77,6 +77,14 @@ fn smoke_training_writes_every_file_and_evaluates() {
     let two = ok(&cinedrone(&["eval", "--world", "blockworld-test1", "--route", "path", "--policy", &format!("{file},random"), "--episodes", "2", "--planner", "direct", "--json"]));
     let two: serde_json::Value = serde_json::from_str(two.trim()).unwrap();
     assert_eq!(two["records"].as_array().unwrap().len(), 2);
+    // The run's resolved config (with its [agent] table) is a valid --config for eval.
+    let run_cfg = out.join("config.toml").display().to_string();
+    let same = ok(&cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", &dir, "--episodes", "2", "--config", &run_cfg, "--json"]));
+    let same: serde_json::Value = serde_json::from_str(same.trim()).unwrap();
+    assert_eq!(same["planner"], "direct", "{same}");
+    // Three steps per episode in that config (fewer where an episode ends in a collision).
+    let decisions = same["decisions"].as_u64().unwrap();
+    assert!((2..=6).contains(&decisions), "{same}");
 
     // Running again into the same directory without --resume is refused.
     fails_with(&train(&out, &cfg, 6, &[]), &["checkpoint.bin", "--resume"]);
