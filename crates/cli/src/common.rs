@@ -5,10 +5,49 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use cinedrone_planner::PlannerKind;
 use cinedrone_sim::{BUILTIN_POLICIES, Config, Env, Geometry, Policy, builtin_policy};
 use cinedrone_world::{World, generate};
 use indicatif::{ProgressBar, ProgressStyle};
+
+/// The flags that pick the world, route and simulator config of a command that flies
+/// episodes (`eval`, `map`, `film`, `snapshot`).
+#[derive(Args)]
+pub struct SceneArgs {
+    /// Built-in world name or path to a NAME.world.toml file.
+    #[arg(long)]
+    pub world: String,
+    /// Route (default: the world's first route; `roam` for the roaming actor).
+    #[arg(long)]
+    pub route: Option<String>,
+    /// Planner: chomp or direct (default from the config: chomp).
+    #[arg(long)]
+    pub planner: Option<String>,
+    /// Config file (TOML); absent keys take their defaults. A training run's config.toml works
+    /// as it is (its `[agent]` table is checked and ignored).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl SceneArgs {
+    /// The resolved config: the file (or the defaults) with `--planner` on top.
+    pub fn config(&self) -> Result<Config> {
+        load_config(self.config.as_ref(), self.planner.as_deref())
+    }
+}
+
+/// The flags that pick one episode to fly (`film`, `snapshot`).
+#[derive(Args)]
+pub struct EpisodeArgs {
+    /// Policy that picks the shots: random, back, front, left, right, oracle, or a trained
+    /// model (a `cinedrone train` output DIR or DIR/model.safetensors).
+    #[arg(long)]
+    pub policy: String,
+    /// Seed of the episode (episode 0 of `eval --seed S`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
 
 /// A built-in world by name, or a world file by path.
 pub fn load_world(arg: &str) -> Result<World> {

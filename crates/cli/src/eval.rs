@@ -8,16 +8,12 @@ use anyhow::Result;
 use cinedrone_sim::{EvalRecord, evaluate};
 use clap::Args;
 
-use crate::common::{load_config, load_world, make_env, policy_factory, progress, write_text};
+use crate::common::{SceneArgs, load_world, make_env, policy_factory, progress, write_text};
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// Built-in world name or path to a NAME.world.toml file.
-    #[arg(long)]
-    world: String,
-    /// Route (default: the world's first route).
-    #[arg(long)]
-    route: Option<String>,
+    #[command(flatten)]
+    scene: SceneArgs,
     /// Policy, or several separated by commas: random, back, front, left, right, oracle, or a
     /// trained model (a `cinedrone train` output DIR or DIR/model.safetensors).
     #[arg(long, default_value = "random")]
@@ -28,13 +24,6 @@ pub struct EvalArgs {
     /// Evaluation seed: episode i starts from a seed derived from it.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Planner: direct (default from the config).
-    #[arg(long)]
-    planner: Option<String>,
-    /// Config file (TOML); absent keys take their defaults. A training run's config.toml works
-    /// as it is (its `[agent]` table is checked and ignored).
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Print one JSON object (the evaluation record; `{"records": [...]}` for several policies).
     #[arg(long)]
     json: bool,
@@ -45,11 +34,11 @@ pub struct EvalArgs {
 
 pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
-    let world = load_world(&a.world)?;
+    let world = load_world(&a.scene.world)?;
     let world_name = world.name.clone();
-    let cfg = load_config(a.config.as_ref(), a.planner.as_deref())?;
+    let cfg = a.scene.config()?;
     let config_toml = cfg.to_toml();
-    let env = make_env(world, cfg, a.route.as_deref())?;
+    let env = make_env(world, cfg, a.scene.route.as_deref())?;
     let policies: Vec<&str> = a.policy.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
     let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
     let mut records = vec![];

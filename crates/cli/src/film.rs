@@ -15,7 +15,7 @@ use cinedrone_sim::eval::{episode_seed, policy_seed, run_episode};
 use cinedrone_sim::{Config, Env, StepInfo};
 use clap::Args;
 
-use crate::common::{load_config, load_world, make_env, policy_factory, progress};
+use crate::common::{EpisodeArgs, SceneArgs, load_world, make_env, policy_factory, progress};
 
 /// Environment variable naming the ffmpeg program to use instead of `ffmpeg` on PATH.
 pub const FFMPEG_ENV: &str = "CINEDRONE_FFMPEG";
@@ -25,29 +25,14 @@ const BENCH_REAL_TIME_FPS: f64 = 15.0;
 
 #[derive(Args)]
 pub struct FilmArgs {
-    /// Built-in world name or path to a NAME.world.toml file.
-    #[arg(long)]
-    world: String,
-    /// Route (default: the world's first route; `roam` for the roaming actor).
-    #[arg(long)]
-    route: Option<String>,
-    /// Policy that picks the shots: random, back, front, left, right, oracle, or a trained
-    /// model (a `cinedrone train` output DIR or DIR/model.safetensors).
-    #[arg(long)]
-    policy: String,
-    /// Seed of the episode (episode 0 of `eval --seed S`).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    #[command(flatten)]
+    scene: SceneArgs,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// Output: NAME.mp4 (H.264, needs ffmpeg), NAME.gif, or a folder (a path ending in `/` or
     /// without an extension) for PNG frames.
     #[arg(long)]
     out: PathBuf,
-    /// Planner (default from the config).
-    #[arg(long)]
-    planner: Option<String>,
-    /// Config file (TOML); `[camera]` width, height and hfov_deg set the picture.
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Frames per second of the clip (at most 50 for GIF).
     #[arg(long, default_value_t = 15.0)]
     fps: f64,
@@ -61,31 +46,16 @@ pub struct FilmArgs {
 
 #[derive(Args)]
 pub struct SnapshotArgs {
-    /// Built-in world name or path to a NAME.world.toml file.
-    #[arg(long)]
-    world: String,
-    /// Route (default: the world's first route; `roam` for the roaming actor).
-    #[arg(long)]
-    route: Option<String>,
-    /// Policy that picks the shots: random, back, front, left, right, oracle, or a trained
-    /// model (a `cinedrone train` output DIR or DIR/model.safetensors).
-    #[arg(long)]
-    policy: String,
-    /// Seed of the episode (episode 0 of `eval --seed S`).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    #[command(flatten)]
+    scene: SceneArgs,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// Time of the frame in seconds since the episode began.
     #[arg(long = "t", default_value_t = 0.0)]
     t: f64,
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
-    /// Planner (default from the config).
-    #[arg(long)]
-    planner: Option<String>,
-    /// Config file (TOML); `[camera]` width, height and hfov_deg set the picture.
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Leave out the strip with the time, shot mode and rewards.
     #[arg(long)]
     no_strip: bool,
@@ -102,21 +72,23 @@ fn clip_options() -> ClipOptions {
 
 /// Flies episode 0 of `seed` with `policy` and returns the environment (for its world and
 /// config) and the steps.
-fn fly(world: &str, route: Option<&str>, policy: &str, seed: u64, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
-    let world = load_world(world)?;
+fn fly(scene: &SceneArgs, episode: &EpisodeArgs, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
+    let world = load_world(&scene.world)?;
+    let route = scene.route.as_deref();
     if let Some(r) = route {
         world.route(r)?;
     }
-    let make = policy_factory(policy)?;
+    let make = policy_factory(&episode.policy)?;
     let mut env = make_env(world, cfg, route)?;
     let mut p = make();
+    let seed = episode.seed;
     let steps = run_episode(&mut env, p.as_mut(), episode_seed(seed, 0), policy_seed(seed, 0));
     Ok((env, steps))
 }
 
 /// The label at the right of the strip.
-fn label(env: &Env, policy: &str, seed: u64) -> String {
-    format!("{} / {}   {policy}   seed {seed}", env.geometry().world.name, env.route_name())
+fn label(env: &Env, episode: &EpisodeArgs) -> String {
+    format!("{} / {}   {}   seed {}", env.geometry().world.name, env.route_name(), episode.policy, episode.seed)
 }
 
 fn scene<'a>(env: &'a Env) -> Result<Scene<'a>> {
@@ -127,7 +99,7 @@ fn scene<'a>(env: &'a Env) -> Result<Scene<'a>> {
 pub fn run(a: FilmArgs) -> Result<()> {
     ensure!(a.duration.is_finite() && a.duration > 0.0, "--duration: must be a number of seconds > 0, got {}", a.duration);
     let format = ClipFormat::for_path(&a.out)?;
-    let cfg = load_config(a.config.as_ref(), a.planner.as_deref())?;
+    let cfg = a.scene.config()?;
     let (w, h) = (cfg.camera.width, cfg.camera.height);
     // Start the encoder first: a missing ffmpeg should not cost a simulated episode.
     let opts = clip_options();
@@ -135,13 +107,13 @@ pub fn run(a: FilmArgs) -> Result<()> {
         ClipFormat::Mp4 => format!("starting the MP4 encoder for {} (ffmpeg program '{}'; set {FFMPEG_ENV} to use another)", a.out.display(), opts.ffmpeg.display()),
         _ => format!("creating {}", a.out.display()),
     })?;
-    let (env, steps) = fly(&a.world, a.route.as_deref(), &a.policy, a.seed, cfg)?;
+    let (env, steps) = fly(&a.scene, &a.episode, cfg)?;
     let cfg = env.config();
     let timeline = Timeline::new(&steps)?;
     let scene = scene(&env)?;
     let times = timeline.frame_times(a.fps, a.duration);
     ensure!(!times.is_empty(), "--duration {} at --fps {} gives no frame (the episode lasts {:.1} s)", a.duration, a.fps, timeline.end());
-    let label = label(&env, &a.policy, a.seed);
+    let label = label(&env, &a.episode);
     let pb = progress(times.len() as u64, "film");
     let mut frame = Frame::new(w, h);
     for &t in &times {
@@ -177,8 +149,8 @@ pub fn snapshot(a: SnapshotArgs) -> Result<()> {
     if ext.as_deref() != Some("png") {
         bail!("--out {}: a snapshot is written as PNG; give a path ending in .png", a.out.display());
     }
-    let cfg = load_config(a.config.as_ref(), a.planner.as_deref())?;
-    let (env, steps) = fly(&a.world, a.route.as_deref(), &a.policy, a.seed, cfg)?;
+    let cfg = a.scene.config()?;
+    let (env, steps) = fly(&a.scene, &a.episode, cfg)?;
     let cfg = env.config();
     let timeline = Timeline::new(&steps)?;
     let pose = timeline.pose(a.t).context("--t")?;
@@ -188,7 +160,7 @@ pub fn snapshot(a: SnapshotArgs) -> Result<()> {
     render_pose(&scene, &pose, &cfg.actor, &cfg.camera, &mut frame);
     let presence = frame.presence();
     if !a.no_strip {
-        draw_strip(&mut frame.rgb, w, h, &Strip { t: a.t, step: pose.step, steps: &steps, label: &label(&env, &a.policy, a.seed) })?;
+        draw_strip(&mut frame.rgb, w, h, &Strip { t: a.t, step: pose.step, steps: &steps, label: &label(&env, &a.episode) })?;
     }
     write_png(&a.out, w, h, &frame.rgb).with_context(|| format!("writing {}", a.out.display()))?;
     let rec = timeline.nearest(a.t);
@@ -217,7 +189,8 @@ pub fn bench_render() -> Result<()> {
     println!("{:<18} {:<8} {:>12} {:>10} {:>14} {:>10}", "world", "route", "fps 1 thread", "real-time x", format!("fps {threads} threads"), "real-time x");
     let (mut wall1, mut walln) = (0.0, 0.0);
     for (world, route) in cases {
-        let (env, steps) = fly(world, Some(route), "back", 0, Config::default())?;
+        let args = SceneArgs { world: world.into(), route: Some(route.into()), planner: None, config: None };
+        let (env, steps) = fly(&args, &EpisodeArgs { policy: "back".into(), seed: 0 }, Config::default())?;
         let cfg = env.config();
         let camera = cinedrone_sim::config::CameraConfig { width: 640, height: 360, ..cfg.camera.clone() };
         let timeline = Timeline::new(&steps)?;

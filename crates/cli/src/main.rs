@@ -35,16 +35,23 @@ enum Cmd {
     /// Write a world (built-in or file) as a NAME.world.toml file with GeoTIFF rasters.
     Export(worlds::ExportArgs),
     /// Draw a shaded top-down map of a world with its routes, or of one episode.
+    ///
+    /// Without --route every route is drawn; with it, only that one (and the episode of
+    /// --policy walks it).
     Map(maps::MapArgs),
     /// Evaluate policies on a world and route and print the evaluation record.
     Eval(eval::EvalArgs),
     /// Train the DQN shot-selection agent on a world and route (paper Algorithm 1).
     Train(train::TrainArgs),
-    /// Measure the speed of the simulator or of the camera renderer.
+    /// Measure the speed of the simulator, the planner, the camera renderer or the DQN.
     Bench(bench::BenchArgs),
     /// Film one episode as the drone's camera sees it: an MP4, a GIF or a folder of PNG frames.
+    ///
+    /// The config's `[camera]` width, height and hfov_deg set the picture.
     Film(film::FilmArgs),
     /// Render one frame of an episode, as the drone's camera sees it, to a PNG.
+    ///
+    /// The config's `[camera]` width, height and hfov_deg set the picture.
     Snapshot(film::SnapshotArgs),
     /// Import a LiDAR point cloud (LAS/LAZ) or an elevation raster (GeoTIFF, ESRI ASCII) as a world.
     Import(import::ImportArgs),
