@@ -27,12 +27,13 @@ pub enum AgentError {
         reason: String,
     },
     /// A file that could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {cause}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause. (Not a `source`: the message already carries it, and an error chain
+        /// printed link by link would say it twice.)
+        cause: std::io::Error,
     },
     /// The world or route.
     #[error(transparent)]
@@ -41,7 +42,7 @@ pub enum AgentError {
 
 impl AgentError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> AgentError {
-        AgentError::Io { path: path.into(), source }
+        AgentError::Io { path: path.into(), cause: source }
     }
     pub(crate) fn weights(path: impl Into<PathBuf>, reason: impl Into<String>) -> AgentError {
         AgentError::Weights { path: path.into(), reason: reason.into() }

@@ -81,6 +81,9 @@ fn write_progress(out: &Path, dqn: &Dqn, cfg: &TrainConfig, world: &str, route: 
 /// Runs `job`, calling `on_episode` after every episode.
 pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
     let out = job.out.clone();
+    if out.exists() && !out.is_dir() {
+        return Err(AgentError::io(&out, std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists and is not a directory (--out names the run's directory)")));
+    }
     let ckpt = out.join(files::CHECKPOINT);
     let world_name = job.world.name.clone();
     let mut warnings = vec![];
@@ -115,11 +118,11 @@ pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Re
         let dqn = Dqn::new(&cfg, job.seed);
         (cfg, dqn, None)
     };
-    std::fs::create_dir_all(&out).map_err(|e| AgentError::io(&out, e))?;
-    weights::atomic_write(&out.join(files::CONFIG), cfg.to_toml().as_bytes())?;
-
+    // The environment first: a bad route should not leave an empty output directory behind.
     let geo = Arc::new(Geometry::new(job.world, &cfg.sim));
     let mut env = Env::new(geo, Arc::new(cfg.sim.clone()), &job.route)?;
+    std::fs::create_dir_all(&out).map_err(|e| AgentError::io(&out, e))?;
+    weights::atomic_write(&out.join(files::CONFIG), cfg.to_toml().as_bytes())?;
     let every = cfg.agent.checkpoint_every_episodes;
     let t = Instant::now();
     while dqn.episode < job.episodes {

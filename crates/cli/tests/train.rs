@@ -152,3 +152,23 @@ fn a_resumed_run_ends_with_the_same_model() {
     std::fs::write(&ck, &bytes[..bytes.len() - 10]).unwrap();
     fails_with(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "8", "--seed", "3", "--out", &out, "--resume"]), &["checkpoint.bin", "truncated or damaged"]);
 }
+
+#[test]
+fn bad_training_input_exits_2_and_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small_config(tmp.path());
+    // A config value out of range names the file and the field.
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "[agent]\ngamma = 2.0\n").unwrap();
+    let out = tmp.path().join("run");
+    fails_with(&train(&out, &bad.display().to_string(), 2, &[]), &["bad.toml", "agent.gamma"]);
+    // A route the world does not have: refused before the output directory is made.
+    let o = cinedrone(&["train", "--world", "blockworld-train", "--route", "nope", "--episodes", "2", "--out", &out.display().to_string(), "--config", &cfg]);
+    fails_with(&o, &["no route 'nope'", "path"]);
+    assert!(!out.exists(), "a failed start left {} behind", out.display());
+    // --out naming a file: refused, and the file is left as it was.
+    let file = tmp.path().join("notes.txt");
+    std::fs::write(&file, "keep me").unwrap();
+    fails_with(&train(&file, &cfg, 2, &[]), &["notes.txt", "not a directory"]);
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+}
