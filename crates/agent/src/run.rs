@@ -1,8 +1,9 @@
 //! A training run in a directory: what `cinedrone train` does.
 //!
-//! `DIR/config.toml` (the resolved config), `DIR/metrics.csv` (one row per episode),
-//! `DIR/checkpoint.bin` (every `checkpoint_every_episodes` episodes and at the end, written
-//! atomically), and at the end `DIR/model.safetensors` and `DIR/reward_curve.{svg,png}`.
+//! `DIR/config.toml` (the resolved config); every `checkpoint_every_episodes` episodes and at
+//! the end, each written atomically, `DIR/model.safetensors` (the weights so far),
+//! `DIR/metrics.csv` (one row per episode) and `DIR/checkpoint.bin`; at the end
+//! `DIR/reward_curve.{svg,png}`.
 //! A resumed run loads the checkpoint and continues; since the checkpoint holds the whole
 //! learner state, it ends with the same model, byte for byte, as a run never interrupted.
 
@@ -73,7 +74,10 @@ pub fn recent_reward(log: &[EpisodeLog], n: usize) -> f64 {
     if steps == 0 { 0.0 } else { tail.iter().map(|e| e.total_reward).sum::<f64>() / steps as f64 }
 }
 
+/// The files of a run in progress: the weights so far (so `eval --policy DIR` works on a
+/// running or interrupted run), the metrics and the resumable checkpoint, each atomically.
 fn write_progress(out: &Path, dqn: &Dqn, cfg: &TrainConfig, world: &str, route: &str) -> Result<(), AgentError> {
+    weights::save(&dqn.net, &out.join(files::MODEL))?;
     weights::atomic_write(&out.join(files::METRICS), metrics_csv(&dqn.log).as_bytes())?;
     checkpoint::save(&out.join(files::CHECKPOINT), dqn, cfg, world, route)
 }
@@ -136,7 +140,6 @@ pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Re
     if dqn.episode > job.episodes {
         warnings.push(format!("the checkpoint already holds {} episodes (more than --episodes {})", dqn.episode, job.episodes));
     }
-    weights::save(&dqn.net, &out.join(files::MODEL))?;
     write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
     let per_point = cfg.agent.curve_episodes_per_point;
     let title = format!("{world_name} / {}: DQN training, seed {}", job.route, job.seed);
