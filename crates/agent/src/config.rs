@@ -72,6 +72,11 @@ pub struct AgentConfig {
     /// At most this many minibatches per update round, the first ones of the shuffled replay;
     /// 0 for no limit (default 0).
     pub max_batches_per_update: usize,
+    /// Also store every transition mirrored left–right: the crop's columns reversed and the
+    /// left and right shots swapped (in the state and the action), the reward kept. A world
+    /// mirrored about the actor's path films the same, so this doubles the data the network
+    /// sees for free (default false, as Algorithm 1).
+    pub mirror_replay: bool,
 
     // --- bookkeeping ------------------------------------------------------------------
     /// A resumable checkpoint is written after every this many episodes (default 25).
@@ -101,6 +106,7 @@ impl Default for AgentConfig {
             batch_size: 32,
             epochs_per_update: 1,
             max_batches_per_update: 0,
+            mirror_replay: false,
             checkpoint_every_episodes: 25,
             curve_episodes_per_point: 30,
         }

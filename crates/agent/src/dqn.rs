@@ -167,7 +167,11 @@ impl Dqn {
             let out = env.step(a);
             let s2 = State::from(&out.obs);
             // store
-            self.replay.push(Transition { s, a: a.index() as u8, r: out.reward as f32, s2, done: out.done });
+            let t = Transition { s, a: a.index() as u8, r: out.reward as f32, s2, done: out.done };
+            self.replay.push(t);
+            if self.cfg.mirror_replay {
+                self.replay.push(t.mirrored());
+            }
             steps += 1;
             total += out.reward;
             collided |= out.info.reward.collided;

@@ -17,7 +17,7 @@ use burn::nn::Linear;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use cinedrone_sim::{Observation, Shot};
-use cinedrone_world::crop::CROP_CELLS;
+use cinedrone_world::crop::{CROP_CELLS, CROP_SIZE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -35,6 +35,27 @@ pub struct State {
     pub shot: u8,
     /// Repetition count over the episode length, in [0, 1].
     pub count_norm: f32,
+}
+
+impl State {
+    /// The state of the world mirrored about the actor's path: crop columns reversed (the
+    /// crop's left is the actor's left) and the left and right shots swapped.
+    pub fn mirrored(&self) -> State {
+        let mut crop = self.crop;
+        for row in crop.chunks_mut(CROP_SIZE) {
+            row.reverse();
+        }
+        State { crop, shot: mirror_action(self.shot), count_norm: self.count_norm }
+    }
+}
+
+/// The action that mirrors `a` left–right: left ↔ right, back and front unchanged.
+pub fn mirror_action(a: u8) -> u8 {
+    match Shot::from_index(a as usize) {
+        Shot::Left => Shot::Right.index() as u8,
+        Shot::Right => Shot::Left.index() as u8,
+        _ => a,
+    }
 }
 
 impl From<&Observation> for State {
@@ -331,5 +352,21 @@ mod tests {
         assert_eq!(greedy(&[1.0, 2.0, 2.0, 0.0]), Shot::Front);
         assert_eq!(greedy(&[f32::NAN, 0.0, -1.0, 0.5]), Shot::Right);
         assert_eq!(greedy(&[0.0; 4]), Shot::Back);
+    }
+
+    #[test]
+    fn mirroring_swaps_left_and_right() {
+        // A wall along the actor's left (crop columns 0–2), the drone on the left shot.
+        let crop = std::array::from_fn(|i| if i % CROP_SIZE < 3 { 40 } else { 0 });
+        let s = State { crop, shot: Shot::Left.index() as u8, count_norm: 0.4 };
+        let m = s.mirrored();
+        assert_eq!(m.shot, Shot::Right.index() as u8);
+        assert_eq!(m.count_norm, 0.4);
+        for row in m.crop.chunks(CROP_SIZE) {
+            assert_eq!(row[..CROP_SIZE - 3], [0; CROP_SIZE - 3]);
+            assert_eq!(row[CROP_SIZE - 3..], [40; 3]);
+        }
+        assert_eq!(m.mirrored(), s);
+        assert_eq!([0, 1, 2, 3].map(mirror_action), [0, 1, 3, 2]);
     }
 }

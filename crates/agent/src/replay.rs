@@ -22,6 +22,13 @@ pub struct Transition {
     pub done: bool,
 }
 
+impl Transition {
+    /// The same step in the world mirrored about the actor's path (`State::mirrored`).
+    pub fn mirrored(&self) -> Transition {
+        Transition { s: self.s.mirrored(), a: crate::net::mirror_action(self.a), r: self.r, s2: self.s2.mirrored(), done: self.done }
+    }
+}
+
 /// A ring buffer of transitions.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Replay {
