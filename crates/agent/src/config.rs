@@ -49,8 +49,8 @@ pub struct AgentConfig {
     /// does not give it. An episode is only 5 steps and its end is a time limit the state
     /// does not show (c is the count of the current shot, not the step), so with γ near 1
     /// the targets of one state disagree with the steps left; 0.3 looks one or two steps
-    /// ahead (worth it: staying at c = 1 pays at c = 2) and learns the block world best
-    /// (see `docs/results.md`).
+    /// ahead (worth it: staying at c = 1 pays at c = 2); it did best on test map 1 and within
+    /// 0.01 of the best γ on the training map and test map 2 (see `docs/results.md`).
     pub gamma: f32,
     /// ε of the ε-greedy policy at the first episode (default 1.0).
     pub epsilon_start: f64,

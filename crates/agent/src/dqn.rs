@@ -259,6 +259,39 @@ mod tests {
     }
 
     #[test]
+    fn an_update_targets_r_plus_gamma_max_of_the_round_weights() {
+        // A step that is not the episode's last: y = R + γ·max_a' Q(s', a'; target), and the
+        // loss the update reports is the Huber loss of Q(s, a; θ) against that y, computed
+        // here by hand from the two networks' Q-values.
+        let cfg = TrainConfig::default();
+        let mut dqn = Dqn::new(&cfg, 7);
+        let dev = infer_device();
+        let s = State { crop: [30; cinedrone_world::CROP_CELLS], shot: 1, count_norm: 0.2 };
+        let s2 = State { crop: [90; cinedrone_world::CROP_CELLS], shot: 2, count_norm: 0.4 };
+        // The round's weights: the network after a few updates elsewhere, then frozen.
+        let other = Transition { s: s2, a: 0, r: 3.0, s2, done: true };
+        for _ in 0..5 {
+            dqn.update(&[other], &dqn.greedy_net());
+        }
+        let target = dqn.greedy_net();
+        let max_next = target.q_values(&s2, &dev).iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let q_sa = dqn.greedy_net().q_values(&s, &dev)[3];
+        let r = 0.5;
+        let y = r + cfg.agent.gamma * max_next;
+        let e = (q_sa - y).abs();
+        let by_hand = if e <= 1.0 { 0.5 * e * e } else { e - 0.5 };
+        let t = Transition { s, a: 3, r, s2, done: false };
+        let reported = dqn.update(&[t], &target);
+        assert!((reported - by_hand).abs() < 1e-5, "reported {reported}, by hand {by_hand} (q {q_sa}, y {y})");
+        // The same step marked as the episode's end targets R alone.
+        let q_sa = dqn.greedy_net().q_values(&s, &dev)[3];
+        let e = (q_sa - r).abs();
+        let by_hand = if e <= 1.0 { 0.5 * e * e } else { e - 0.5 };
+        let reported = dqn.update(&[Transition { done: true, ..t }], &target);
+        assert!((reported - by_hand).abs() < 1e-5, "reported {reported}, by hand {by_hand}");
+    }
+
+    #[test]
     fn an_update_moves_q_toward_the_target() {
         let cfg = TrainConfig::default();
         let mut dqn = Dqn::new(&cfg, 5);

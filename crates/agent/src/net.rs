@@ -132,6 +132,25 @@ fn linear(d_in: usize, d_out: usize, rng: &mut ChaCha8Rng, id: &mut u64, device:
 }
 
 impl QNet {
+    /// The on-disk name of the first tensor holding a NaN or an infinity, if any.
+    pub fn non_finite_tensor(&self) -> Option<String> {
+        let finite = |t: Tensor<2>| t.into_data().iter::<f32>().all(f32::is_finite);
+        let finite1 = |t: Tensor<1>| t.into_data().iter::<f32>().all(f32::is_finite);
+        for (lane, layers) in [("map", &self.map), ("shot", &self.shot), ("count", &self.count), ("joint", &self.joint)] {
+            for (k, l) in layers.iter().enumerate() {
+                if !finite(l.weight.val()) {
+                    return Some(format!("{lane}.{k}.weight"));
+                }
+                if let Some(b) = &l.bias
+                    && !finite1(b.val())
+                {
+                    return Some(format!("{lane}.{k}.bias"));
+                }
+            }
+        }
+        None
+    }
+
     /// A freshly initialised network of `shape` on `device`, weights drawn from `seed`.
     pub fn new(shape: &NetShape, seed: u64, device: &Device) -> QNet {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -194,7 +213,7 @@ impl QNet {
 }
 
 /// A copy of a [`QNet`]'s weights for acting: the single-state forward pass in plain Rust,
-/// without burn's per-operation overhead (several times faster for one state; see
+/// without burn's per-operation overhead (about twice as fast for one state; see
 /// `cinedrone bench agent`). Same layers and order of operations on every machine, so the
 /// same Q-values for the same weights; it agrees with [`QNet::forward`] to float rounding
 /// (a test holds them to 1e-5).

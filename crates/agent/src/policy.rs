@@ -80,7 +80,10 @@ impl DqnPolicy {
         let bytes = std::fs::read(&path).map_err(|e| AgentError::io(&path, e))?;
         let config = path.parent().unwrap_or(Path::new(".")).join(files::CONFIG);
         let found = shape_from_file(&bytes, &path)?;
-        let expected = if config.is_file() { NetShape::of(&TrainConfig::from_file(&config)?.agent) } else { found.clone() };
+        // A config.toml beside the weights gives the sizes when it is a training run's (it
+        // has an `[agent]` table); any other file of that name, say a simulator config in the
+        // working directory, is no statement about this network.
+        let expected = if is_training_config(&config) { NetShape::of(&TrainConfig::from_file(&config)?.agent) } else { found.clone() };
         if found != expected {
             return Err(AgentError::weights(&path, format!("does not fit the network of {}: layer sizes {found:?}, expected {expected:?}", config.display())));
         }
@@ -116,4 +119,9 @@ impl Policy for DqnPolicy {
     fn act(&mut self, _env: &Env, obs: &Observation) -> Shot {
         greedy(&self.q_values(obs))
     }
+}
+
+/// Whether `path` is a file whose TOML has an `[agent]` table (a training run's config).
+fn is_training_config(path: &Path) -> bool {
+    std::fs::read_to_string(path).ok().and_then(|t| t.parse::<toml::Table>().ok()).is_some_and(|t| t.contains_key("agent"))
 }

@@ -100,7 +100,9 @@ impl Replay {
         if capacity == 0 || len > capacity || capacity > 100_000_000 || (len < capacity && next != 0) || next >= capacity.max(1) {
             return Err(bad("inconsistent header"));
         }
-        let mut items = Vec::with_capacity(len);
+        // Reserve no more than a modest amount up front: a damaged header must fail on the
+        // read, not on a huge allocation.
+        let mut items = Vec::with_capacity(len.min(1 << 16));
         let mut f4 = [0u8; 4];
         for _ in 0..len {
             let mut states = [State { crop: [0; CROP_CELLS], shot: 0, count_norm: 0.0 }; 2];

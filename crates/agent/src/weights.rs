@@ -30,7 +30,8 @@ pub fn save(net: &QNet, path: &Path) -> Result<(), AgentError> {
 /// Writes `bytes` to `path` through a scratch file in the same directory and a rename.
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
     use std::io::Write;
-    cinedrone_world::file::atomic_write(path, |w| w.write_all(bytes)).map_err(|e| AgentError::io(path, std::io::Error::other(e.to_string())))
+    // The world crate's error already names the file.
+    cinedrone_world::file::atomic_write(path, |w| w.write_all(bytes)).map_err(AgentError::from)
 }
 
 /// Loads SafeTensors bytes into `net`, which must have exactly the file's tensors and shapes.
@@ -47,6 +48,11 @@ pub fn load_bytes(net: &mut QNet, bytes: Vec<u8>, path: &Path) -> Result<(), Age
     }
     if let Some(name) = result.unused.first() {
         return Err(AgentError::weights(path, format!("does not fit the network: unexpected tensor '{name}' ({} unexpected)", result.unused.len())));
+    }
+    // Damaged data inside a tensor passes every check above; a NaN or infinite weight is the
+    // one sign of it that would otherwise make a policy act at random without a word.
+    if let Some(name) = net.non_finite_tensor() {
+        return Err(AgentError::weights(path, format!("tensor '{name}' holds NaN or infinite values (corrupt file?)")));
     }
     Ok(())
 }

@@ -70,7 +70,8 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
 }
 
 /// The DQN's speed on one thread: one minibatch update (batch 32 and 256) and one
-/// single-state forward pass, each the median of repeated timings.
+/// single-state forward pass: updates the median of 200 timed updates, forward passes the
+/// mean over 20,000 (one pass is too short to time alone).
 fn bench_agent() -> Result<()> {
     use cinedrone_agent::speed;
     println!("DQN speed, one thread (burn Flex CPU backend), default network ({} parameters)", speed::num_params());

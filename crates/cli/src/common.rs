@@ -107,5 +107,6 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
 /// Writes text to a file atomically, with context.
 pub fn write_text(path: &Path, text: &str) -> Result<()> {
     use std::io::Write;
-    cinedrone_world::file::atomic_write(path, |w| w.write_all(text.as_bytes())).with_context(|| format!("writing {}", path.display()))
+    // The error already names the file.
+    Ok(cinedrone_world::file::atomic_write(path, |w| w.write_all(text.as_bytes()))?)
 }

@@ -111,6 +111,14 @@ fn bad_weight_files_exit_2_with_a_clear_message() {
     std::fs::write(&corrupt, &bytes).unwrap();
     fails_with(&eval(&corrupt), &["corrupt.safetensors", "truncated or corrupt"]);
 
+    // Damaged data inside a tensor (a NaN where a weight was): the header is intact.
+    let nan = tmp.path().join("nan.safetensors");
+    let mut bytes = good.clone();
+    let data_start = 8 + u64::from_le_bytes(good[..8].try_into().unwrap()) as usize;
+    bytes[data_start..data_start + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(&nan, &bytes).unwrap();
+    fails_with(&eval(&nan), &["nan.safetensors", "NaN or infinite"]);
+
     let empty = tmp.path().join("empty.safetensors");
     std::fs::write(&empty, b"").unwrap();
     fails_with(&eval(&empty), &["empty.safetensors", "truncated or corrupt"]);
