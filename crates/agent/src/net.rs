@@ -134,15 +134,14 @@ fn linear(d_in: usize, d_out: usize, rng: &mut ChaCha8Rng, id: &mut u64, device:
 impl QNet {
     /// The on-disk name of the first tensor holding a NaN or an infinity, if any.
     pub fn non_finite_tensor(&self) -> Option<String> {
-        let finite = |t: Tensor<2>| t.into_data().iter::<f32>().all(f32::is_finite);
-        let finite1 = |t: Tensor<1>| t.into_data().iter::<f32>().all(f32::is_finite);
+        let finite = |d: TensorData| d.iter::<f32>().all(f32::is_finite);
         for (lane, layers) in [("map", &self.map), ("shot", &self.shot), ("count", &self.count), ("joint", &self.joint)] {
             for (k, l) in layers.iter().enumerate() {
-                if !finite(l.weight.val()) {
+                if !finite(l.weight.val().into_data()) {
                     return Some(format!("{lane}.{k}.weight"));
                 }
                 if let Some(b) = &l.bias
-                    && !finite1(b.val())
+                    && !finite(b.val().into_data())
                 {
                     return Some(format!("{lane}.{k}.bias"));
                 }
