@@ -1,0 +1,94 @@
+//! Access tokens shared by the web apps: every route requires the token, given as
+//! `?token=T` or `Authorization: Bearer T`; anything else is answered 401. Tokens are compared
+//! in constant time, so a wrong guess does not leak how many characters were right.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use axum::extract::{Request, State};
+use axum::http::{StatusCode, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+
+/// A random token of 32 hex digits from the operating system's generator.
+pub fn random_token() -> String {
+    use std::io::Read;
+    let mut bytes = [0u8; 16];
+    // /dev/urandom is always there on the Linux machines this runs on; a failed read is a
+    // broken system, and a predictable token would be worse than stopping.
+    std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut bytes)).expect("reading /dev/urandom for a token");
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Checks a token given on the command line: 8–128 characters of `[A-Za-z0-9_-]`, so that it
+/// survives a URL unescaped.
+pub fn validate_token(token: &str) -> Result<(), String> {
+    if !(8..=128).contains(&token.len()) {
+        return Err(format!("must be 8 to 128 characters long, not {}", token.len()));
+    }
+    if !token.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
+        return Err("may hold only letters, digits, '-' and '_'".into());
+    }
+    Ok(())
+}
+
+/// A warning to print when `addr` is reachable from other machines.
+pub fn bind_warning(addr: &SocketAddr) -> Option<String> {
+    (!addr.ip().is_loopback()).then(|| format!("warning: listening on {addr}, reachable from other machines; anyone with the token can use it"))
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The token a request carries, from `Authorization: Bearer T` or the `token` query parameter.
+pub fn request_token(req: &Request) -> Option<String> {
+    if let Some(v) = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok())
+        && let Some(t) = v.strip_prefix("Bearer ")
+    {
+        return Some(t.trim().to_string());
+    }
+    let query = req.uri().query()?;
+    query.split('&').find_map(|kv| kv.strip_prefix("token=")).map(|t| t.to_string())
+}
+
+/// Middleware: passes requests with the right token, answers 401 to the rest.
+pub async fn require_token(State(token): State<Arc<str>>, req: Request, next: Next) -> Response {
+    match request_token(&req) {
+        Some(t) if constant_time_eq(t.as_bytes(), token.as_bytes()) => next.run(req).await,
+        _ => (StatusCode::UNAUTHORIZED, [(header::WWW_AUTHENTICATE, "Bearer")], "401 unauthorized: pass the token as ?token=T or Authorization: Bearer T\n").into_response(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_are_random_hex_and_validated() {
+        let (a, b) = (random_token(), random_token());
+        assert_eq!(a.len(), 32);
+        assert_ne!(a, b);
+        assert!(validate_token(&a).is_ok());
+        assert!(validate_token("short").is_err());
+        assert!(validate_token("has space in it").is_err());
+        assert!(validate_token(&"x".repeat(129)).is_err());
+    }
+
+    #[test]
+    fn only_loopback_binds_quietly() {
+        assert!(bind_warning(&"127.0.0.1:8080".parse().unwrap()).is_none());
+        assert!(bind_warning(&"[::1]:8080".parse().unwrap()).is_none());
+        assert!(bind_warning(&"0.0.0.0:8080".parse().unwrap()).is_some());
+    }
+
+    #[test]
+    fn constant_time_compare() {
+        assert!(constant_time_eq(b"abc", b"abc"));
+        assert!(!constant_time_eq(b"abc", b"abd"));
+        assert!(!constant_time_eq(b"abc", b"ab"));
+    }
+}

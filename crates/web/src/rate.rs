@@ -1,0 +1,1 @@
+//! `cinedrone rate`: a DQN training run whose reward is live star ratings.
