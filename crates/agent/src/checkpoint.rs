@@ -23,7 +23,9 @@ use crate::replay::Replay;
 use crate::weights;
 
 const MAGIC: &[u8; 8] = b"CDDQNCK1";
-const VERSION: u32 = 1;
+/// Version 2 added each episode's rated-step count and hand-crafted reward sum to the log;
+/// version 1 files (hand-crafted runs, where both equal the logged ones) still load.
+const VERSION: u32 = 2;
 
 /// What a checkpoint says about the run it belongs to.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,23 +75,28 @@ fn encode_log(log: &[EpisodeLog]) -> Vec<u8> {
         v.extend_from_slice(&e.loss.unwrap_or(0.0).to_bits().to_le_bytes());
         v.extend_from_slice(&e.updates.to_le_bytes());
         v.push(e.collided as u8);
+        v.extend_from_slice(&e.rated_steps.to_le_bytes());
+        v.extend_from_slice(&e.handcrafted_total.to_bits().to_le_bytes());
     }
     v
 }
 
-fn decode_log(b: &[u8]) -> Option<Vec<EpisodeLog>> {
-    const N: usize = 8 + 4 + 8 + 8 + 1 + 8 + 4 + 1;
-    if !b.len().is_multiple_of(N) {
+fn decode_log(b: &[u8], version: u32) -> Option<Vec<EpisodeLog>> {
+    const N1: usize = 8 + 4 + 8 + 8 + 1 + 8 + 4 + 1;
+    let n = if version >= 2 { N1 + 4 + 8 } else { N1 };
+    if !b.len().is_multiple_of(n) {
         return None;
     }
     let u64_at = |s: &[u8], o: usize| u64::from_le_bytes(s[o..o + 8].try_into().unwrap());
     let u32_at = |s: &[u8], o: usize| u32::from_le_bytes(s[o..o + 4].try_into().unwrap());
     Some(
-        b.chunks_exact(N)
+        b.chunks_exact(n)
             .map(|s| EpisodeLog {
                 episode: u64_at(s, 0),
                 steps: u32_at(s, 8),
                 total_reward: f64::from_bits(u64_at(s, 12)),
+                rated_steps: if version >= 2 { u32_at(s, N1) } else { u32_at(s, 8) },
+                handcrafted_total: f64::from_bits(if version >= 2 { u64_at(s, N1 + 4) } else { u64_at(s, 12) }),
                 epsilon: f64::from_bits(u64_at(s, 20)),
                 loss: (s[28] == 1).then(|| f64::from_bits(u64_at(s, 29))),
                 updates: u32_at(s, 37),
@@ -166,11 +173,11 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<(RunInfo, TrainConfig, Dq
         return Err(bad(format!("expected 5 sections, found {}", sections.len())));
     };
     let info: RunInfo = serde_json::from_slice(info).map_err(|e| bad(format!("bad header: {e}")))?;
-    if info.version != VERSION {
+    if !(1..=VERSION).contains(&info.version) {
         return Err(bad(format!("checkpoint format version {} (this build reads {VERSION})", info.version)));
     }
     let cfg = TrainConfig::from_toml(&info.config, None).map_err(|e| bad(format!("bad config in checkpoint: {e}")))?;
-    let log = decode_log(log).ok_or_else(|| bad("bad episode log".into()))?;
+    let log = decode_log(log, info.version).ok_or_else(|| bad("bad episode log".into()))?;
     let mut net = QNet::new(&NetShape::of(&cfg.agent), 0, &train_device());
     weights::load_bytes(&mut net, model.to_vec(), path)?;
     let optim = optimizer(&cfg.agent).from_bytes(Bytes::from_bytes_vec(optim.to_vec())).map_err(|e| bad(format!("bad optimiser state: {e}")))?;

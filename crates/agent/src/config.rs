@@ -78,6 +78,13 @@ pub struct AgentConfig {
     /// sees for free (default false, as Algorithm 1).
     pub mirror_replay: bool,
 
+    // --- reward -----------------------------------------------------------------------
+    /// Where the step reward comes from (default "handcrafted"): "handcrafted" (the paper's
+    /// Eq. 1–5), "raters" (the synthetic rater panel of `[raters]`, `train --reward raters`)
+    /// or "human" (live star ratings, set by `cinedrone rate`). Algorithm 1 and every other
+    /// value here are the same whichever it is.
+    pub reward_source: RewardSourceKind,
+
     // --- bookkeeping ------------------------------------------------------------------
     /// A resumable checkpoint is written after every this many episodes (default 25).
     pub checkpoint_every_episodes: u64,
@@ -107,6 +114,7 @@ impl Default for AgentConfig {
             epochs_per_update: 1,
             max_batches_per_update: 0,
             mirror_replay: false,
+            reward_source: RewardSourceKind::Handcrafted,
             checkpoint_every_episodes: 25,
             curve_episodes_per_point: 30,
         }
@@ -166,6 +174,157 @@ impl AgentConfig {
     }
 }
 
+/// Where a training run's step rewards come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardSourceKind {
+    /// The hand-crafted reward of the paper's Eq. 1–5.
+    #[default]
+    Handcrafted,
+    /// The synthetic rater panel (`[raters]`).
+    Raters,
+    /// Live ratings from people (`cinedrone rate`).
+    Human,
+}
+
+impl RewardSourceKind {
+    /// The name used in config files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            RewardSourceKind::Handcrafted => "handcrafted",
+            RewardSourceKind::Raters => "raters",
+            RewardSourceKind::Human => "human",
+        }
+    }
+    /// Parses a name.
+    pub fn parse(s: &str) -> Result<RewardSourceKind, String> {
+        match s {
+            "handcrafted" => Ok(RewardSourceKind::Handcrafted),
+            "raters" => Ok(RewardSourceKind::Raters),
+            "human" => Ok(RewardSourceKind::Human),
+            _ => Err(format!("unknown reward source '{s}' (handcrafted, raters, human)")),
+        }
+    }
+}
+
+/// The synthetic rater panel (`[raters]`): emulated people who rate every step 1–5 stars (0
+/// for a crash) from its frame metrics; the model is `cinedrone_reward::raters`. Used when
+/// `[agent] reward_source = "raters"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RatersConfig {
+    /// Number of raters (default 3; 1–64). A step's reward is the mean of their mapped stars.
+    pub count: usize,
+    /// Each rater's bias in stars, added before rounding: one value per rater, or one value
+    /// for all (default [0.0, 0.4, -0.4]; each within [-4, 4]).
+    pub bias: Vec<f64>,
+    /// Each rater's noise, the standard deviation of a Gaussian in stars: one value per rater,
+    /// or one for all (default [0.5]; each within [0, 4]).
+    pub noise: Vec<f64>,
+    /// Seed of the raters' noise (default 0); the draws of rater k at a step are seeded from
+    /// it, k, the episode and the step, so they do not depend on anything else in the run.
+    pub seed: u64,
+}
+
+impl Default for RatersConfig {
+    fn default() -> Self {
+        RatersConfig { count: 3, bias: vec![0.0, 0.4, -0.4], noise: vec![0.5], seed: 0 }
+    }
+}
+
+impl RatersConfig {
+    /// Checks every value; errors name the field as `raters.FIELD`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let err = |field: &str, reason: String| Err(ConfigError { path: None, field: format!("raters.{field}"), reason });
+        if !(1..=64).contains(&self.count) {
+            return err("count", format!("must be 1-64 raters, got {}", self.count));
+        }
+        for (field, list, max) in [("bias", &self.bias, 4.0), ("noise", &self.noise, 4.0)] {
+            if list.len() != 1 && list.len() != self.count {
+                return err(field, format!("needs one value per rater ({}) or one for all, got {}", self.count, list.len()));
+            }
+            let lo = if field == "noise" { 0.0 } else { -max };
+            if let Some(v) = list.iter().find(|v| !(v.is_finite() && **v >= lo && **v <= max)) {
+                return err(field, format!("values must be within [{lo}, {max}] stars, got {v}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Rater `k`'s bias and noise.
+    pub fn rater(&self, k: usize) -> cinedrone_reward::raters::Rater {
+        let pick = |l: &Vec<f64>| if l.len() == 1 { l[0] } else { l[k] };
+        cinedrone_reward::raters::Rater { bias: pick(&self.bias), noise: pick(&self.noise) }
+    }
+}
+
+/// What an unrated step becomes when `[rate] timeout_s` runs out.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RateFallback {
+    /// The transition is not stored (the step is recorded as skipped).
+    #[default]
+    Skip,
+    /// The step's hand-crafted reward stands in (recorded as such).
+    Handcrafted,
+}
+
+/// The live rating app (`[rate]`, `cinedrone rate`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RateConfig {
+    /// A step closes this many seconds after its first rating, unless every present rater
+    /// has rated it before (default 5.0; 0.1–3600).
+    pub window_s: f64,
+    /// Seconds an open step waits for its first rating before `fallback` applies; absent
+    /// waits for ever (default absent; 0.1–86400 when given).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timeout_s: Option<f64>,
+    /// What a step nobody rated within `timeout_s` becomes (default "skip": the transition is
+    /// not stored; "handcrafted": its hand-crafted reward).
+    pub fallback: RateFallback,
+    /// A rater counts as present (a step waits for them) for this many seconds after their
+    /// last request (default 30; 1–3600).
+    pub presence_s: f64,
+    /// Camera frames per second of the live stream at speed 1 (default 10, the simulation
+    /// tick; 1–30). Faster runs skip frames to keep the stream at most this rate.
+    pub stream_fps: f64,
+    /// JPEG quality of the streamed frames (default 80; 10–100).
+    pub jpeg_quality: u8,
+}
+
+impl Default for RateConfig {
+    fn default() -> Self {
+        RateConfig { window_s: 5.0, timeout_s: None, fallback: RateFallback::Skip, presence_s: 30.0, stream_fps: 10.0, jpeg_quality: 80 }
+    }
+}
+
+impl RateConfig {
+    /// Checks every value; errors name the field as `rate.FIELD`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let err = |field: &str, reason: String| Err(ConfigError { path: None, field: format!("rate.{field}"), reason });
+        let within = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
+        if !within(self.window_s, 0.1, 3600.0) {
+            return err("window_s", format!("must be within [0.1, 3600] s, got {}", self.window_s));
+        }
+        if let Some(t) = self.timeout_s
+            && !within(t, 0.1, 86_400.0)
+        {
+            return err("timeout_s", format!("must be within [0.1, 86400] s, got {t}"));
+        }
+        if !within(self.presence_s, 1.0, 3600.0) {
+            return err("presence_s", format!("must be within [1, 3600] s, got {}", self.presence_s));
+        }
+        if !within(self.stream_fps, 1.0, 30.0) {
+            return err("stream_fps", format!("must be within [1, 30] frames per second, got {}", self.stream_fps));
+        }
+        if !(10..=100).contains(&self.jpeg_quality) {
+            return err("jpeg_quality", format!("must be 10-100, got {}", self.jpeg_quality));
+        }
+        Ok(())
+    }
+}
+
 /// A training run's whole configuration: the simulator's and the agent's.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct TrainConfig {
@@ -173,6 +332,34 @@ pub struct TrainConfig {
     pub sim: Config,
     /// The agent and its training (`[agent]`).
     pub agent: AgentConfig,
+    /// The synthetic rater panel (`[raters]`), used with `reward_source = "raters"`.
+    pub raters: RatersConfig,
+    /// The live rating app (`[rate]`), used with `reward_source = "human"`.
+    pub rate: RateConfig,
+}
+
+/// Reads table `name` of `table` (removing it) into `T`, with errors that name the key.
+fn take_table<T: serde::de::DeserializeOwned + Default>(table: &mut toml::Table, name: &str, path: Option<&Path>) -> Result<T, ConfigError> {
+    match table.remove(name) {
+        None => Ok(T::default()),
+        Some(toml::Value::Table(t)) => {
+            let text = toml::to_string(&t).expect("a TOML table serialises");
+            toml::from_str::<T>(&text).map_err(|e| {
+                // The key on the line where the error starts.
+                let key = e.span().and_then(|s| {
+                    let start = s.start.min(text.len());
+                    let line_start = text[..start].rfind('\n').map(|i| i + 1).unwrap_or(0);
+                    Some(text[line_start..].lines().next()?.split('=').next()?.trim().to_string())
+                });
+                ConfigError {
+                    path: path.map(Path::to_path_buf),
+                    field: key.filter(|k| !k.is_empty()).map(|k| format!("{name}.{k}")).unwrap_or_else(|| name.into()),
+                    reason: e.message().replace('\n', " "),
+                }
+            })
+        }
+        Some(_) => Err(ConfigError { path: path.map(Path::to_path_buf), field: name.into(), reason: "must be a table".into() }),
+    }
 }
 
 impl TrainConfig {
@@ -183,29 +370,14 @@ impl TrainConfig {
             e
         };
         let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError { path: path.map(Path::to_path_buf), field: "toml".into(), reason: e.message().replace('\n', " ") })?;
-        let agent = match table.remove("agent") {
-            None => AgentConfig::default(),
-            Some(toml::Value::Table(t)) => {
-                let agent_text = toml::to_string(&t).expect("a TOML table serialises");
-                toml::from_str::<AgentConfig>(&agent_text).map_err(|e| {
-                    // The key on the line where the error starts.
-                    let key = e.span().and_then(|s| {
-                        let start = s.start.min(agent_text.len());
-                        let line_start = agent_text[..start].rfind('\n').map(|i| i + 1).unwrap_or(0);
-                        Some(agent_text[line_start..].lines().next()?.split('=').next()?.trim().to_string())
-                    });
-                    ConfigError {
-                        path: path.map(Path::to_path_buf),
-                        field: key.filter(|k| !k.is_empty()).map(|k| format!("agent.{k}")).unwrap_or_else(|| "agent".into()),
-                        reason: e.message().replace('\n', " "),
-                    }
-                })?
-            }
-            Some(_) => return Err(ConfigError { path: path.map(Path::to_path_buf), field: "agent".into(), reason: "must be a table".into() }),
-        };
+        let agent: AgentConfig = take_table(&mut table, "agent", path)?;
+        let raters: RatersConfig = take_table(&mut table, "raters", path)?;
+        let rate: RateConfig = take_table(&mut table, "rate", path)?;
         agent.validate().map_err(with_path)?;
+        raters.validate().map_err(with_path)?;
+        rate.validate().map_err(with_path)?;
         let sim = if table.is_empty() { Config::default() } else { Config::from_toml(&toml::to_string(&table).expect("a TOML table serialises"), path)? };
-        Ok(TrainConfig { sim, agent })
+        Ok(TrainConfig { sim, agent, raters, rate })
     }
 
     /// Reads and checks a training config file.
@@ -214,16 +386,21 @@ impl TrainConfig {
         Self::from_toml(&text, Some(path))
     }
 
-    /// Both parts as one TOML document (the simulator's tables, then `[agent]`).
+    /// Every part as one TOML document (the simulator's tables, then `[agent]`, `[raters]`
+    /// and `[rate]`).
     pub fn to_toml(&self) -> String {
         let agent = toml::to_string(&self.agent).expect("an agent config always serialises");
-        format!("{}\n[agent]\n{agent}", self.sim.to_toml())
+        let raters = toml::to_string(&self.raters).expect("a raters config always serialises");
+        let rate = toml::to_string(&self.rate).expect("a rate config always serialises");
+        format!("{}\n[agent]\n{agent}\n[raters]\n{raters}\n[rate]\n{rate}", self.sim.to_toml())
     }
 
-    /// Checks both parts.
+    /// Checks every part.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.sim.validate()?;
-        self.agent.validate()
+        self.agent.validate()?;
+        self.raters.validate()?;
+        self.rate.validate()
     }
 }
 
@@ -278,6 +455,27 @@ mod tests {
         assert_eq!(e.field, "agent.gamma");
         let e = TrainConfig::from_toml("[drone]\nmax_sped = 1\n", None).unwrap_err();
         assert_eq!(e.field, "drone.max_sped");
+    }
+
+    #[test]
+    fn raters_and_rate_tables_round_trip_and_validate() {
+        let mut c = TrainConfig::default();
+        c.agent.reward_source = RewardSourceKind::Raters;
+        c.raters.count = 2;
+        c.raters.bias = vec![0.5, -0.5];
+        c.rate.timeout_s = Some(12.0);
+        c.rate.fallback = RateFallback::Handcrafted;
+        let back = TrainConfig::from_toml(&c.to_toml(), None).unwrap();
+        assert_eq!(back, c);
+        assert_eq!(TrainConfig::from_toml(&TrainConfig::default().to_toml(), None).unwrap().rate.timeout_s, None);
+        let e = TrainConfig::from_toml("[raters]\ncount = 2\nbias = [1.0, 2.0, 3.0]\n", Some(Path::new("r.toml"))).unwrap_err();
+        assert_eq!(e.field, "raters.bias");
+        assert!(e.to_string().starts_with("r.toml: raters.bias:"), "{e}");
+        assert_eq!(TrainConfig::from_toml("[raters]\nnoise = [-1.0]\n", None).unwrap_err().field, "raters.noise");
+        assert_eq!(TrainConfig::from_toml("[rate]\nwindow_s = 0.0\n", None).unwrap_err().field, "rate.window_s");
+        assert_eq!(TrainConfig::from_toml("[rate]\nfallback = \"retry\"\n", None).unwrap_err().field, "rate.fallback");
+        assert_eq!(TrainConfig::from_toml("[rate]\nwindoww = 1\n", None).unwrap_err().field, "rate.windoww");
+        assert_eq!(TrainConfig::from_toml("[agent]\nreward_source = \"crowd\"\n", None).unwrap_err().field, "agent.reward_source");
     }
 
     #[test]

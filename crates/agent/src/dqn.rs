@@ -34,6 +34,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{AgentConfig, TrainConfig};
+use crate::error::AgentError;
+use crate::reward_source::{Handcrafted, Rated, RewardSource};
 use crate::net::{ACTIONS, FastNet, NetShape, QNet, State, greedy};
 use crate::replay::{Replay, Transition};
 
@@ -84,8 +86,13 @@ pub struct EpisodeLog {
     pub episode: u64,
     /// Decisions taken.
     pub steps: u32,
-    /// Sum of the step rewards.
+    /// Sum of the step rewards from the run's reward source, over the rated steps.
     pub total_reward: f64,
+    /// Decisions whose transition was stored (all of them unless a reward source skipped some).
+    pub rated_steps: u32,
+    /// Sum of the hand-crafted rewards of all decisions (equal to `total_reward` when the
+    /// source is the hand-crafted reward), for comparing runs across sources.
+    pub handcrafted_total: f64,
     /// ε used in the episode.
     pub epsilon: f64,
     /// Mean Huber loss of the update round after the episode, if there was one.
@@ -97,9 +104,13 @@ pub struct EpisodeLog {
 }
 
 impl EpisodeLog {
-    /// Total reward over decisions.
+    /// The source's reward per rated step.
     pub fn mean_reward_per_step(&self) -> f64 {
-        if self.steps == 0 { 0.0 } else { self.total_reward / self.steps as f64 }
+        if self.rated_steps == 0 { 0.0 } else { self.total_reward / self.rated_steps as f64 }
+    }
+    /// The hand-crafted reward per decision.
+    pub fn mean_handcrafted_per_step(&self) -> f64 {
+        if self.steps == 0 { 0.0 } else { self.handcrafted_total / self.steps as f64 }
     }
 }
 
@@ -151,30 +162,43 @@ impl Dqn {
         self.net.valid()
     }
 
-    /// Runs the next episode on `env`: act, step, store for every decision, then learn if
-    /// this is a K-th episode, then log.
+    /// Runs the next episode on `env` with the hand-crafted reward: act, step, store for
+    /// every decision, then learn if this is a K-th episode, then log.
     pub fn run_episode(&mut self, env: &mut Env) -> EpisodeLog {
+        self.run_episode_with(env, &mut Handcrafted).expect("the hand-crafted reward never fails")
+    }
+
+    /// Runs the next episode on `env`, each step's reward from `source`: act, step, rate,
+    /// store for every decision, then learn if this is a K-th episode, then log. A step the
+    /// source skips is not stored; the episode goes on from its next state.
+    pub fn run_episode_with(&mut self, env: &mut Env, source: &mut dyn RewardSource) -> Result<EpisodeLog, AgentError> {
         let i = self.episode;
         let epsilon = self.epsilon(i);
         // The weights change only in `learn`, so one inference copy serves the episode.
         let actor = FastNet::of(&self.net);
-        let mut s = State::from(&env.reset(episode_seed(self.seed, i)));
-        let (mut steps, mut total, mut collided) = (0u32, 0.0f64, false);
+        let seed = episode_seed(self.seed, i);
+        source.episode_start(i, seed)?;
+        let mut s = State::from(&env.reset(seed));
+        let (mut steps, mut rated, mut total, mut handcrafted, mut collided) = (0u32, 0u32, 0.0f64, 0.0f64, false);
         loop {
             // act: ε-greedy (one uniform draw always, a second when exploring).
             let a = if self.rng.random::<f64>() < epsilon { Shot::from_index(self.rng.random_range(0..ACTIONS)) } else { greedy(&actor.q_values(&s)) };
             // step
             let out = env.step(a);
             let s2 = State::from(&out.obs);
-            // store
-            let t = Transition { s, a: a.index() as u8, r: out.reward as f32, s2, done: out.done };
-            self.replay.push(t);
-            if self.cfg.mirror_replay {
-                self.replay.push(t.mirrored());
-            }
             steps += 1;
-            total += out.reward;
+            handcrafted += out.reward;
             collided |= out.info.reward.collided;
+            // rate, then store
+            if let Rated::Reward(r) = source.reward(i, &out)? {
+                let t = Transition { s, a: a.index() as u8, r: r as f32, s2, done: out.done };
+                self.replay.push(t);
+                if self.cfg.mirror_replay {
+                    self.replay.push(t.mirrored());
+                }
+                rated += 1;
+                total += r;
+            }
             s = s2;
             if out.done {
                 break;
@@ -184,9 +208,10 @@ impl Dqn {
         let (loss, updates) = if (i + 1).is_multiple_of(self.cfg.update_every_episodes) { self.learn() } else { (None, 0) };
         // log
         self.episode += 1;
-        let log = EpisodeLog { episode: i, steps, total_reward: total, epsilon, loss, updates, collided };
+        let log = EpisodeLog { episode: i, steps, total_reward: total, rated_steps: rated, handcrafted_total: handcrafted, epsilon, loss, updates, collided };
         self.log.push(log);
-        log
+        source.episode_end(&log)?;
+        Ok(log)
     }
 
     /// One update round: the replay cut into random minibatches of size n (the last one may

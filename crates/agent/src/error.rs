@@ -38,6 +38,12 @@ pub enum AgentError {
     /// The world or route.
     #[error(transparent)]
     World(#[from] cinedrone_world::WorldError),
+    /// The reward source could not go on (a rating run stopped, its database failed).
+    #[error("{reason}")]
+    Interrupted {
+        /// What happened.
+        reason: String,
+    },
 }
 
 impl AgentError {

@@ -10,6 +10,8 @@
 //! - [`replay`], [`checkpoint`], [`weights`]: experience replay, resumable checkpoints and
 //!   SafeTensors weight files;
 //! - [`policy`]: [`DqnPolicy`], the trained greedy policy for `cinedrone eval`;
+//! - [`reward_source`]: where step rewards come from (hand-crafted, synthetic raters, or
+//!   people through `cinedrone rate`);
 //! - [`run`]: a whole training run in a directory, as `cinedrone train` does it;
 //! - [`plot`]: the reward curve.
 //!
@@ -23,6 +25,7 @@ pub mod net;
 pub mod plot;
 pub mod policy;
 pub mod replay;
+pub mod reward_source;
 pub mod run;
 pub mod speed;
 pub mod weights;
@@ -32,4 +35,5 @@ pub use dqn::{Dqn, EpisodeLog};
 pub use error::AgentError;
 pub use net::{NetShape, QNet, State};
 pub use policy::DqnPolicy;
-pub use run::{TrainJob, TrainReport, train};
+pub use reward_source::{Rated, RewardSource};
+pub use run::{SourceContext, TrainJob, TrainReport, train, train_with};

@@ -78,7 +78,7 @@ mod tests {
 
     #[test]
     fn groups_of_thirty() {
-        let log: Vec<EpisodeLog> = (0..65).map(|i| EpisodeLog { episode: i, steps: 5, total_reward: if i < 30 { 0.0 } else { 2.5 }, epsilon: 0.0, loss: None, updates: 0, collided: false }).collect();
+        let log: Vec<EpisodeLog> = (0..65).map(|i| EpisodeLog { episode: i, steps: 5, total_reward: if i < 30 { 0.0 } else { 2.5 }, rated_steps: 5, handcrafted_total: 0.0, epsilon: 0.0, loss: None, updates: 0, collided: false }).collect();
         let p = curve_points(&log, 30);
         assert_eq!(p, vec![(30.0, 0.0), (60.0, 0.5), (65.0, 0.5)]);
     }

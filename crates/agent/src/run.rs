@@ -16,7 +16,8 @@ use cinedrone_sim::{Env, Geometry};
 use cinedrone_world::World;
 
 use crate::checkpoint;
-use crate::config::{TrainConfig, files};
+use crate::config::{RewardSourceKind, TrainConfig, files};
+use crate::reward_source::{Handcrafted, RewardSource, SyntheticRaters};
 use crate::dqn::{Dqn, EpisodeLog};
 use crate::error::AgentError;
 use crate::plot;
@@ -51,18 +52,41 @@ pub struct TrainReport {
     pub episodes: u64,
     /// Wall time of this invocation's episodes in s.
     pub wall_s: f64,
-    /// Mean reward per step over the last `curve_episodes_per_point` episodes.
+    /// Mean reward per step (from the run's source) over the last `curve_episodes_per_point`
+    /// episodes.
     pub final_reward_per_step: f64,
+    /// Mean hand-crafted reward per step over the same episodes.
+    pub final_handcrafted_per_step: f64,
+    /// The reward source's name.
+    pub source: String,
     /// Things that did not stop the run (a reward curve that could not be drawn, say).
     pub warnings: Vec<String>,
 }
 
 /// The `metrics.csv` text of a log.
+///
+/// `mean_reward_per_step` and `return` are the reward the agent learnt from (its source's:
+/// hand-crafted, synthetic raters or people) over the rated steps; `rated_steps` counts
+/// those; `mean_handcrafted_reward_per_step` is the paper's hand-crafted reward over all
+/// steps, whatever the source, so runs can be compared on one metric.
 pub fn metrics_csv(log: &[EpisodeLog]) -> String {
-    let mut s = String::from("episode,steps,mean_reward_per_step,return,epsilon,loss,updates,collided\n");
+    let mut s = String::from("episode,steps,mean_reward_per_step,return,epsilon,loss,updates,collided,rated_steps,mean_handcrafted_reward_per_step\n");
     for e in log {
         let loss = e.loss.map(|l| l.to_string()).unwrap_or_default();
-        let _ = writeln!(s, "{},{},{},{},{},{},{},{}", e.episode + 1, e.steps, e.mean_reward_per_step(), e.total_reward, e.epsilon, loss, e.updates, e.collided as u8);
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{}",
+            e.episode + 1,
+            e.steps,
+            e.mean_reward_per_step(),
+            e.total_reward,
+            e.epsilon,
+            loss,
+            e.updates,
+            e.collided as u8,
+            e.rated_steps,
+            e.mean_handcrafted_per_step()
+        );
     }
     s
 }
@@ -70,8 +94,51 @@ pub fn metrics_csv(log: &[EpisodeLog]) -> String {
 /// Mean reward per step of the last `n` episodes of `log`.
 pub fn recent_reward(log: &[EpisodeLog], n: usize) -> f64 {
     let tail = &log[log.len().saturating_sub(n.max(1))..];
-    let steps: u32 = tail.iter().map(|e| e.steps).sum();
+    let steps: u32 = tail.iter().map(|e| e.rated_steps).sum();
     if steps == 0 { 0.0 } else { tail.iter().map(|e| e.total_reward).sum::<f64>() / steps as f64 }
+}
+
+/// Mean hand-crafted reward per step of the last `n` episodes of `log`.
+pub fn recent_handcrafted(log: &[EpisodeLog], n: usize) -> f64 {
+    let tail = &log[log.len().saturating_sub(n.max(1))..];
+    let steps: u32 = tail.iter().map(|e| e.steps).sum();
+    if steps == 0 { 0.0 } else { tail.iter().map(|e| e.handcrafted_total).sum::<f64>() / steps as f64 }
+}
+
+/// What a run's reward source is built from, once the config is resolved and the world's
+/// geometry derived.
+pub struct SourceContext<'a> {
+    /// The resolved config.
+    pub config: &'a TrainConfig,
+    /// The world's geometry.
+    pub geometry: &'a Arc<Geometry>,
+    /// Route name.
+    pub route: &'a str,
+    /// The run's seed.
+    pub seed: u64,
+    /// Episodes already done (the checkpoint's, when resumed).
+    pub episodes_done: u64,
+    /// Episodes the run is asked for.
+    pub episodes: u64,
+    /// The run's directory (it exists).
+    pub out: &'a Path,
+}
+
+/// A factory for a run's reward source.
+pub type SourceFactory<'s> = dyn FnMut(&SourceContext) -> Result<Box<dyn RewardSource>, AgentError> + 's;
+
+/// The reward source of a `cinedrone train` run: the hand-crafted reward, or the synthetic
+/// raters; live human ratings need the web server of `cinedrone rate`.
+pub fn builtin_source(ctx: &SourceContext) -> Result<Box<dyn RewardSource>, AgentError> {
+    match ctx.config.agent.reward_source {
+        RewardSourceKind::Handcrafted => Ok(Box::new(Handcrafted)),
+        RewardSourceKind::Raters => Ok(Box::new(SyntheticRaters::new(&ctx.config.raters, &ctx.config.sim.reward))),
+        RewardSourceKind::Human => Err(AgentError::Config(cinedrone_sim::ConfigError {
+            path: None,
+            field: "agent.reward_source".into(),
+            reason: "\"human\" needs people rating live: run `cinedrone rate` (train takes handcrafted or raters)".into(),
+        })),
+    }
 }
 
 /// The files of a run in progress: the weights so far (so `eval --policy DIR` works on a
@@ -82,8 +149,15 @@ fn write_progress(out: &Path, dqn: &Dqn, cfg: &TrainConfig, world: &str, route: 
     checkpoint::save(&out.join(files::CHECKPOINT), dqn, cfg, world, route)
 }
 
-/// Runs `job`, calling `on_episode` after every episode.
+/// Runs `job` with the reward source its config names ([`builtin_source`]), calling
+/// `on_episode` after every episode.
 pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
+    train_with(job, &mut builtin_source, on_episode)
+}
+
+/// Runs `job` with the reward source `make_source` builds, calling `on_episode` after every
+/// episode.
+pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
     let out = job.out.clone();
     if out.exists() && !out.is_dir() {
         return Err(AgentError::io(&out, std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists and is not a directory (--out names the run's directory)")));
@@ -124,13 +198,16 @@ pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Re
     };
     // The environment first: a bad route should not leave an empty output directory behind.
     let geo = Arc::new(Geometry::new(job.world, &cfg.sim));
-    let mut env = Env::new(geo, Arc::new(cfg.sim.clone()), &job.route)?;
+    let mut env = Env::new(geo.clone(), Arc::new(cfg.sim.clone()), &job.route)?;
     std::fs::create_dir_all(&out).map_err(|e| AgentError::io(&out, e))?;
     weights::atomic_write(&out.join(files::CONFIG), cfg.to_toml().as_bytes())?;
+    let ctx = SourceContext { config: &cfg, geometry: &geo, route: &job.route, seed: job.seed, episodes_done: dqn.episode, episodes: job.episodes, out: &out };
+    let mut source = make_source(&ctx)?;
+    let source_name = source.name();
     let every = cfg.agent.checkpoint_every_episodes;
     let t = Instant::now();
     while dqn.episode < job.episodes {
-        let log = dqn.run_episode(&mut env);
+        let log = dqn.run_episode_with(&mut env, source.as_mut())?;
         on_episode(&log, &dqn);
         if dqn.episode.is_multiple_of(every) && dqn.episode < job.episodes {
             write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
@@ -142,9 +219,19 @@ pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Re
     }
     write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
     let per_point = cfg.agent.curve_episodes_per_point;
-    let title = format!("{world_name} / {}: DQN training, seed {}", job.route, job.seed);
+    let title = format!("{world_name} / {}: DQN training, seed {}, reward: {source_name}", job.route, job.seed);
     if let Err(e) = plot::reward_curve(&dqn.log, per_point, &title, &out.join(files::CURVE_SVG), &out.join(files::CURVE_PNG)) {
         warnings.push(format!("reward curve not drawn: {e}"));
     }
-    Ok(TrainReport { final_reward_per_step: recent_reward(&dqn.log, per_point as usize), config: cfg, resumed_from, episodes: dqn.episode, wall_s, warnings })
+    drop(source);
+    Ok(TrainReport {
+        final_reward_per_step: recent_reward(&dqn.log, per_point as usize),
+        final_handcrafted_per_step: recent_handcrafted(&dqn.log, per_point as usize),
+        source: source_name,
+        config: cfg,
+        resumed_from,
+        episodes: dqn.episode,
+        wall_s,
+        warnings,
+    })
 }

@@ -17,8 +17,14 @@ use crate::common::{load_world, make_env, progress};
 pub struct BenchArgs {
     /// What to measure: sim (real-time factor), planner (CHOMP plans per second, real-time
     /// factor against direct), render (camera frames per second), or agent (DQN update and
-    /// forward pass).
+    /// forward pass), or rate (the rating server under concurrent raters).
     what: String,
+    /// `bench rate`: concurrent raters.
+    #[arg(long, default_value_t = 50)]
+    raters: usize,
+    /// `bench rate`: ratings per rater.
+    #[arg(long, default_value_t = 200)]
+    ratings: usize,
     /// Episodes per world.
     #[arg(long, default_value_t = 40)]
     episodes: u64,
@@ -33,7 +39,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "planner" => bench_planner(&a),
         "render" => crate::film::bench_render(),
         "agent" => bench_agent(),
-        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent)"),
+        "rate" => crate::rate::bench_rate(a.raters.max(1), a.ratings.max(1)),
+        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent, rate)"),
     }
 }
 
@@ -128,7 +135,7 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
     println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", "all", "", plans_total, secs_total / plans_total as f64 * 1e6, plans_total as f64 / secs_total);
     println!();
     for planner in ["direct", "chomp"] {
-        bench_sim(&BenchArgs { what: "sim".into(), episodes: a.episodes, planner: planner.into() })?;
+        bench_sim(&BenchArgs { what: "sim".into(), episodes: a.episodes, planner: planner.into(), raters: 0, ratings: 0 })?;
         println!();
     }
     Ok(())

@@ -9,6 +9,7 @@ mod eval;
 mod film;
 mod import;
 mod maps;
+mod rate;
 mod train;
 mod worlds;
 
@@ -43,6 +44,13 @@ enum Cmd {
     Eval(eval::EvalArgs),
     /// Train the DQN shot-selection agent on a world and route (paper Algorithm 1).
     Train(train::TrainArgs),
+    /// Train the DQN from live star ratings: a web page streams the drone camera, people rate
+    /// every 6 s step 0-5 stars (paper §III-C).
+    ///
+    /// Prints the page's URL with its token. Ratings go to DIR/ratings.sqlite, committed
+    /// before they are acknowledged; the [rate] table of the config sets the closing window,
+    /// the unattended timeout and its fallback.
+    Rate(rate::RateArgs),
     /// Measure the speed of the simulator, the planner, the camera renderer or the DQN.
     Bench(bench::BenchArgs),
     /// Film one episode as the drone's camera sees it: an MP4, a GIF or a folder of PNG frames.
@@ -65,6 +73,7 @@ fn main() -> ExitCode {
         Cmd::Map(a) => maps::run(a),
         Cmd::Eval(a) => eval::run(a),
         Cmd::Train(a) => train::run(a),
+        Cmd::Rate(a) => rate::run(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Film(a) => film::run(a),
         Cmd::Snapshot(a) => film::snapshot(a),

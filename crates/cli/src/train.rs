@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use cinedrone_agent::config::files;
+use cinedrone_agent::config::{RewardSourceKind, files};
 use cinedrone_agent::run::recent_reward;
 use cinedrone_agent::{TrainConfig, TrainJob};
 use cinedrone_planner::PlannerKind;
@@ -39,6 +39,11 @@ pub struct TrainArgs {
     /// Planner (default from the config).
     #[arg(long)]
     planner: Option<String>,
+    /// Reward source: handcrafted (the paper's Eq. 1-5) or raters (the synthetic rater panel
+    /// of the config's [raters] table; labelled synthetic). Default from the config:
+    /// handcrafted. Live human ratings: `cinedrone rate`.
+    #[arg(long)]
+    reward: Option<String>,
     /// Continue the interrupted run in --out from its checkpoint (weights, optimiser, replay,
     /// generator, episode count); it ends with the same model as an uninterrupted run.
     #[arg(long)]
@@ -54,13 +59,23 @@ pub fn run(a: TrainArgs) -> Result<()> {
     };
     // An explicit config (file and/or planner); without one a fresh run takes the defaults
     // and a resumed run its checkpoint's.
-    let config = if a.config.is_some() || a.planner.is_some() {
+    let reward = match &a.reward {
+        Some(r) => match RewardSourceKind::parse(r).map_err(|e| anyhow::anyhow!("--reward: {e}"))? {
+            RewardSourceKind::Human => anyhow::bail!("--reward human: live ratings need people watching; run `cinedrone rate`"),
+            k => Some(k),
+        },
+        None => None,
+    };
+    let config = if a.config.is_some() || a.planner.is_some() || reward.is_some() {
         let mut cfg = match &a.config {
             Some(p) => TrainConfig::from_file(p)?,
             None => TrainConfig::default(),
         };
         if let Some(name) = &a.planner {
             cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
+        }
+        if let Some(k) = reward {
+            cfg.agent.reward_source = k;
         }
         Some(cfg)
     } else {
@@ -76,7 +91,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
             pb.reset_eta();
         }
         let window = dqn.cfg.curve_episodes_per_point as usize;
-        pb.set_message(format!("reward/step {:+.3} (last {window}) eps {:.2}", recent_reward(&dqn.log, window), log.epsilon));
+        let label = if dqn.cfg.reward_source == RewardSourceKind::Handcrafted { "reward/step" } else { "rated/step" };
+        pb.set_message(format!("{label} {:+.3} (last {window}) eps {:.2}", recent_reward(&dqn.log, window), log.epsilon));
         pb.inc(1);
     })
     .with_context(|| format!("training in {}", a.out.display()))?;
@@ -85,8 +101,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
         eprintln!("warning: {w}");
     }
     let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
+    let source = if report.config.agent.reward_source == RewardSourceKind::Handcrafted {
+        String::new()
+    } else {
+        format!(" from {}; hand-crafted reward/step {:.4}", report.source, report.final_handcrafted_per_step)
+    };
     println!(
-        "trained {} / {}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}",
+        "trained {} / {}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}{source}",
         a.world,
         route,
         report.config.sim.planner.kind.name(),

@@ -7,6 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod raters;
+
 /// What the camera saw in one frame (10 Hz), as the reward needs it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FrameMetrics {

@@ -1,0 +1,225 @@
+//! `cinedrone rate`: a DQN training run whose reward is live star ratings from people in a
+//! browser (paper §III-C), and `cinedrone bench rate`, the rating server under load.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use cinedrone_agent::config::files;
+use cinedrone_agent::run::{recent_handcrafted, recent_reward};
+use cinedrone_agent::{TrainConfig, TrainJob};
+use cinedrone_planner::PlannerKind;
+use cinedrone_web::rate::{RateOptions, Served};
+use clap::Args;
+
+use crate::common::load_world;
+
+#[derive(Args)]
+pub struct RateArgs {
+    /// Built-in world name or path to a NAME.world.toml file.
+    #[arg(long)]
+    world: String,
+    /// Route (default: the world's first route).
+    #[arg(long)]
+    route: Option<String>,
+    /// Train until this many episodes are done.
+    #[arg(long, default_value_t = 300)]
+    episodes: u64,
+    /// Seed of the run.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory: the training run's files and ratings.sqlite.
+    #[arg(long)]
+    out: PathBuf,
+    /// Address to listen on; anything but loopback prints a warning (port 0: any free port).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: SocketAddr,
+    /// Access token (8-128 of [A-Za-z0-9_-]); a random one when absent.
+    #[arg(long)]
+    token: Option<String>,
+    /// Simulated seconds per wall second while a step plays (default 1.0, as the paper).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Config file (TOML): the simulator's tables, [agent], and [rate] (window_s, timeout_s,
+    /// fallback, presence_s, stream_fps, jpeg_quality).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Planner (default from the config).
+    #[arg(long)]
+    planner: Option<String>,
+    /// Continue the interrupted run in --out: from its checkpoint, with the ratings stored
+    /// since applied again (nothing acknowledged is lost, no rated step is asked again).
+    #[arg(long)]
+    resume: bool,
+}
+
+pub fn run(a: RateArgs) -> Result<()> {
+    anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
+    let world = load_world(&a.world)?;
+    let route = a.route.clone().unwrap_or_else(|| world.route_names().into_iter().next().expect("every world has roam"));
+    let config = if a.config.is_some() || a.planner.is_some() {
+        let mut cfg = match &a.config {
+            Some(p) => TrainConfig::from_file(p)?,
+            None => TrainConfig::default(),
+        };
+        if let Some(name) = &a.planner {
+            cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
+        }
+        Some(cfg)
+    } else {
+        None
+    };
+    let token = a.token.clone().unwrap_or_else(cinedrone_web::auth::random_token);
+    if let Some(w) = cinedrone_web::auth::bind_warning(&a.bind) {
+        eprintln!("{w}");
+    }
+    let opts = RateOptions { bind: a.bind, token, speed: a.speed };
+    let job = TrainJob { world, route: route.clone(), config, seed: a.seed, episodes: a.episodes, out: a.out.clone(), resume: a.resume };
+    let report = cinedrone_web::rate::run(
+        job,
+        &opts,
+        &mut |served: &Served, _hub| {
+            // The URL on stdout (and flushed) is what scripts and tests wait for.
+            println!("rating page: {}", served.url);
+            println!("api: http://{}/api/status (token as ?token= or Authorization: Bearer)", served.addr);
+            use std::io::Write;
+            let _ = std::io::stdout().flush();
+        },
+        &mut |log, dqn| {
+            let w = dqn.cfg.curve_episodes_per_point as usize;
+            eprintln!(
+                "episode {}: {} steps, {} rated, rated reward/step {:+.3}, hand-crafted {:+.3} (last {w}: {:+.3} / {:+.3})",
+                log.episode + 1,
+                log.steps,
+                log.rated_steps,
+                log.mean_reward_per_step(),
+                log.mean_handcrafted_per_step(),
+                recent_reward(&dqn.log, w),
+                recent_handcrafted(&dqn.log, w)
+            );
+        },
+    )
+    .with_context(|| format!("rating run in {}", a.out.display()))?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
+    println!(
+        "trained {} / {} from human ratings, seed {}: {} episodes{from} in {:.1} s; last {} episodes: rated reward/step {:.4}, hand-crafted {:.4}",
+        a.world, route, a.seed, report.episodes, report.wall_s, report.config.agent.curve_episodes_per_point, report.final_reward_per_step, report.final_handcrafted_per_step
+    );
+    println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT, "ratings.sqlite"].map(|f| a.out.join(f).display().to_string()).join(", "));
+    Ok(())
+}
+
+/// One blocking HTTP/1.1 request; the status code and the body.
+fn http(addr: SocketAddr, method: &str, path: &str, token: &str, body: Option<&str>) -> std::io::Result<(u16, String)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(Duration::from_secs(30)))?;
+    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\n");
+    if let Some(b) = body {
+        req.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{b}", b.len()));
+    } else {
+        req.push_str("\r\n");
+    }
+    s.write_all(req.as_bytes())?;
+    let mut out = String::new();
+    s.read_to_string(&mut out)?;
+    let code = out.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    let body = out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
+    Ok((code, body))
+}
+
+/// `bench rate`: `raters` concurrent raters, each rating `per_rater` steps through the HTTP
+/// API of a real rating run (real training, real SQLite, real server on loopback) at a high
+/// `--speed`; then every acknowledged rating is looked up in the database.
+pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
+    let dir = std::env::temp_dir().join(format!("cinedrone-bench-rate-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut cfg = TrainConfig::default();
+    // Every present rater rates every step: the window only matters if one stalls.
+    cfg.rate.window_s = 60.0;
+    cfg.agent.checkpoint_every_episodes = 10;
+    let steps = cfg.sim.time.steps_per_episode as usize;
+    let episodes = (per_rater.div_ceil(steps) * 3) as u64;
+    let job = TrainJob { world: load_world("blockworld-train")?, route: "path".into(), config: Some(cfg), seed: 1, episodes, out: dir.clone(), resume: false };
+    let token = cinedrone_web::auth::random_token();
+    let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: token.clone(), speed: 1000.0 };
+    println!("bench rate: {raters} concurrent raters × {per_rater} ratings, blockworld-train / path, speed 1000×, SQLite WAL synchronous=FULL");
+    let (tx, rx) = std::sync::mpsc::channel::<(SocketAddr, Arc<cinedrone_web::rate::Hub>)>();
+    let trainer = std::thread::spawn(move || {
+        cinedrone_web::rate::run(job, &opts, &mut |s, hub| tx.send((s.addr, hub.clone())).unwrap(), &mut |_, _| {})
+    });
+    let (addr, hub) = rx.recv().context("the rating server did not start")?;
+    let finished = Arc::new(AtomicBool::new(false));
+    let pb = crate::common::progress((raters * per_rater) as u64, "ratings");
+    let t0 = Instant::now();
+    let workers: Vec<_> = (0..raters)
+        .map(|k| {
+            let token = token.clone();
+            let finished = finished.clone();
+            let pb = pb.clone();
+            std::thread::spawn(move || {
+                let name = format!("bench-rater-{k:02}");
+                let (mut acked, mut refused, mut lat) = (vec![], 0usize, vec![]);
+                let mut last = -1i64;
+                while acked.len() < per_rater && !finished.load(Ordering::Relaxed) {
+                    let Ok((200, body)) = http(addr, "GET", &format!("/api/status?rater={name}"), &token, None) else {
+                        std::thread::sleep(Duration::from_millis(20));
+                        continue;
+                    };
+                    let v: serde_json::Value = serde_json::from_str(&body).unwrap_or_default();
+                    let Some(id) = v["awaiting"]["id"].as_i64().filter(|&id| id != last) else {
+                        std::thread::sleep(Duration::from_millis(10));
+                        continue;
+                    };
+                    let stars = 1 + (id as usize + k) % 5;
+                    let body = format!(r#"{{"step_id": {id}, "stars": {stars}, "rater": "{name}"}}"#);
+                    let t = Instant::now();
+                    match http(addr, "POST", "/api/ratings", &token, Some(&body)) {
+                        Ok((200, _)) => {
+                            lat.push(t.elapsed().as_secs_f64());
+                            acked.push(id);
+                            pb.inc(1);
+                        }
+                        _ => refused += 1,
+                    }
+                    last = id;
+                }
+                (name, acked, refused, lat)
+            })
+        })
+        .collect();
+    let results: Vec<_> = workers.into_iter().map(|w| w.join().expect("rater thread")).collect();
+    let wall = t0.elapsed().as_secs_f64();
+    finished.store(true, Ordering::Relaxed);
+    hub.request_stop();
+    let _ = trainer.join();
+    pb.finish_and_clear();
+    // Every acknowledged rating must be in the database, read back by a separate connection.
+    let conn = rusqlite::Connection::open(dir.join("ratings.sqlite"))?;
+    let (mut accepted, mut refused, mut lost, mut lat) = (0usize, 0usize, 0usize, vec![]);
+    for (name, acked, r, l) in &results {
+        accepted += acked.len();
+        refused += r;
+        lat.extend_from_slice(l);
+        for id in acked {
+            let n: i64 = conn.query_row("SELECT COUNT(*) FROM ratings WHERE step_id = ?1 AND rater = ?2", rusqlite::params![id, name], |r| r.get(0))?;
+            if n != 1 {
+                lost += 1;
+            }
+        }
+    }
+    lat.sort_by(f64::total_cmp);
+    let pct = |p: f64| if lat.is_empty() { 0.0 } else { lat[((lat.len() - 1) as f64 * p).round() as usize] * 1000.0 };
+    println!("accepted {accepted}, refused (409) {refused}, lost {lost}");
+    println!("ack latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms", pct(0.5), pct(0.99), pct(1.0));
+    println!("{:.0} acknowledged ratings per second over {:.1} s", accepted as f64 / wall, wall);
+    let _ = std::fs::remove_dir_all(&dir);
+    anyhow::ensure!(lost == 0, "{lost} acknowledged ratings are missing from the database");
+    Ok(())
+}

@@ -1,1 +1,0 @@
-//! `cinedrone rate`: a DQN training run whose reward is live star ratings.
