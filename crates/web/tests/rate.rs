@@ -1,0 +1,231 @@
+//! The rating app through its real HTTP API and WebSocket: a real training run, a real SQLite
+//! file and a real server on loopback. Auth, every validation case, the 409s,
+//! commit-before-acknowledge, the frame stream and replay, the CSV, and the run's outputs.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::cdp::{http, raw_http};
+use common::rate_run::{TOKEN, quick_config, start};
+use serde_json::Value;
+use tungstenite::Message;
+
+#[test]
+fn the_api_needs_the_token_everywhere() {
+    let mut run = start(quick_config(0.5), 1, 50.0);
+    let host = run.host();
+    for path in ["/", "/api/status", "/api/ratings.csv", "/ws", "/nothing-here"] {
+        assert_eq!(http(&host, "GET", path, None, None).0, 401, "{path} without a token");
+        assert_eq!(http(&host, "GET", path, Some("wrong-token-000"), None).0, 401, "{path} with a wrong token");
+        assert_eq!(http(&host, "GET", &format!("{path}?token=wrong-token-000"), None, None).0, 401, "{path} with a wrong query token");
+    }
+    assert_eq!(http(&host, "POST", "/api/ratings", None, Some(r#"{"step_id":1,"stars":3,"rater":"a"}"#)).0, 401);
+    // Both ways of passing the right one work.
+    assert_eq!(http(&host, "GET", &format!("/api/status?token={TOKEN}"), None, None).0, 200);
+    let (code, page) = http(&host, "GET", "/", Some(TOKEN), None);
+    assert_eq!(code, 200);
+    assert!(page.contains("rate the shots") && page.contains("/api/ratings"), "{page}");
+    // Finish the run so the test ends cleanly.
+    let id = run.next_open(0);
+    assert_eq!(run.rate(id, 3, "closer").0, 200);
+    let id = run.next_open(id);
+    assert_eq!(run.rate(id, 3, "closer").0, 200);
+    run.finish();
+}
+
+#[test]
+fn bad_ratings_are_400_naming_the_field_and_oversized_bodies_413() {
+    let mut run = start(quick_config(0.5), 1, 50.0);
+    let id = run.next_open(0);
+    for (body, field) in [
+        (format!(r#"{{"step_id": {id}, "stars": 6, "rater": "ana"}}"#), "stars"),
+        (format!(r#"{{"step_id": {id}, "stars": -1, "rater": "ana"}}"#), "stars"),
+        (format!(r#"{{"step_id": {id}, "stars": 2.5, "rater": "ana"}}"#), "stars"),
+        (format!(r#"{{"step_id": {id}, "stars": "4", "rater": "ana"}}"#), "stars"),
+        (format!(r#"{{"step_id": {id}, "rater": "ana"}}"#), "stars"),
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": ""}}"#), "rater"),
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": "{}"}}"#, "x".repeat(65)), "rater"),
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": "a\u0007b"}}"#), "rater"),
+        (format!(r#"{{"step_id": {id}, "stars": 4}}"#), "rater"),
+        (r#"{"step_id": "one", "stars": 4, "rater": "ana"}"#.to_string(), "step_id"),
+        (r#"{"stars": 4, "rater": "ana"}"#.to_string(), "step_id"),
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": "ana", "admin": true}}"#), "admin"),
+        ("{not json".to_string(), "body"),
+    ] {
+        let (code, resp) = run.post("/api/ratings", &body);
+        assert_eq!(code, 400, "{body} -> {resp}");
+        let err: Value = serde_json::from_str(&resp).unwrap();
+        assert!(err["error"].as_str().unwrap().starts_with(&format!("{field}:")), "{body} -> {resp}");
+    }
+    // Over 4 KiB: refused before it is read.
+    let big = format!(r#"{{"step_id": {id}, "stars": 4, "rater": "ana", "pad": "{}"}}"#, "x".repeat(5000));
+    assert_eq!(run.post("/api/ratings", &big).0, 413);
+    let req = format!("POST /api/ratings HTTP/1.1\r\nHost: x\r\nConnection: close\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: 100000\r\n\r\n{}", "x".repeat(5000));
+    assert_eq!(raw_http(&run.host(), req.as_bytes()).0, 413);
+    // None of that was stored; a good rating still is.
+    assert_eq!(run.status()["ratings"], 0);
+    assert_eq!(run.rate(id, 4, "ana").0, 200);
+    let id2 = run.next_open(id);
+    assert_eq!(run.rate(id2, 4, "ana").0, 200);
+    run.finish();
+}
+
+#[test]
+fn conflicts_commit_before_ack_and_the_closing_rules() {
+    // A long window: a step closes only when every present rater has rated.
+    let mut run = start(quick_config(30.0), 2, 50.0);
+    let db = run.dir.path().join("run/ratings.sqlite");
+    let id = run.next_open(0);
+    // An unknown step and a future one are not open.
+    assert_eq!(run.rate(9999, 3, "ana").0, 409);
+    assert_eq!(run.rate(id + 1, 3, "ana").0, 409);
+    // Bob is watching (seen through the status endpoint): the step waits for him.
+    assert_eq!(run.get("/api/status?rater=bob").0, 200);
+    let (code, body) = run.rate(id, 5, "ana");
+    assert_eq!(code, 200, "{body}");
+    // Acknowledged means committed: another connection sees the row at once.
+    let conn = rusqlite::Connection::open(&db).unwrap();
+    let stars: i64 = conn.query_row("SELECT stars FROM ratings WHERE step_id = ?1 AND rater = 'ana'", [id], |r| r.get(0)).unwrap();
+    assert_eq!(stars, 5);
+    let s = run.status();
+    assert_eq!(s["awaiting"]["id"], id, "the step stays open for bob: {s}");
+    assert_eq!(s["rated_by"], serde_json::json!(["ana"]));
+    // Ana again: 409, and nothing changes.
+    let (code, body) = run.rate(id, 1, "ana");
+    assert_eq!(code, 409, "{body}");
+    assert!(body.contains("already rated"), "{body}");
+    // Bob's rating closes it: reward = mean of mapped stars = (1.0 + (−0.5)) / 2.
+    assert_eq!(run.rate(id, 1, "bob").0, 200);
+    let next = run.next_open(id);
+    assert_eq!(run.rate(id, 4, "carol").0, 409, "a closed step takes no ratings");
+    // Carol has been seen now: the open steps wait for her too.
+    assert!(run.status()["raters_present"].as_array().unwrap().iter().any(|r| r == "carol"));
+    let (status, reward, n, reason): (String, f64, i64, String) =
+        conn.query_row("SELECT status, reward, n_ratings, close_reason FROM steps WHERE id = ?1", [id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))).unwrap();
+    assert_eq!((status.as_str(), n, reason.as_str()), ("closed", 2, "all_raters"));
+    assert!((reward - 0.25).abs() < 1e-12, "{reward}");
+    // Every rating so far, as CSV, with its step's hand-crafted reward beside it.
+    let (code, csv) = run.get("/api/ratings.csv");
+    assert_eq!(code, 200);
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "rating_id,step_id,episode,step,shot,rater,stars,reward,rated_at,handcrafted_reward");
+    assert_eq!(lines.len(), 3, "{csv}");
+    assert!(lines[1].contains(",ana,5,1,") && lines[2].contains(",bob,1,-0.5,"), "{csv}");
+    assert_eq!(run.rate(next, 3, "ana").0, 200);
+    assert_eq!(run.rate(next, 3, "bob").0, 200);
+    assert_eq!(run.status()["awaiting"]["id"], next, "waiting for carol");
+    assert_eq!(run.rate(next, 3, "carol").0, 200);
+    let mut last = next;
+    for _ in 0..2 {
+        let id = run.next_open(last);
+        last = id;
+        assert_eq!(run.rate(id, 2, "ana").0, 200);
+        assert_eq!(run.rate(id, 2, "carol").0, 200);
+        let (code, body) = run.rate(id, 2, "bob");
+        let row: (String, String, i64) = conn.query_row("SELECT status, close_reason, n_ratings FROM steps WHERE id = ?1", [id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?))).unwrap_or_default();
+        assert_eq!(code, 200, "step {id}: {body}; status {}; row {row:?}", run.status());
+        run.wait("the step to close", |s| s["awaiting"]["id"].as_i64() != Some(id));
+    }
+    let report = run.finish();
+    assert_eq!(report.episodes, 2);
+    let rows: i64 = conn.query_row("SELECT COUNT(*) FROM ratings", [], |r| r.get(0)).unwrap();
+    assert_eq!(rows, 11);
+    // metrics.csv carries both rewards per episode.
+    let metrics = std::fs::read_to_string(run.dir.path().join("run/metrics.csv")).unwrap();
+    assert!(metrics.starts_with("episode,steps,mean_reward_per_step,return,epsilon,loss,updates,collided,rated_steps,mean_handcrafted_reward_per_step\n"), "{metrics}");
+    let first: Vec<&str> = metrics.lines().nth(1).unwrap().split(',').collect();
+    assert!((first[2].parse::<f64>().unwrap() - (0.25 + 0.25) / 2.0).abs() < 1e-9, "{metrics}");
+    let config = std::fs::read_to_string(run.dir.path().join("run/config.toml")).unwrap();
+    assert!(config.contains("reward_source = \"human\""), "{config}");
+}
+
+#[test]
+fn the_window_closes_a_step_without_the_absent() {
+    let mut run = start(quick_config(0.3), 1, 50.0);
+    let id = run.next_open(0);
+    run.get("/api/status?rater=dan");
+    assert_eq!(run.rate(id, 5, "eve").0, 200);
+    // Dan never rates: the step closes window_s after eve's rating.
+    let next = run.next_open(id);
+    let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
+    let reason: String = conn.query_row("SELECT close_reason FROM steps WHERE id = ?1", [id], |r| r.get(0)).unwrap();
+    assert_eq!(reason, "window");
+    assert_eq!(run.rate(next, 5, "eve").0, 200);
+    run.finish();
+}
+
+#[test]
+fn an_unattended_run_times_out_into_its_recorded_fallback() {
+    let mut cfg = quick_config(1.0);
+    cfg.rate.timeout_s = Some(0.2);
+    let mut run = start(cfg, 2, 50.0);
+    let report = run.finish();
+    assert_eq!(report.episodes, 2);
+    let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
+    let skipped: i64 = conn.query_row("SELECT COUNT(*) FROM steps WHERE status = 'skipped' AND close_reason = 'timeout' AND reward IS NULL", [], |r| r.get(0)).unwrap();
+    assert_eq!(skipped, 4);
+    let metrics = std::fs::read_to_string(run.dir.path().join("run/metrics.csv")).unwrap();
+    // No transition stored: 0 rated steps per episode.
+    for line in metrics.lines().skip(1) {
+        assert_eq!(line.split(',').nth(8), Some("0"), "{metrics}");
+    }
+}
+
+#[test]
+fn the_websocket_streams_jpeg_frames_status_and_replays() {
+    let mut run = start(quick_config(0.5), 1, 20.0);
+    let (mut ws, _) = tungstenite::connect(format!("ws://{}/ws?token={TOKEN}", run.host())).unwrap();
+    if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+        s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    }
+    // Without a token the upgrade is refused.
+    assert!(tungstenite::connect(format!("ws://{}/ws", run.host())).is_err());
+    ws.send(Message::text(r#"{"type": "hello", "rater": "wsuser"}"#)).unwrap();
+    let (mut frames, mut statuses, mut open_id) = (0, 0, None);
+    let start = Instant::now();
+    while open_id.is_none() || frames == 0 {
+        assert!(start.elapsed() < Duration::from_secs(60), "no frames/open step over the WebSocket");
+        match ws.read().unwrap() {
+            Message::Binary(b) => {
+                let n = u32::from_le_bytes(b[..4].try_into().unwrap()) as usize;
+                let head: Value = serde_json::from_slice(&b[4..4 + n]).unwrap();
+                assert_eq!(head["replay"], false);
+                assert!(head["shot"].is_string() && head["episode"] == 1);
+                let jpeg = &b[4 + n..];
+                let img = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).unwrap();
+                assert_eq!((img.width(), img.height()), (640, 360));
+                frames += 1;
+            }
+            Message::Text(t) => {
+                let s: Value = serde_json::from_str(t.as_str()).unwrap();
+                statuses += 1;
+                if let Some(id) = s["awaiting"]["id"].as_i64() {
+                    open_id = Some(id);
+                }
+            }
+            _ => {}
+        }
+    }
+    assert!(statuses >= 1);
+    // The hello counted: wsuser is present, so the step waits for them.
+    let s = run.status();
+    assert!(s["raters_present"].as_array().unwrap().iter().any(|r| r == "wsuser"), "{s}");
+    // A replay sends the last step's frames again, flagged as such.
+    ws.send(Message::text(r#"{"type": "replay"}"#)).unwrap();
+    let mut replayed = 0;
+    while replayed < frames {
+        if let Message::Binary(b) = ws.read().unwrap() {
+            let n = u32::from_le_bytes(b[..4].try_into().unwrap()) as usize;
+            let head: Value = serde_json::from_slice(&b[4..4 + n]).unwrap();
+            if head["replay"] == true {
+                replayed += 1;
+            }
+        }
+    }
+    let id = open_id.unwrap();
+    assert_eq!(run.rate(id, 4, "wsuser").0, 200);
+    let id = run.next_open(id);
+    assert_eq!(run.rate(id, 4, "wsuser").0, 200);
+    run.finish();
+}
