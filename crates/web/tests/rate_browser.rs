@@ -1,0 +1,67 @@
+//! The rating page in a real headless Chromium (Debian's `chromium`, driven over CDP): open
+//! the page with the token, see camera frames arrive, click stars for 5 steps, then find
+//! those ratings in SQLite and the run advanced and finished.
+//!
+//! With `CINEDRONE_SCREENSHOTS=DIR` set it also saves `DIR/rate-page.png`.
+
+mod common;
+
+use std::time::Duration;
+
+use common::cdp::Browser;
+use common::rate_run::{TOKEN, quick_config, start};
+
+#[test]
+fn a_rater_in_chromium_trains_the_run() {
+    // 3 episodes of 2 steps at 4× real time: 1.5 s of film per step.
+    let mut run = start(quick_config(30.0), 3, 4.0);
+    let mut b = Browser::launch(1280, 800);
+    let url = format!("http://{}/?token={TOKEN}", run.host());
+    b.goto(&url);
+    b.eval("document.getElementById('name').value = 'chromium-rater'; document.getElementById('name').dispatchEvent(new Event('change')); true");
+    let mut ids: Vec<i64> = vec![];
+    for k in 0..6 {
+        // Frames arrive over the WebSocket and show as a decoded JPEG of the camera's size.
+        b.wait_for("window.cd.status && window.cd.status.awaiting !== null && !document.getElementById('star1').disabled", Duration::from_secs(60));
+        let id = b.eval("window.cd.status.awaiting.id").as_i64().unwrap();
+        assert!(!ids.contains(&id));
+        if k == 5 && std::env::var_os("CINEDRONE_SCREENSHOTS").is_some() {
+            let dir = std::path::PathBuf::from(std::env::var_os("CINEDRONE_SCREENSHOTS").unwrap());
+            std::fs::create_dir_all(&dir).unwrap();
+            b.screenshot(&dir.join("rate-page.png"));
+        }
+        let stars = 1 + k % 5;
+        // Alternate the mouse and the keyboard.
+        if k % 2 == 0 {
+            b.eval(&format!("document.getElementById('star{stars}').click(); true"));
+        } else {
+            b.eval(&format!("document.dispatchEvent(new KeyboardEvent('keydown', {{key: '{stars}'}})); true"));
+        }
+        b.wait_for(&format!("window.cd.rated[{id}] === {stars}"), Duration::from_secs(30));
+        ids.push(id);
+        if k == 0 {
+            // The browser remembers the rater's name.
+            b.goto(&url);
+            assert_eq!(b.eval("document.getElementById('name').value"), "chromium-rater");
+        }
+    }
+    let frames = b.eval("window.cd.frames").as_i64().unwrap();
+    assert!(frames >= 6, "frames shown: {frames}");
+    let size = b.eval("[document.getElementById('cam').naturalWidth, document.getElementById('cam').naturalHeight]");
+    assert_eq!(size, serde_json::json!([640, 360]));
+    // The replay button replays the last step's frames.
+    b.eval("document.getElementById('replay').click(); true");
+    // The run is done after 6 steps; the page said who rated.
+    let report = run.finish();
+    assert_eq!(report.episodes, 3);
+    assert!(b.console.iter().all(|m| !m.starts_with("exception")), "{:?}", b.console);
+    let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
+    for (k, id) in ids.iter().enumerate() {
+        let stars: i64 = conn.query_row("SELECT stars FROM ratings WHERE step_id = ?1 AND rater = 'chromium-rater'", [id], |r| r.get(0)).unwrap();
+        assert_eq!(stars, 1 + k as i64 % 5);
+    }
+    let closed: i64 = conn.query_row("SELECT COUNT(*) FROM steps WHERE status = 'closed'", [], |r| r.get(0)).unwrap();
+    assert_eq!(closed, 6);
+    let metrics = std::fs::read_to_string(run.dir.path().join("run/metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 4, "{metrics}");
+}
