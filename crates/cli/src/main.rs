@@ -9,6 +9,7 @@ mod eval;
 mod film;
 mod import;
 mod maps;
+mod study;
 mod train;
 mod worlds;
 
@@ -55,6 +56,8 @@ enum Cmd {
     Snapshot(film::SnapshotArgs),
     /// Import a LiDAR point cloud (LAS/LAZ) or an elevation raster (GeoTIFF, ESRI ASCII) as a world.
     Import(import::ImportArgs),
+    /// The user study (paper §IV-C): make the clips, serve the ranking page, report Table IV.
+    Study(study::StudyArgs),
 }
 
 fn main() -> ExitCode {
@@ -69,6 +72,7 @@ fn main() -> ExitCode {
         Cmd::Film(a) => film::run(a),
         Cmd::Snapshot(a) => film::snapshot(a),
         Cmd::Import(a) => import::run(a),
+        Cmd::Study(a) => study::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -10,3 +10,4 @@
 
 pub mod auth;
 pub mod rate;
+pub mod study;
