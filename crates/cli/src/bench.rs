@@ -40,21 +40,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
 /// Real-time factor of whole episodes with the random policy on one thread.
 fn bench_sim(a: &BenchArgs) -> Result<()> {
     let kind = PlannerKind::parse(&a.planner).map_err(anyhow::Error::msg)?;
-    let cases = [
-        ("blockworld-train", "path"),
-        ("bigmap", "long"),
-        ("neighborhood", "train"),
-        ("bigmap", "roam"),
-    ];
-    println!(
-        "real-time factor, planner {}, one thread, random policy, {} episodes each",
-        kind.name(),
-        a.episodes
-    );
-    println!(
-        "{:<18} {:<8} {:>12} {:>10} {:>14}",
-        "world", "route", "simulated s", "wall s", "real-time x"
-    );
+    let cases = [("blockworld-train", "path"), ("bigmap", "long"), ("neighborhood", "train"), ("bigmap", "roam")];
+    println!("real-time factor, planner {}, one thread, random policy, {} episodes each", kind.name(), a.episodes);
+    println!("{:<18} {:<8} {:>12} {:>10} {:>14}", "world", "route", "simulated s", "wall s", "real-time x");
     let (mut sim_total, mut wall_total) = (0.0, 0.0);
     for (w, r) in cases {
         let mut cfg = Config::default();
@@ -75,23 +63,9 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
         let sim = frames as f64 * tick;
         sim_total += sim;
         wall_total += wall;
-        println!(
-            "{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}",
-            w,
-            r,
-            sim,
-            wall,
-            sim / wall
-        );
+        println!("{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}", w, r, sim, wall, sim / wall);
     }
-    println!(
-        "{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}",
-        "all",
-        "",
-        sim_total,
-        wall_total,
-        sim_total / wall_total
-    );
+    println!("{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}", "all", "", sim_total, wall_total, sim_total / wall_total);
     Ok(())
 }
 
@@ -100,24 +74,12 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
 /// mean over 20,000 (one pass is too short to time alone).
 fn bench_agent() -> Result<()> {
     use cinedrone_agent::speed;
-    println!(
-        "DQN speed, one thread (burn Flex CPU backend), default network ({} parameters)",
-        speed::num_params()
-    );
+    println!("DQN speed, one thread (burn Flex CPU backend), default network ({} parameters)", speed::num_params());
     for batch in [32, 256] {
-        println!(
-            "update, batch {batch:<4} {:>10.3} ms",
-            speed::update_time(batch, 200).as_secs_f64() * 1e3
-        );
+        println!("update, batch {batch:<4} {:>10.3} ms", speed::update_time(batch, 200).as_secs_f64() * 1e3);
     }
-    println!(
-        "forward, 1 state     {:>10.2} us  (burn)",
-        speed::forward_time(20_000).as_secs_f64() * 1e6
-    );
-    println!(
-        "forward, 1 state     {:>10.2} us  (plain Rust copy of the weights: what the policy uses)",
-        speed::fast_forward_time(20_000).as_secs_f64() * 1e6
-    );
+    println!("forward, 1 state     {:>10.2} us  (burn)", speed::forward_time(20_000).as_secs_f64() * 1e6);
+    println!("forward, 1 state     {:>10.2} us  (plain Rust copy of the weights: what the policy uses)", speed::fast_forward_time(20_000).as_secs_f64() * 1e6);
     Ok(())
 }
 
@@ -126,19 +88,9 @@ fn bench_agent() -> Result<()> {
 fn bench_planner(a: &BenchArgs) -> Result<()> {
     use cinedrone_planner::{Planner, Scene};
     use cinedrone_sim::Shot;
-    let cases = [
-        ("blockworld-train", "path"),
-        ("bigmap", "long"),
-        ("neighborhood", "train"),
-    ];
-    println!(
-        "CHOMP plans on one thread: requests and warm starts captured every decision step of {} random-policy episodes per world",
-        a.episodes
-    );
-    println!(
-        "{:<18} {:<6} {:>8} {:>12} {:>12}",
-        "world", "route", "plans", "µs per plan", "plans per s"
-    );
+    let cases = [("blockworld-train", "path"), ("bigmap", "long"), ("neighborhood", "train")];
+    println!("CHOMP plans on one thread: requests and warm starts captured every decision step of {} random-policy episodes per world", a.episodes);
+    println!("{:<18} {:<6} {:>8} {:>12} {:>12}", "world", "route", "plans", "µs per plan", "plans per s");
     let (mut plans_total, mut secs_total) = (0usize, 0.0f64);
     for (w, r) in cases {
         let mut env = make_env(load_world(w)?, Config::default(), Some(r))?;
@@ -158,10 +110,7 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
             }
         }
         let geo = env.geometry().clone();
-        let scene = Scene {
-            map: &geo.world.map,
-            df: &geo.df,
-        };
+        let scene = Scene { map: &geo.world.map, df: &geo.df };
         let reps = 5;
         let t = Instant::now();
         for _ in 0..reps {
@@ -174,30 +123,12 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
         let n = captured.len() * reps;
         plans_total += n;
         secs_total += secs;
-        println!(
-            "{:<18} {:<6} {:>8} {:>12.1} {:>12.0}",
-            w,
-            r,
-            n,
-            secs / n as f64 * 1e6,
-            n as f64 / secs
-        );
+        println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", w, r, n, secs / n as f64 * 1e6, n as f64 / secs);
     }
-    println!(
-        "{:<18} {:<6} {:>8} {:>12.1} {:>12.0}",
-        "all",
-        "",
-        plans_total,
-        secs_total / plans_total as f64 * 1e6,
-        plans_total as f64 / secs_total
-    );
+    println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", "all", "", plans_total, secs_total / plans_total as f64 * 1e6, plans_total as f64 / secs_total);
     println!();
     for planner in ["direct", "chomp"] {
-        bench_sim(&BenchArgs {
-            what: "sim".into(),
-            episodes: a.episodes,
-            planner: planner.into(),
-        })?;
+        bench_sim(&BenchArgs { what: "sim".into(), episodes: a.episodes, planner: planner.into() })?;
         println!();
     }
     Ok(())

@@ -5,10 +5,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use cinedrone_planner::PlannerKind;
 use cinedrone_sim::{BUILTIN_POLICIES, Config, Env, Geometry, Policy, builtin_policy};
 use cinedrone_world::{World, generate};
-use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// The flags that pick the world, route and simulator config of a command that flies
@@ -76,11 +76,7 @@ pub fn load_config(file: Option<&PathBuf>, planner: Option<&str>) -> Result<Conf
 pub fn make_env(world: World, cfg: Config, route: Option<&str>) -> Result<Env> {
     let route = match route {
         Some(r) => r.to_string(),
-        None => world
-            .route_names()
-            .into_iter()
-            .next()
-            .expect("every world has roam"),
+        None => world.route_names().into_iter().next().expect("every world has roam"),
     };
     let geo = Arc::new(Geometry::new(world, &cfg));
     Ok(Env::new(geo, Arc::new(cfg), &route)?)
@@ -91,31 +87,19 @@ pub fn make_env(world: World, cfg: Config, route: Option<&str>) -> Result<Env> {
 pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sync>> {
     if builtin_policy(name).is_none() {
         if cinedrone_agent::policy::looks_like_model(name) {
-            let policy = cinedrone_agent::DqnPolicy::load(Path::new(name))
-                .with_context(|| format!("loading policy '{name}'"))?;
-            return Ok(Box::new(move || {
-                Box::new(policy.clone()) as Box<dyn Policy>
-            }));
+            let policy = cinedrone_agent::DqnPolicy::load(Path::new(name)).with_context(|| format!("loading policy '{name}'"))?;
+            return Ok(Box::new(move || Box::new(policy.clone()) as Box<dyn Policy>));
         }
-        bail!(
-            "unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file)",
-            BUILTIN_POLICIES.join(", ")
-        );
+        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file)", BUILTIN_POLICIES.join(", "));
     }
     let name = name.to_string();
-    Ok(Box::new(move || {
-        builtin_policy(&name).expect("checked above")
-    }))
+    Ok(Box::new(move || builtin_policy(&name).expect("checked above")))
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).
 pub fn progress(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed} eta {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    pb.set_style(ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
     pb.set_message(what.to_string());
     pb
 }
@@ -124,7 +108,5 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
 pub fn write_text(path: &Path, text: &str) -> Result<()> {
     use std::io::Write;
     // The error already names the file.
-    Ok(cinedrone_world::file::atomic_write(path, |w| {
-        w.write_all(text.as_bytes())
-    })?)
+    Ok(cinedrone_world::file::atomic_write(path, |w| w.write_all(text.as_bytes()))?)
 }

@@ -39,39 +39,19 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let cfg = a.scene.config()?;
     let config_toml = cfg.to_toml();
     let env = make_env(world, cfg, a.scene.route.as_deref())?;
-    let policies: Vec<&str> = a
-        .policy
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .collect();
-    let factories = policies
-        .iter()
-        .map(|p| policy_factory(p))
-        .collect::<Result<Vec<_>>>()?;
+    let policies: Vec<&str> = a.policy.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+    let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
     let mut records = vec![];
     let mut secs = vec![];
     for (name, make) in policies.iter().zip(&factories) {
         let pb = progress(a.episodes as u64, name);
         let t = Instant::now();
-        let rec = evaluate(
-            &env,
-            &world_name,
-            name,
-            make.as_ref(),
-            a.episodes,
-            a.seed,
-            &|| pb.inc(1),
-        );
+        let rec = evaluate(&env, &world_name, name, make.as_ref(), a.episodes, a.seed, &|| pb.inc(1));
         pb.finish_and_clear();
         secs.push(t.elapsed().as_secs_f64());
         records.push(rec);
     }
-    let json = if records.len() == 1 {
-        serde_json::to_string(&records[0])?
-    } else {
-        serde_json::to_string(&serde_json::json!({ "records": records }))?
-    };
+    let json = if records.len() == 1 { serde_json::to_string(&records[0])? } else { serde_json::to_string(&serde_json::json!({ "records": records }))? };
     if let Some(out) = &a.out {
         write_text(out, &format!("{json}\n"))?;
         write_text(&out.with_extension("config.toml"), &config_toml)?;
@@ -86,23 +66,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
 
 fn print_table(records: &[EvalRecord], secs: &[f64]) {
     let r0 = &records[0];
-    println!(
-        "{} / {}, planner {}, {} episodes, seed {}",
-        r0.world, r0.route, r0.planner, r0.episodes, r0.seed
-    );
+    println!("{} / {}, planner {}, {} episodes, seed {}", r0.world, r0.route, r0.planner, r0.episodes, r0.seed);
     println!(
         "{:<10} {:>11} {:>6} {:>9} {:>9} {:>8} {:>8} {:>7} {:>6} {:>9} {:>7}",
-        "policy",
-        "reward/step",
-        "std",
-        "collision",
-        "occluded",
-        "tilt ok",
-        "pres ok",
-        "switch",
-        "180°",
-        "shot len",
-        "wall s"
+        "policy", "reward/step", "std", "collision", "occluded", "tilt ok", "pres ok", "switch", "180°", "shot len", "wall s"
     );
     for (r, s) in records.iter().zip(secs) {
         println!(
@@ -115,9 +82,7 @@ fn print_table(records: &[EvalRecord], secs: &[f64]) {
             r.tilt_in_bounds_rate,
             r.presence_in_bounds_rate,
             r.switch_rate,
-            r.switch_180_rate
-                .map(|x| format!("{x:.3}"))
-                .unwrap_or_else(|| "-".into()),
+            r.switch_180_rate.map(|x| format!("{x:.3}")).unwrap_or_else(|| "-".into()),
             r.mean_shot_length_steps,
             s
         );

@@ -10,10 +10,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail, ensure};
-use cinedrone_render::{
-    ClipFormat, ClipOptions, ClipWriter, Frame, RenderConfig, Scene, Strip, Timeline, draw_strip,
-    render_pose, write_png,
-};
+use cinedrone_render::{ClipFormat, ClipOptions, ClipWriter, Frame, RenderConfig, Scene, Strip, Timeline, draw_strip, render_pose, write_png};
 use cinedrone_sim::eval::{episode_seed, policy_seed, run_episode};
 use cinedrone_sim::{Config, Env, StepInfo};
 use clap::Args;
@@ -77,37 +74,20 @@ pub fn clip_options() -> ClipOptions {
 /// config) and the steps.
 fn fly(scene: &SceneArgs, episode: &EpisodeArgs, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
     let world = load_world(&scene.world)?;
-    fly_world(
-        world,
-        scene.route.as_deref(),
-        &episode.policy,
-        episode.seed,
-        cfg,
-    )
+    fly_world(world, scene.route.as_deref(), &episode.policy, episode.seed, cfg)
 }
 
 /// Flies episode 0 of `seed` with the policy named `policy` on `world` and `route` (the
 /// world's first route when `None`): the episode `film`, `map --policy` and `eval --seed`
 /// (first episode) all show.
-pub fn fly_world(
-    world: cinedrone_world::World,
-    route: Option<&str>,
-    policy: &str,
-    seed: u64,
-    cfg: Config,
-) -> Result<(Env, Vec<StepInfo>)> {
+pub fn fly_world(world: cinedrone_world::World, route: Option<&str>, policy: &str, seed: u64, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
     if let Some(r) = route {
         world.route(r)?;
     }
     let make = policy_factory(policy)?;
     let mut env = make_env(world, cfg, route)?;
     let mut p = make();
-    let steps = run_episode(
-        &mut env,
-        p.as_mut(),
-        episode_seed(seed, 0),
-        policy_seed(seed, 0),
-    );
+    let steps = run_episode(&mut env, p.as_mut(), episode_seed(seed, 0), policy_seed(seed, 0));
     Ok((env, steps))
 }
 
@@ -115,76 +95,38 @@ pub fn fly_world(
 /// when `strip_label` is given), calling `on_frame` with each frame's RGB bytes after it is
 /// pushed; finishes the clip and returns its frame count. The caller has started `clip`
 /// (so that a missing encoder is reported before the episode is flown).
-pub fn render_clip(
-    env: &Env,
-    steps: &[StepInfo],
-    mut clip: ClipWriter,
-    out: &std::path::Path,
-    fps: f64,
-    duration: f64,
-    strip_label: Option<&str>,
-    mut on_frame: impl FnMut(&[u8]),
-) -> Result<usize> {
+pub fn render_clip(env: &Env, steps: &[StepInfo], mut clip: ClipWriter, out: &std::path::Path, fps: f64, duration: f64, strip_label: Option<&str>, mut on_frame: impl FnMut(&[u8])) -> Result<usize> {
     let cfg = env.config();
     let (w, h) = (cfg.camera.width, cfg.camera.height);
     let timeline = Timeline::new(steps)?;
     let scene = scene(env)?;
     let times = timeline.frame_times(fps, duration);
-    ensure!(
-        !times.is_empty(),
-        "--duration {duration} at --fps {fps} gives no frame (the episode lasts {:.1} s)",
-        timeline.end()
-    );
+    ensure!(!times.is_empty(), "--duration {duration} at --fps {fps} gives no frame (the episode lasts {:.1} s)", timeline.end());
     let mut frame = Frame::new(w, h);
     for &t in &times {
         let pose = timeline.pose(t)?;
         render_pose(&scene, &pose, &cfg.actor, &cfg.camera, &mut frame);
         if let Some(label) = strip_label {
-            draw_strip(
-                &mut frame.rgb,
-                w,
-                h,
-                &Strip {
-                    t,
-                    step: pose.step,
-                    steps,
-                    label,
-                },
-            )?;
+            draw_strip(&mut frame.rgb, w, h, &Strip { t, step: pose.step, steps, label })?;
         }
-        clip.push(&frame.rgb)
-            .with_context(|| format!("writing {}", out.display()))?;
+        clip.push(&frame.rgb).with_context(|| format!("writing {}", out.display()))?;
         on_frame(&frame.rgb);
     }
-    clip.finish()
-        .with_context(|| format!("writing {}", out.display()))
+    clip.finish().with_context(|| format!("writing {}", out.display()))
 }
 
 /// The label at the right of the strip.
 fn label(env: &Env, episode: &EpisodeArgs) -> String {
-    format!(
-        "{} / {}   {}   seed {}",
-        env.geometry().world.name,
-        env.route_name(),
-        episode.policy,
-        episode.seed
-    )
+    format!("{} / {}   {}   seed {}", env.geometry().world.name, env.route_name(), episode.policy, episode.seed)
 }
 
 fn scene<'a>(env: &'a Env) -> Result<Scene<'a>> {
-    Ok(Scene::new(
-        &env.geometry().world.map,
-        &RenderConfig::default(),
-    )?)
+    Ok(Scene::new(&env.geometry().world.map, &RenderConfig::default())?)
 }
 
 /// `cinedrone film`.
 pub fn run(a: FilmArgs) -> Result<()> {
-    ensure!(
-        a.duration.is_finite() && a.duration > 0.0,
-        "--duration: must be a number of seconds > 0, got {}",
-        a.duration
-    );
+    ensure!(a.duration.is_finite() && a.duration > 0.0, "--duration: must be a number of seconds > 0, got {}", a.duration);
     let format = ClipFormat::for_path(&a.out)?;
     let cfg = a.scene.config()?;
     let (w, h) = (cfg.camera.width, cfg.camera.height);
@@ -198,16 +140,7 @@ pub fn run(a: FilmArgs) -> Result<()> {
     let timeline = Timeline::new(&steps)?;
     let label = label(&env, &a.episode);
     let pb = progress(timeline.frame_times(a.fps, a.duration).len() as u64, "film");
-    let n = render_clip(
-        &env,
-        &steps,
-        clip,
-        &a.out,
-        a.fps,
-        a.duration,
-        (!a.no_strip).then_some(label.as_str()),
-        |_| pb.inc(1),
-    )?;
+    let n = render_clip(&env, &steps, clip, &a.out, a.fps, a.duration, (!a.no_strip).then_some(label.as_str()), |_| pb.inc(1))?;
     pb.finish_and_clear();
     let shots: Vec<&str> = steps.iter().map(|s| s.shot.name()).collect();
     let total: f64 = steps.iter().map(|s| s.reward.total).sum();
@@ -220,26 +153,16 @@ pub fn run(a: FilmArgs) -> Result<()> {
         total / steps.len().max(1) as f64
     );
     if timeline.end() + 1e-9 < a.duration {
-        eprintln!(
-            "note: the episode lasts {:.1} s, shorter than --duration {}",
-            timeline.end(),
-            a.duration
-        );
+        eprintln!("note: the episode lasts {:.1} s, shorter than --duration {}", timeline.end(), a.duration);
     }
     Ok(())
 }
 
 /// `cinedrone snapshot`.
 pub fn snapshot(a: SnapshotArgs) -> Result<()> {
-    let ext = a
-        .out
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase());
+    let ext = a.out.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
     if ext.as_deref() != Some("png") {
-        bail!(
-            "--out {}: a snapshot is written as PNG; give a path ending in .png",
-            a.out.display()
-        );
+        bail!("--out {}: a snapshot is written as PNG; give a path ending in .png", a.out.display());
     }
     let cfg = a.scene.config()?;
     let (env, steps) = fly(&a.scene, &a.episode, cfg)?;
@@ -252,17 +175,7 @@ pub fn snapshot(a: SnapshotArgs) -> Result<()> {
     render_pose(&scene, &pose, &cfg.actor, &cfg.camera, &mut frame);
     let presence = frame.presence();
     if !a.no_strip {
-        draw_strip(
-            &mut frame.rgb,
-            w,
-            h,
-            &Strip {
-                t: a.t,
-                step: pose.step,
-                steps: &steps,
-                label: &label(&env, &a.episode),
-            },
-        )?;
+        draw_strip(&mut frame.rgb, w, h, &Strip { t: a.t, step: pose.step, steps: &steps, label: &label(&env, &a.episode) })?;
     }
     write_png(&a.out, w, h, &frame.rgb).with_context(|| format!("writing {}", a.out.display()))?;
     let rec = timeline.nearest(a.t);
@@ -283,55 +196,20 @@ pub fn snapshot(a: SnapshotArgs) -> Result<()> {
 /// thread and on all threads, over poses of one episode (the `back` policy) on three worlds,
 /// with the ratio against real time at 15 fps.
 pub fn bench_render() -> Result<()> {
-    let cases = [
-        ("blockworld-train", "path"),
-        ("neighborhood", "train"),
-        ("bigmap", "long"),
-    ];
+    let cases = [("blockworld-train", "path"), ("neighborhood", "train"), ("bigmap", "long")];
     let frames = 60usize;
     let threads = rayon::current_num_threads();
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .context("starting a one-thread pool")?;
-    println!(
-        "camera renderer, 640x360, {frames} frames of the back policy's episode each; real time = {BENCH_REAL_TIME_FPS} fps"
-    );
-    println!(
-        "{:<18} {:<8} {:>12} {:>10} {:>14} {:>10}",
-        "world",
-        "route",
-        "fps 1 thread",
-        "real-time x",
-        format!("fps {threads} threads"),
-        "real-time x"
-    );
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("starting a one-thread pool")?;
+    println!("camera renderer, 640x360, {frames} frames of the back policy's episode each; real time = {BENCH_REAL_TIME_FPS} fps");
+    println!("{:<18} {:<8} {:>12} {:>10} {:>14} {:>10}", "world", "route", "fps 1 thread", "real-time x", format!("fps {threads} threads"), "real-time x");
     let (mut wall1, mut walln) = (0.0, 0.0);
     for (world, route) in cases {
-        let args = SceneArgs {
-            world: world.into(),
-            route: Some(route.into()),
-            planner: None,
-            config: None,
-        };
-        let (env, steps) = fly(
-            &args,
-            &EpisodeArgs {
-                policy: "back".into(),
-                seed: 0,
-            },
-            Config::default(),
-        )?;
+        let args = SceneArgs { world: world.into(), route: Some(route.into()), planner: None, config: None };
+        let (env, steps) = fly(&args, &EpisodeArgs { policy: "back".into(), seed: 0 }, Config::default())?;
         let cfg = env.config();
-        let camera = cinedrone_sim::config::CameraConfig {
-            width: 640,
-            height: 360,
-            ..cfg.camera.clone()
-        };
+        let camera = cinedrone_sim::config::CameraConfig { width: 640, height: 360, ..cfg.camera.clone() };
         let timeline = Timeline::new(&steps)?;
-        let poses = (0..frames)
-            .map(|k| timeline.pose(timeline.end() * (k as f64 + 0.5) / frames as f64))
-            .collect::<Result<Vec<_>, _>>()?;
+        let poses = (0..frames).map(|k| timeline.pose(timeline.end() * (k as f64 + 0.5) / frames as f64)).collect::<Result<Vec<_>, _>>()?;
         let scene = scene(&env)?;
         let mut frame = Frame::new(camera.width, camera.height);
         let time = |f: &mut Frame| {
@@ -346,20 +224,10 @@ pub fn bench_render() -> Result<()> {
         wall1 += s1;
         walln += sn;
         let (f1, fn_) = (frames as f64 / s1, frames as f64 / sn);
-        println!(
-            "{world:<18} {route:<8} {f1:>12.1} {:>10.2} {fn_:>14.1} {:>10.2}",
-            f1 / BENCH_REAL_TIME_FPS,
-            fn_ / BENCH_REAL_TIME_FPS
-        );
+        println!("{world:<18} {route:<8} {f1:>12.1} {:>10.2} {fn_:>14.1} {:>10.2}", f1 / BENCH_REAL_TIME_FPS, fn_ / BENCH_REAL_TIME_FPS);
     }
     let n = (frames * cases.len()) as f64;
     let (f1, fn_) = (n / wall1, n / walln);
-    println!(
-        "{:<18} {:<8} {f1:>12.1} {:>10.2} {fn_:>14.1} {:>10.2}",
-        "all",
-        "",
-        f1 / BENCH_REAL_TIME_FPS,
-        fn_ / BENCH_REAL_TIME_FPS
-    );
+    println!("{:<18} {:<8} {f1:>12.1} {:>10.2} {fn_:>14.1} {:>10.2}", "all", "", f1 / BENCH_REAL_TIME_FPS, fn_ / BENCH_REAL_TIME_FPS);
     Ok(())
 }

@@ -47,40 +47,19 @@ fn parse_units(s: &str) -> Result<Units, String> {
 
 pub fn run(a: ImportArgs) -> Result<()> {
     let name = world_file_stem(&a.out);
-    let out_name = a
-        .out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let out_name = a.out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     if !out_name.ends_with(".toml") || name.is_empty() {
-        bail!(
-            "--out {}: must be a DIR/NAME.world.toml path",
-            a.out.display()
-        );
+        bail!("--out {}: must be a DIR/NAME.world.toml path", a.out.display());
     }
     // Check the input type before any work, so a typo fails at once.
     SourceFormat::from_path(&a.input)?;
-    let routes = a
-        .routes
-        .iter()
-        .map(|r| parse_route_arg(r))
-        .collect::<Result<Vec<_>, _>>()?;
-    let opts = ImportOptions {
-        cell: a.cell,
-        units: a.units,
-        routes,
-        ground_window_m: a.ground_window,
-        name: Some(name.clone()),
-        ..Default::default()
-    };
-    let large = std::fs::metadata(&a.input)
-        .map(|m| m.len() >= PROGRESS_MIN_BYTES)
-        .unwrap_or(false);
+    let routes = a.routes.iter().map(|r| parse_route_arg(r)).collect::<Result<Vec<_>, _>>()?;
+    let opts = ImportOptions { cell: a.cell, units: a.units, routes, ground_window_m: a.ground_window, name: Some(name.clone()), ..Default::default() };
+    let large = std::fs::metadata(&a.input).map(|m| m.len() >= PROGRESS_MIN_BYTES).unwrap_or(false);
     let mut bar: Option<ProgressBar> = None;
     let mut on_progress = |done: u64, total: u64| {
         if large && total > 1 {
-            bar.get_or_insert_with(|| progress(total, "import"))
-                .set_position(done);
+            bar.get_or_insert_with(|| progress(total, "import")).set_position(done);
         }
     };
     // The import errors name the input file and the problem already: no extra context.
@@ -94,37 +73,14 @@ pub fn run(a: ImportArgs) -> Result<()> {
     }
     cinedrone_world::file::save(&imported.world, &a.out)?;
     let png = map_path(&a.out, &name);
-    let title = format!(
-        "{} (imported from {}, {} m cells)",
-        imported.world.name,
-        a.input
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-        imported.world.map.cell()
-    );
-    let map_opts = MapOptions {
-        route: None,
-        episode: None,
-        occluded_threshold: 0.5,
-        title,
-    };
-    draw_map(&imported.world, &map_opts, &png)
-        .with_context(|| format!("drawing the map to {}", png.display()))?;
-    eprintln!(
-        "imported {} -> {} (map {}): {}",
-        a.input.display(),
-        a.out.display(),
-        png.display(),
-        imported.summary()
-    );
+    let title = format!("{} (imported from {}, {} m cells)", imported.world.name, a.input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), imported.world.map.cell());
+    let map_opts = MapOptions { route: None, episode: None, occluded_threshold: 0.5, title };
+    draw_map(&imported.world, &map_opts, &png).with_context(|| format!("drawing the map to {}", png.display()))?;
+    eprintln!("imported {} -> {} (map {}): {}", a.input.display(), a.out.display(), png.display(), imported.summary());
     Ok(())
 }
 
 /// `DIR/NAME.png` beside `DIR/NAME.world.toml`.
 fn map_path(out: &Path, name: &str) -> PathBuf {
-    out.parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .join(format!("{name}.png"))
+    out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")).join(format!("{name}.png"))
 }

@@ -32,47 +32,21 @@ pub fn run(a: MapArgs) -> Result<()> {
     }
     let cfg = a.scene.config()?;
     let threshold = cfg.camera.occluded_threshold;
-    let mut title = format!(
-        "{}{}",
-        world.name,
-        a.scene
-            .route
-            .as_ref()
-            .map(|r| format!(" / {r}"))
-            .unwrap_or_default()
-    );
+    let mut title = format!("{}{}", world.name, a.scene.route.as_ref().map(|r| format!(" / {r}")).unwrap_or_default());
     let mut steps = None;
     if let Some(p) = &a.policy {
         let make = policy_factory(p)?;
         let planner = cfg.planner.kind.name();
         let mut env = make_env(world.clone(), cfg, a.scene.route.as_deref())?;
         let mut policy = make();
-        let s = run_episode(
-            &mut env,
-            policy.as_mut(),
-            episode_seed(a.seed, 0),
-            policy_seed(a.seed, 0),
-        );
+        let s = run_episode(&mut env, policy.as_mut(), episode_seed(a.seed, 0), policy_seed(a.seed, 0));
         let total: f64 = s.iter().map(|x| x.reward.total).sum();
         let shots: Vec<&str> = s.iter().map(|x| x.shot.name()).collect();
-        title = format!(
-            "{} / {}: policy {p}, planner {planner}, seed {}: {} -> {:.3} per step",
-            world.name,
-            env.route_name(),
-            a.seed,
-            shots.join(" "),
-            total / s.len() as f64
-        );
+        title = format!("{} / {}: policy {p}, planner {planner}, seed {}: {} -> {:.3} per step", world.name, env.route_name(), a.seed, shots.join(" "), total / s.len() as f64);
         steps = Some(s);
     }
-    let opts = MapOptions {
-        route: a.scene.route.as_deref(),
-        episode: steps.as_deref(),
-        occluded_threshold: threshold,
-        title,
-    };
-    draw_map(&world, &opts, &a.out)
-        .with_context(|| format!("drawing the map to {}", a.out.display()))?;
+    let opts = MapOptions { route: a.scene.route.as_deref(), episode: steps.as_deref(), occluded_threshold: threshold, title };
+    draw_map(&world, &opts, &a.out).with_context(|| format!("drawing the map to {}", a.out.display()))?;
     eprintln!("wrote {}", a.out.display());
     Ok(())
 }

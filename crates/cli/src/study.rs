@@ -10,10 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
 use cinedrone_render::{ClipWriter, write_png};
-use cinedrone_web::study::spec::{
-    CLIP_DIR, ClipSpec, DB_FILE, PAPER_ROWS, PolicySpec, SPEC_FILE, STUDY_VERSION, SceneSpec,
-    StudyMeta, StudySpec, sha256_hex,
-};
+use cinedrone_web::study::spec::{CLIP_DIR, ClipSpec, DB_FILE, PAPER_ROWS, PolicySpec, SPEC_FILE, STUDY_VERSION, SceneSpec, StudyMeta, StudySpec, sha256_hex};
 use cinedrone_web::study::{Db, Server, Study};
 use clap::{Args, Subcommand};
 
@@ -22,13 +19,7 @@ use crate::film::{FFMPEG_ENV, clip_options, fly_world, render_clip};
 
 /// The paper's five scenes: two on the first block-world test map and three on the
 /// neighborhood's test route, places the trained policies never saw.
-pub const DEFAULT_SCENES: [&str; 5] = [
-    "blockworld-test1:path:1",
-    "blockworld-test1:path:2",
-    "neighborhood:test:1",
-    "neighborhood:test:2",
-    "neighborhood:test:3",
-];
+pub const DEFAULT_SCENES: [&str; 5] = ["blockworld-test1:path:1", "blockworld-test1:path:2", "neighborhood:test:1", "neighborhood:test:2", "neighborhood:test:3"];
 
 #[derive(Args)]
 pub struct StudyArgs {
@@ -142,13 +133,8 @@ pub fn run(a: StudyArgs) -> Result<()> {
 
 /// Parses `LABEL=VALUE`.
 fn pair<'a>(flag: &str, s: &'a str) -> Result<(&'a str, &'a str)> {
-    let (l, v) = s
-        .split_once('=')
-        .ok_or_else(|| anyhow!("{flag} {s}: expected LABEL=VALUE"))?;
-    ensure!(
-        !l.is_empty() && !v.is_empty(),
-        "{flag} {s}: expected LABEL=VALUE with both sides non-empty"
-    );
+    let (l, v) = s.split_once('=').ok_or_else(|| anyhow!("{flag} {s}: expected LABEL=VALUE"))?;
+    ensure!(!l.is_empty() && !v.is_empty(), "{flag} {s}: expected LABEL=VALUE with both sides non-empty");
     Ok((l, v))
 }
 
@@ -157,81 +143,36 @@ fn pair<'a>(flag: &str, s: &'a str) -> Result<(&'a str, &'a str)> {
 fn parse_scene(s: &str) -> Result<(String, String, u64)> {
     let mut it = s.rsplitn(3, ':');
     let (seed, route, world) = (it.next(), it.next(), it.next());
-    let (Some(seed), Some(route), Some(world)) = (seed, route, world) else {
-        bail!("--scene {s}: expected WORLD:ROUTE:SEED")
-    };
-    let seed = seed
-        .parse()
-        .map_err(|_| anyhow!("--scene {s}: SEED '{seed}' is not a non-negative integer"))?;
+    let (Some(seed), Some(route), Some(world)) = (seed, route, world) else { bail!("--scene {s}: expected WORLD:ROUTE:SEED") };
+    let seed = seed.parse().map_err(|_| anyhow!("--scene {s}: SEED '{seed}' is not a non-negative integer"))?;
     Ok((world.to_string(), route.to_string(), seed))
 }
 
 fn make(a: MakeArgs) -> Result<()> {
-    ensure!(
-        a.duration.is_finite() && a.duration > 0.0,
-        "--duration: must be a number of seconds > 0, got {}",
-        a.duration
-    );
+    ensure!(a.duration.is_finite() && a.duration > 0.0, "--duration: must be a number of seconds > 0, got {}", a.duration);
     let mut policies: Vec<PolicySpec> = vec![];
     for p in &a.policies {
         let (label, policy) = pair("--policy", p)?;
         // Fails now, not after an hour of rendering, when a model does not load.
-        policy_factory(policy).with_context(|| format!("--policy {p}"))?;
-        let paper_row = PAPER_ROWS
-            .iter()
-            .find(|r| r.eq_ignore_ascii_case(label))
-            .map(|r| r.to_string());
-        policies.push(PolicySpec {
-            label: label.into(),
-            policy: policy.into(),
-            paper_row,
-        });
+        let _ = policy_factory(policy).with_context(|| format!("--policy {p}"))?;
+        let paper_row = PAPER_ROWS.iter().find(|r| r.eq_ignore_ascii_case(label)).map(|r| r.to_string());
+        policies.push(PolicySpec { label: label.into(), policy: policy.into(), paper_row });
     }
     for r in &a.paper_rows {
         let (label, row) = pair("--paper-row", r)?;
-        ensure!(
-            PAPER_ROWS.contains(&row),
-            "--paper-row {r}: ROW must be one of {}",
-            PAPER_ROWS.join(", ")
-        );
-        let p = policies
-            .iter_mut()
-            .find(|p| p.label == label)
-            .ok_or_else(|| anyhow!("--paper-row {r}: no --policy labelled '{label}'"))?;
+        ensure!(PAPER_ROWS.contains(&row), "--paper-row {r}: ROW must be one of {}", PAPER_ROWS.join(", "));
+        let p = policies.iter_mut().find(|p| p.label == label).ok_or_else(|| anyhow!("--paper-row {r}: no --policy labelled '{label}'"))?;
         p.paper_row = Some(row.into());
     }
-    let scene_args: Vec<String> = if a.scenes.is_empty() {
-        DEFAULT_SCENES.iter().map(|s| s.to_string()).collect()
-    } else {
-        a.scenes.clone()
-    };
+    let scene_args: Vec<String> = if a.scenes.is_empty() { DEFAULT_SCENES.iter().map(|s| s.to_string()).collect() } else { a.scenes.clone() };
     let mut scenes = vec![];
     for (i, s) in scene_args.iter().enumerate() {
         let (world, route, seed) = parse_scene(s)?;
-        load_world(&world)
-            .with_context(|| format!("--scene {s}"))?
-            .route(&route)
-            .with_context(|| format!("--scene {s}"))?;
-        scenes.push(SceneSpec {
-            id: format!("s{}", i + 1),
-            world,
-            route,
-            seed,
-        });
+        load_world(&world).with_context(|| format!("--scene {s}"))?.route(&route).with_context(|| format!("--scene {s}"))?;
+        scenes.push(SceneSpec { id: format!("s{}", i + 1), world, route, seed });
     }
     let cfg = load_config(a.config.as_ref(), a.planner.as_deref())?;
-    let mut spec = StudySpec {
-        study: StudyMeta {
-            version: STUDY_VERSION,
-            duration_s: a.duration,
-            fps: a.fps,
-            order_seed: a.order_seed,
-            made_by: format!("cinedrone {}", env!("CARGO_PKG_VERSION")),
-        },
-        policies,
-        scenes,
-        clips: vec![],
-    };
+    let mut spec = StudySpec { study: StudyMeta { version: STUDY_VERSION, duration_s: a.duration, fps: a.fps, order_seed: a.order_seed, made_by: format!("cinedrone {}", env!("CARGO_PKG_VERSION")) }, policies, scenes, clips: vec![] };
     // Check labels and counts before rendering (the clips are filled in below).
     let mut probe = spec.clone();
     for s in &spec.scenes {
@@ -251,30 +192,16 @@ fn make(a: MakeArgs) -> Result<()> {
             });
         }
     }
-    probe
-        .validate("--policy/--scene")
-        .map_err(|e| anyhow!("{}: {}", e.field, e.reason))?;
+    probe.validate("--policy/--scene").map_err(|e| anyhow!("{}: {}", e.field, e.reason))?;
 
     if a.out.exists() && !a.force {
-        bail!(
-            "--out {}: already exists (a study's rankings would be lost); pass --force to replace it",
-            a.out.display()
-        );
+        bail!("--out {}: already exists (a study's rankings would be lost); pass --force to replace it", a.out.display());
     }
     // Build the whole study beside its destination and rename it into place at the end, so
     // an interrupted make leaves no half study behind.
-    let parent = a
-        .out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    let parent = a.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    let name = a
-        .out
-        .file_name()
-        .ok_or_else(|| anyhow!("--out {}: not a directory path", a.out.display()))?
-        .to_string_lossy()
-        .into_owned();
+    let name = a.out.file_name().ok_or_else(|| anyhow!("--out {}: not a directory path", a.out.display()))?.to_string_lossy().into_owned();
     let tmp = parent.join(format!(".{name}.partial.{}", std::process::id()));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
@@ -286,39 +213,20 @@ fn make(a: MakeArgs) -> Result<()> {
     }
     if a.out.exists() {
         let old = parent.join(format!(".{name}.old.{}", std::process::id()));
-        std::fs::rename(&a.out, &old)
-            .with_context(|| format!("moving the old {} aside", a.out.display()))?;
+        std::fs::rename(&a.out, &old).with_context(|| format!("moving the old {} aside", a.out.display()))?;
         std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
     }
-    std::fs::rename(&tmp, &a.out)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), a.out.display()))?;
-    eprintln!(
-        "wrote {} ({} scenes x {} policies = {} clips of {} s); serve it with `cinedrone study serve {}`",
-        a.out.display(),
-        spec.scenes.len(),
-        spec.policies.len(),
-        spec.clips.len(),
-        a.duration,
-        a.out.display()
-    );
+    std::fs::rename(&tmp, &a.out).with_context(|| format!("renaming {} to {}", tmp.display(), a.out.display()))?;
+    eprintln!("wrote {} ({} scenes x {} policies = {} clips of {} s); serve it with `cinedrone study serve {}`", a.out.display(), spec.scenes.len(), spec.policies.len(), spec.clips.len(), a.duration, a.out.display());
     Ok(())
 }
 
 /// Renders every clip into `dir` and writes the spec and an empty database there.
-fn render_all(
-    spec: &mut StudySpec,
-    cfg: &cinedrone_sim::Config,
-    dir: &Path,
-    fps: f64,
-    duration: f64,
-) -> Result<()> {
+fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps: f64, duration: f64) -> Result<()> {
     let clips = dir.join(CLIP_DIR);
     std::fs::create_dir_all(&clips).with_context(|| format!("creating {}", clips.display()))?;
     let frames_per_clip = (duration * fps).ceil().max(1.0) as u64;
-    let pb = progress(
-        frames_per_clip * (spec.scenes.len() * spec.policies.len()) as u64,
-        "study make",
-    );
+    let pb = progress(frames_per_clip * (spec.scenes.len() * spec.policies.len()) as u64, "study make");
     let (w, h) = (cfg.camera.width, cfg.camera.height);
     let opts = clip_options();
     for s in spec.scenes.clone() {
@@ -327,19 +235,7 @@ fn render_all(
             pb.set_message(format!("{} {}", s.id, p.label));
             let tmp_mp4 = clips.join("clip.tmp.mp4");
             let clip = ClipWriter::create(&tmp_mp4, w, h, fps, &opts).with_context(|| format!("starting the MP4 encoder (ffmpeg program '{}'; set {FFMPEG_ENV} to use another)", opts.ffmpeg.display()))?;
-            let (env, steps) = fly_world(
-                world.clone(),
-                Some(&s.route),
-                &p.policy,
-                s.seed,
-                cfg.clone(),
-            )
-            .with_context(|| {
-                format!(
-                    "scene {} ({}:{}:{}), policy {}",
-                    s.id, s.world, s.route, s.seed, p.label
-                )
-            })?;
+            let (env, steps) = fly_world(world.clone(), Some(&s.route), &p.policy, s.seed, cfg.clone()).with_context(|| format!("scene {} ({}:{}:{}), policy {}", s.id, s.world, s.route, s.seed, p.label))?;
             let mut poster: Option<Vec<u8>> = None;
             let frames = render_clip(&env, &steps, clip, &tmp_mp4, fps, duration, None, |rgb| {
                 // The first frame is the poster: what the page shows before the clip plays.
@@ -348,26 +244,17 @@ fn render_all(
                 }
                 pb.inc(1);
             })?;
-            let bytes = std::fs::read(&tmp_mp4)
-                .with_context(|| format!("reading {}", tmp_mp4.display()))?;
+            let bytes = std::fs::read(&tmp_mp4).with_context(|| format!("reading {}", tmp_mp4.display()))?;
             let sha = sha256_hex(&bytes);
             // Named by content: the URL tells a participant nothing about the policy.
             let file = format!("{}.mp4", &sha[..16]);
-            std::fs::rename(&tmp_mp4, clips.join(&file))
-                .with_context(|| format!("renaming {}", tmp_mp4.display()))?;
+            std::fs::rename(&tmp_mp4, clips.join(&file)).with_context(|| format!("renaming {}", tmp_mp4.display()))?;
             let tmp_png = clips.join("poster.tmp.png");
-            write_png(
-                &tmp_png,
-                w,
-                h,
-                poster.as_deref().expect("a clip has a frame"),
-            )?;
-            let png = std::fs::read(&tmp_png)
-                .with_context(|| format!("reading {}", tmp_png.display()))?;
+            write_png(&tmp_png, w, h, poster.as_deref().expect("a clip has a frame"))?;
+            let png = std::fs::read(&tmp_png).with_context(|| format!("reading {}", tmp_png.display()))?;
             let poster_sha = sha256_hex(&png);
             let poster_file = format!("{}.png", &poster_sha[..16]);
-            std::fs::rename(&tmp_png, clips.join(&poster_file))
-                .with_context(|| format!("renaming {}", tmp_png.display()))?;
+            std::fs::rename(&tmp_png, clips.join(&poster_file)).with_context(|| format!("renaming {}", tmp_png.display()))?;
             let total: f64 = steps.iter().map(|x| x.reward.total).sum();
             spec.clips.push(ClipSpec {
                 scene: s.id.clone(),
@@ -385,51 +272,27 @@ fn render_all(
     }
     pb.finish_and_clear();
     spec.validate(SPEC_FILE).map_err(|e| anyhow!("{e}"))?;
-    let text = format!(
-        "# A user study made by `cinedrone study make`; clips are in {CLIP_DIR}/, named by content hash.\n{}",
-        toml::to_string(spec).context("writing study.toml")?
-    );
+    let text = format!("# A user study made by `cinedrone study make`; clips are in {CLIP_DIR}/, named by content hash.\n{}", toml::to_string(spec).context("writing study.toml")?);
     write_text(&dir.join(SPEC_FILE), &text)?;
     let db = Db::open(&dir.join(DB_FILE)).map_err(|e| anyhow!("{e}"))?;
-    db.set_meta("made_by", &spec.study.made_by)
-        .map_err(|e| anyhow!("{e}"))?;
+    db.set_meta("made_by", &spec.study.made_by).map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the async runtime")
 }
 
 fn serve(a: ServeArgs) -> Result<()> {
     let rt = runtime()?;
     rt.block_on(async {
-        let server = Server::bind(
-            &a.study,
-            a.bind,
-            a.token.as_deref(),
-            a.admin_token.as_deref(),
-        )
-        .await
-        .map_err(anyhow::Error::msg)?;
+        let server = Server::bind(&a.study, a.bind, a.token.as_deref(), a.admin_token.as_deref()).await.map_err(anyhow::Error::msg)?;
         if let Some(w) = cinedrone_web::auth::bind_warning(&server.addr) {
             eprintln!("{w}");
         }
-        println!(
-            "admin (results; keep it to yourself): {}",
-            server.admin_url()
-        );
-        println!(
-            "participant invite (send this):        {}",
-            server.invite_url()
-        );
-        eprintln!(
-            "serving {} on {}; Ctrl-C stops (every ranking is already saved)",
-            a.study.display(),
-            server.addr
-        );
+        println!("admin (results; keep it to yourself): {}", server.admin_url());
+        println!("participant invite (send this):        {}", server.invite_url());
+        eprintln!("serving {} on {}; Ctrl-C stops (every ranking is already saved)", a.study.display(), server.addr);
         server.run().await.context("serving")
     })
 }
@@ -443,35 +306,22 @@ fn report(a: ReportArgs) -> Result<()> {
     }
     if let Some(dir) = &a.out {
         write_report(&study, &r, dir)?;
-        eprintln!(
-            "wrote {}/index.html, report.json, report.txt, rankings.csv, rank-histogram.svg",
-            dir.display()
-        );
+        eprintln!("wrote {}/index.html, report.json, report.txt, rankings.csv, rank-histogram.svg", dir.display());
     }
     Ok(())
 }
 
 fn write_report(study: &Study, r: &cinedrone_web::study::Report, dir: &Path) -> Result<()> {
-    write_text(
-        &dir.join("report.json"),
-        &(serde_json::to_string_pretty(r)? + "\n"),
-    )?;
+    write_text(&dir.join("report.json"), &(serde_json::to_string_pretty(r)? + "\n"))?;
     write_text(&dir.join("report.txt"), &r.text())?;
     write_text(&dir.join("rankings.csv"), &r.csv(&study.spec))?;
     write_text(&dir.join("rank-histogram.svg"), &r.histogram_svg())?;
     let extra = "<p><a href=\"rankings.csv\">Every ranking and comment (CSV)</a> &middot; <a href=\"report.json\">report.json</a></p>";
-    write_text(
-        &dir.join("index.html"),
-        &r.html(&format!("User study: {}", study.dir.display()), extra),
-    )
+    write_text(&dir.join("index.html"), &r.html(&format!("User study: {}", study.dir.display()), extra))
 }
 
 fn simulate(a: SimulateArgs) -> Result<()> {
-    ensure!(
-        a.noise.is_finite() && a.noise >= 0.0,
-        "--noise: must be >= 0, got {}",
-        a.noise
-    );
+    ensure!(a.noise.is_finite() && a.noise >= 0.0, "--noise: must be >= 0, got {}", a.noise);
     let rt = runtime()?;
     rt.block_on(async {
         // A private server on an ephemeral loopback port with a fresh token: the simulated

@@ -50,11 +50,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let world = load_world(&a.world)?;
     let route = match &a.route {
         Some(r) => r.clone(),
-        None => world
-            .route_names()
-            .into_iter()
-            .next()
-            .expect("every world has roam"),
+        None => world.route_names().into_iter().next().expect("every world has roam"),
     };
     // An explicit config (file and/or planner); without one a fresh run takes the defaults
     // and a resumed run its checkpoint's.
@@ -71,32 +67,16 @@ pub fn run(a: TrainArgs) -> Result<()> {
         None
     };
     let pb = ProgressBar::new(a.episodes);
-    pb.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    pb.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
     pb.set_prefix("train");
-    let job = TrainJob {
-        world,
-        route: route.clone(),
-        config,
-        seed: a.seed,
-        episodes: a.episodes,
-        out: a.out.clone(),
-        resume: a.resume,
-    };
+    let job = TrainJob { world, route: route.clone(), config, seed: a.seed, episodes: a.episodes, out: a.out.clone(), resume: a.resume };
     let report = cinedrone_agent::train(job, &mut |log, dqn| {
         if pb.position() == 0 && log.episode > 0 {
             pb.set_position(log.episode);
             pb.reset_eta();
         }
         let window = dqn.cfg.curve_episodes_per_point as usize;
-        pb.set_message(format!(
-            "reward/step {:+.3} (last {window}) eps {:.2}",
-            recent_reward(&dqn.log, window),
-            log.epsilon
-        ));
+        pb.set_message(format!("reward/step {:+.3} (last {window}) eps {:.2}", recent_reward(&dqn.log, window), log.epsilon));
         pb.inc(1);
     })
     .with_context(|| format!("training in {}", a.out.display()))?;
@@ -104,10 +84,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
-    let from = report
-        .resumed_from
-        .map(|e| format!(" (resumed at episode {e})"))
-        .unwrap_or_default();
+    let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
     println!(
         "trained {} / {}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}",
         a.world,
@@ -119,18 +96,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
         report.config.agent.curve_episodes_per_point,
         report.final_reward_per_step
     );
-    println!(
-        "wrote {}",
-        [
-            files::MODEL,
-            files::CONFIG,
-            files::METRICS,
-            files::CURVE_SVG,
-            files::CURVE_PNG,
-            files::CHECKPOINT
-        ]
-        .map(|f| a.out.join(f).display().to_string())
-        .join(", ")
-    );
+    println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT].map(|f| a.out.join(f).display().to_string()).join(", "));
     Ok(())
 }

@@ -54,29 +54,16 @@ pub fn run(a: WorldsArgs) -> Result<()> {
         });
     }
     if a.json {
-        println!(
-            "{}",
-            serde_json::to_string(&serde_json::json!({ "worlds": worlds }))?
-        );
+        println!("{}", serde_json::to_string(&serde_json::json!({ "worlds": worlds }))?);
         return Ok(());
     }
     println!("{:<18} {:>11} {:>6}  routes", "world", "size (m)", "cell");
     for w in &worlds {
-        let routes: Vec<String> = w
-            .routes
-            .iter()
-            .map(|r| match r.length_m {
-                Some(l) => format!("{} ({l:.0} m)", r.name),
-                None => r.name.clone(),
-            })
-            .collect();
-        println!(
-            "{:<18} {:>11} {:>6}  {}",
-            w.name,
-            format!("{:.0}x{:.0}", w.width_m, w.depth_m),
-            w.cell_m,
-            routes.join(", ")
-        );
+        let routes: Vec<String> = w.routes.iter().map(|r| match r.length_m {
+            Some(l) => format!("{} ({l:.0} m)", r.name),
+            None => r.name.clone(),
+        }).collect();
+        println!("{:<18} {:>11} {:>6}  {}", w.name, format!("{:.0}x{:.0}", w.width_m, w.depth_m), w.cell_m, routes.join(", "));
         println!("{:<18} {}", "", w.description);
     }
     Ok(())
@@ -94,14 +81,7 @@ pub struct ExportArgs {
 
 pub fn export(a: ExportArgs) -> Result<()> {
     let w = crate::common::load_world(&a.world)?;
-    cinedrone_world::file::save(&w, &a.out)
-        .with_context(|| format!("saving {}", a.out.display()))?;
-    eprintln!(
-        "wrote {} ({} x {} cells of {} m)",
-        a.out.display(),
-        w.map.cols(),
-        w.map.rows(),
-        w.map.cell()
-    );
+    cinedrone_world::file::save(&w, &a.out).with_context(|| format!("saving {}", a.out.display()))?;
+    eprintln!("wrote {} ({} x {} cells of {} m)", a.out.display(), w.map.cols(), w.map.rows(), w.map.cell());
     Ok(())
 }

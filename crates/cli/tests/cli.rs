@@ -6,10 +6,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn cinedrone(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cinedrone"))
-        .args(args)
-        .output()
-        .expect("binary runs")
+    Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(args).output().expect("binary runs")
 }
 
 fn stdout(o: &Output) -> String {
@@ -23,28 +20,15 @@ fn stderr(o: &Output) -> String {
 fn json(o: &Output) -> serde_json::Value {
     assert!(o.status.success(), "failed: {}", stderr(o));
     let text = stdout(o);
-    assert_eq!(
-        text.trim().lines().count(),
-        1,
-        "exactly one JSON line: {text}"
-    );
+    assert_eq!(text.trim().lines().count(), 1, "exactly one JSON line: {text}");
     serde_json::from_str(text.trim()).expect("valid JSON")
 }
 
 /// Asserts exit code 2 with a one-line error that contains every `needle`.
 fn fails_with(o: &Output, needles: &[&str]) {
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "stdout {} stderr {}",
-        stdout(o),
-        stderr(o)
-    );
+    assert_eq!(o.status.code(), Some(2), "stdout {} stderr {}", stdout(o), stderr(o));
     let err = stderr(o);
-    let line = err
-        .lines()
-        .find(|l| l.starts_with("error:"))
-        .unwrap_or_else(|| panic!("no error line: {err}"));
+    let line = err.lines().find(|l| l.starts_with("error:")).unwrap_or_else(|| panic!("no error line: {err}"));
     for n in needles {
         assert!(line.contains(n), "'{n}' not in: {line}");
     }
@@ -65,16 +49,8 @@ fn worlds_json_lists_every_spec_world_and_route() {
     let worlds = v["worlds"].as_array().unwrap();
     assert_eq!(worlds.len(), SPEC_ROUTES.len());
     for (name, routes) in SPEC_ROUTES {
-        let w = worlds
-            .iter()
-            .find(|w| w["name"] == name)
-            .unwrap_or_else(|| panic!("{name} missing"));
-        let got: Vec<&str> = w["routes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|r| r["name"].as_str().unwrap())
-            .collect();
+        let w = worlds.iter().find(|w| w["name"] == name).unwrap_or_else(|| panic!("{name} missing"));
+        let got: Vec<&str> = w["routes"].as_array().unwrap().iter().map(|r| r["name"].as_str().unwrap()).collect();
         assert_eq!(got, routes, "{name}");
     }
 }
@@ -107,13 +83,7 @@ fn check_record(r: &serde_json::Value, world: &str, route: &str, policy: &str, e
     assert_eq!(r["episodes"], episodes);
     let m = r["mean_reward_per_step"].as_f64().unwrap();
     assert!((-4.5..=1.0).contains(&m), "{m}");
-    for k in [
-        "collision_rate",
-        "occluded_frame_rate",
-        "tilt_in_bounds_rate",
-        "presence_in_bounds_rate",
-        "switch_rate",
-    ] {
+    for k in ["collision_rate", "occluded_frame_rate", "tilt_in_bounds_rate", "presence_in_bounds_rate", "switch_rate"] {
         let x = r[k].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&x), "{k} = {x}");
     }
@@ -123,20 +93,7 @@ fn check_record(r: &serde_json::Value, world: &str, route: &str, policy: &str, e
 fn eval_gives_valid_records_for_every_world_and_route() {
     for (world, routes) in SPEC_ROUTES {
         for route in routes {
-            let v = json(&cinedrone(&[
-                "eval",
-                "--world",
-                world,
-                "--route",
-                route,
-                "--policy",
-                "random,back",
-                "--episodes",
-                "2",
-                "--seed",
-                "5",
-                "--json",
-            ]));
+            let v = json(&cinedrone(&["eval", "--world", world, "--route", route, "--policy", "random,back", "--episodes", "2", "--seed", "5", "--json"]));
             let recs = v["records"].as_array().unwrap();
             check_record(&recs[0], world, route, "random", 2);
             check_record(&recs[1], world, route, "back", 2);
@@ -148,116 +105,36 @@ fn eval_gives_valid_records_for_every_world_and_route() {
 
 #[test]
 fn same_seed_gives_byte_identical_json() {
-    let args = [
-        "eval",
-        "--world",
-        "bigmap",
-        "--route",
-        "roam",
-        "--policy",
-        "random",
-        "--episodes",
-        "6",
-        "--seed",
-        "42",
-        "--json",
-    ];
+    let args = ["eval", "--world", "bigmap", "--route", "roam", "--policy", "random", "--episodes", "6", "--seed", "42", "--json"];
     let a = cinedrone(&args);
     let b = cinedrone(&args);
     assert!(a.status.success());
     assert_eq!(a.stdout, b.stdout);
-    let other = cinedrone(&[
-        "eval",
-        "--world",
-        "bigmap",
-        "--route",
-        "roam",
-        "--policy",
-        "random",
-        "--episodes",
-        "6",
-        "--seed",
-        "43",
-        "--json",
-    ]);
-    assert_ne!(
-        a.stdout, other.stdout,
-        "a different seed gives different episodes"
-    );
+    let other = cinedrone(&["eval", "--world", "bigmap", "--route", "roam", "--policy", "random", "--episodes", "6", "--seed", "43", "--json"]);
+    assert_ne!(a.stdout, other.stdout, "a different seed gives different episodes");
 }
 
 #[test]
 fn oracle_is_at_least_as_good_as_back_and_random() {
     // The direct planner keeps the exhaustive search quick; the search is the same for any.
-    let v = json(&cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "path",
-        "--policy",
-        "oracle,back,random",
-        "--episodes",
-        "6",
-        "--planner",
-        "direct",
-        "--json",
-    ]));
-    let r: Vec<f64> = v["records"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["mean_reward_per_step"].as_f64().unwrap())
-        .collect();
-    assert!(
-        r[0] >= r[1] - 1e-9 && r[0] >= r[2] - 1e-9,
-        "oracle {} back {} random {}",
-        r[0],
-        r[1],
-        r[2]
-    );
+    let v = json(&cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", "oracle,back,random", "--episodes", "6", "--planner", "direct", "--json"]));
+    let r: Vec<f64> = v["records"].as_array().unwrap().iter().map(|r| r["mean_reward_per_step"].as_f64().unwrap()).collect();
+    assert!(r[0] >= r[1] - 1e-9 && r[0] >= r[2] - 1e-9, "oracle {} back {} random {}", r[0], r[1], r[2]);
 }
 
 #[test]
 fn eval_table_is_readable() {
-    let o = cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-test1",
-        "--route",
-        "path",
-        "--policy",
-        "back,front",
-        "--episodes",
-        "2",
-    ]);
+    let o = cinedrone(&["eval", "--world", "blockworld-test1", "--route", "path", "--policy", "back,front", "--episodes", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    assert!(
-        out.contains("reward/step")
-            && out.lines().any(|l| l.starts_with("back"))
-            && out.lines().any(|l| l.starts_with("front")),
-        "{out}"
-    );
+    assert!(out.contains("reward/step") && out.lines().any(|l| l.starts_with("back")) && out.lines().any(|l| l.starts_with("front")), "{out}");
 }
 
 #[test]
 fn map_writes_a_png() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.png");
-    let o = cinedrone(&[
-        "map",
-        "--world",
-        "blockworld-test2",
-        "--route",
-        "path",
-        "--policy",
-        "random",
-        "--seed",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = cinedrone(&["map", "--world", "blockworld-test2", "--route", "path", "--policy", "random", "--seed", "1", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let bytes = std::fs::read(&out).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
@@ -265,38 +142,16 @@ fn map_writes_a_png() {
 
 #[test]
 fn unknown_names_list_the_valid_ones() {
-    fails_with(
-        &cinedrone(&["eval", "--world", "atlantis"]),
-        &[
-            "unknown world 'atlantis'",
-            "blockworld-train",
-            "neighborhood",
-        ],
-    );
-    fails_with(
-        &cinedrone(&["eval", "--world", "bigmap", "--route", "nowhere"]),
-        &["no route 'nowhere'", "block", "pillar", "roam"],
-    );
-    fails_with(
-        &cinedrone(&["eval", "--world", "bigmap", "--policy", "sideways"]),
-        &["unknown policy 'sideways'", "random", "oracle"],
-    );
-    fails_with(
-        &cinedrone(&["eval", "--world", "bigmap", "--planner", "teleport"]),
-        &["unknown planner 'teleport'", "direct"],
-    );
+    fails_with(&cinedrone(&["eval", "--world", "atlantis"]), &["unknown world 'atlantis'", "blockworld-train", "neighborhood"]);
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--route", "nowhere"]), &["no route 'nowhere'", "block", "pillar", "roam"]);
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "sideways"]), &["unknown policy 'sideways'", "random", "oracle"]);
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--planner", "teleport"]), &["unknown planner 'teleport'", "direct"]);
 }
 
 /// Exports a small built-in world and returns the world file path.
 fn exported(dir: &Path) -> std::path::PathBuf {
     let p = dir.join("bw.world.toml");
-    let o = cinedrone(&[
-        "export",
-        "--world",
-        "blockworld-train",
-        "--out",
-        p.to_str().unwrap(),
-    ]);
+    let o = cinedrone(&["export", "--world", "blockworld-train", "--out", p.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     p
 }
@@ -310,55 +165,22 @@ fn edit(p: &Path, from: &str, to: &str) {
 fn write_heights(path: &Path, cols: u32, rows: u32, values: &[f32]) {
     let f = std::fs::File::create(path).unwrap();
     let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
-    enc.write_image::<tiff::encoder::colortype::Gray32Float>(cols, rows, values)
-        .unwrap();
+    enc.write_image::<tiff::encoder::colortype::Gray32Float>(cols, rows, values).unwrap();
 }
 
 #[test]
 fn world_file_round_trip_evaluates_like_the_builtin() {
     let dir = tempfile::tempdir().unwrap();
     let p = exported(dir.path());
-    let a = json(&cinedrone(&[
-        "eval",
-        "--world",
-        p.to_str().unwrap(),
-        "--route",
-        "path",
-        "--policy",
-        "random",
-        "--episodes",
-        "3",
-        "--json",
-    ]));
-    let b = json(&cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "path",
-        "--policy",
-        "random",
-        "--episodes",
-        "3",
-        "--json",
-    ]));
+    let a = json(&cinedrone(&["eval", "--world", p.to_str().unwrap(), "--route", "path", "--policy", "random", "--episodes", "3", "--json"]));
+    let b = json(&cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", "random", "--episodes", "3", "--json"]));
     assert_eq!(a, b);
 }
 
 #[test]
 fn malformed_world_files_exit_2_naming_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
-    let eval = |p: &Path| {
-        cinedrone(&[
-            "eval",
-            "--world",
-            p.to_str().unwrap(),
-            "--route",
-            "path",
-            "--episodes",
-            "1",
-        ])
-    };
+    let eval = |p: &Path| cinedrone(&["eval", "--world", p.to_str().unwrap(), "--route", "path", "--episodes", "1"]);
 
     let p = exported(dir.path());
     edit(&p, "cell_size = 1.0\n", "");
@@ -369,23 +191,12 @@ fn malformed_world_files_exit_2_naming_file_and_field() {
     fails_with(&eval(&p), &["bw.world.toml", "heights", "220 rows"]);
 
     let p = exported(dir.path());
-    edit(
-        &p,
-        "[routes]\npath = [[",
-        "[routes]\npath = [[500.0, 10.0], [",
-    );
-    fails_with(
-        &eval(&p),
-        &["bw.world.toml", "routes.path[0]", "off the map"],
-    );
+    edit(&p, "[routes]\npath = [[", "[routes]\npath = [[500.0, 10.0], [");
+    fails_with(&eval(&p), &["bw.world.toml", "routes.path[0]", "off the map"]);
 
     // A route straight across the map passes through blocks.
     let p = exported(dir.path());
-    edit(
-        &p,
-        "[routes]\n",
-        "[routes]\nacross = [[1.0, 30.0], [63.0, 190.0]]\n",
-    );
+    edit(&p, "[routes]\n", "[routes]\nacross = [[1.0, 30.0], [63.0, 190.0]]\n");
     fails_with(&eval(&p), &["bw.world.toml", "routes.across", "obstacle"]);
 
     let p = exported(dir.path());
@@ -406,14 +217,7 @@ fn malformed_world_files_exit_2_naming_file_and_field() {
     std::fs::write(dir.path().join("bw.height.tif"), b"not a tiff").unwrap();
     fails_with(&eval(&p), &["bw.height.tif"]);
 
-    fails_with(
-        &cinedrone(&[
-            "eval",
-            "--world",
-            dir.path().join("missing.world.toml").to_str().unwrap(),
-        ]),
-        &["missing.world.toml"],
-    );
+    fails_with(&cinedrone(&["eval", "--world", dir.path().join("missing.world.toml").to_str().unwrap()]), &["missing.world.toml"]);
 }
 
 #[test]
@@ -430,15 +234,7 @@ fn bad_config_values_exit_2_naming_file_and_field() {
     for (i, (text, field)) in cases.iter().enumerate() {
         let p = dir.path().join(format!("c{i}.toml"));
         std::fs::write(&p, text).unwrap();
-        let o = cinedrone(&[
-            "eval",
-            "--world",
-            "blockworld-train",
-            "--config",
-            p.to_str().unwrap(),
-            "--episodes",
-            "1",
-        ]);
+        let o = cinedrone(&["eval", "--world", "blockworld-train", "--config", p.to_str().unwrap(), "--episodes", "1"]);
         fails_with(&o, &[&format!("c{i}.toml"), field]);
     }
 }
@@ -447,24 +243,10 @@ fn bad_config_values_exit_2_naming_file_and_field() {
 fn eval_out_writes_record_and_resolved_config() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("rec.json");
-    let o = cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-train",
-        "--policy",
-        "back",
-        "--episodes",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = cinedrone(&["eval", "--world", "blockworld-train", "--policy", "back", "--episodes", "2", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let rec: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let rec: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(rec["policy"], "back");
     let cfg = std::fs::read_to_string(dir.path().join("rec.config.toml")).unwrap();
-    assert!(
-        cfg.contains("[drone]") && cfg.contains("max_speed = 5.0"),
-        "{cfg}"
-    );
+    assert!(cfg.contains("[drone]") && cfg.contains("max_speed = 5.0"), "{cfg}");
 }

@@ -26,32 +26,11 @@ fn small_config() -> (tempfile::TempDir, PathBuf) {
 }
 
 fn film_args<'a>(out: &'a str, cfg: &'a str) -> Vec<&'a str> {
-    vec![
-        "film",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "path",
-        "--policy",
-        "back",
-        "--seed",
-        "0",
-        "--duration",
-        "2",
-        "--fps",
-        "10",
-        "--config",
-        cfg,
-        "--out",
-        out,
-    ]
+    vec!["film", "--world", "blockworld-train", "--route", "path", "--policy", "back", "--seed", "0", "--duration", "2", "--fps", "10", "--config", cfg, "--out", out]
 }
 
 fn ffmpeg_on_path() -> bool {
-    Command::new("ffmpeg")
-        .arg("-version")
-        .output()
-        .is_ok_and(|o| o.status.success())
+    Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success())
 }
 
 /// The top-level boxes of an MP4 file, in order, as (type, offset of the payload, size).
@@ -68,10 +47,7 @@ fn boxes(data: &[u8], start: usize, end: usize) -> Vec<(String, usize, usize)> {
         } else if size == 0 {
             size = end - i;
         }
-        assert!(
-            size >= header && i + size <= end,
-            "malformed box {kind} at {i}"
-        );
+        assert!(size >= header && i + size <= end, "malformed box {kind} at {i}");
         out.push((kind, i + header, size - header));
         i += size;
     }
@@ -82,10 +58,7 @@ fn boxes(data: &[u8], start: usize, end: usize) -> Vec<(String, usize, usize)> {
 fn find<'a>(data: &'a [u8], path: &[&str]) -> &'a [u8] {
     let (mut start, mut end) = (0, data.len());
     for name in path {
-        let (_, off, len) = boxes(data, start, end)
-            .into_iter()
-            .find(|(k, _, _)| k == name)
-            .unwrap_or_else(|| panic!("no {name} box"));
+        let (_, off, len) = boxes(data, start, end).into_iter().find(|(k, _, _)| k == name).unwrap_or_else(|| panic!("no {name} box"));
         start = off;
         end = off + len;
     }
@@ -100,22 +73,13 @@ fn mp4_clip_holds_the_expected_frames() {
     }
     let (dir, cfg) = small_config();
     let out = dir.path().join("clip.mp4");
-    let o = cinedrone(
-        &film_args(out.to_str().unwrap(), cfg.to_str().unwrap()),
-        &[],
-    );
+    let o = cinedrone(&film_args(out.to_str().unwrap(), cfg.to_str().unwrap()), &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let data = std::fs::read(&out).unwrap();
-    let top: Vec<String> = boxes(&data, 0, data.len())
-        .into_iter()
-        .map(|b| b.0)
-        .collect();
+    let top: Vec<String> = boxes(&data, 0, data.len()).into_iter().map(|b| b.0).collect();
     assert_eq!(top[0], "ftyp", "{top:?}");
     // +faststart: the index comes before the media data.
-    let (moov, mdat) = (
-        top.iter().position(|k| k == "moov").unwrap(),
-        top.iter().position(|k| k == "mdat").unwrap(),
-    );
+    let (moov, mdat) = (top.iter().position(|k| k == "moov").unwrap(), top.iter().position(|k| k == "mdat").unwrap());
     assert!(moov < mdat, "{top:?}");
     // stsz: version/flags (4), sample size (4), sample count (4).
     let stsz = find(&data, &["moov", "trak", "mdia", "minf", "stbl", "stsz"]);
@@ -124,16 +88,10 @@ fn mp4_clip_holds_the_expected_frames() {
     // tkhd of a video track carries the picture size as 16.16 fixed point at its end.
     let tkhd = find(&data, &["moov", "trak", "tkhd"]);
     let n = tkhd.len();
-    let (w, h) = (
-        u32::from_be_bytes(tkhd[n - 8..n - 4].try_into().unwrap()) >> 16,
-        u32::from_be_bytes(tkhd[n - 4..].try_into().unwrap()) >> 16,
-    );
+    let (w, h) = (u32::from_be_bytes(tkhd[n - 8..n - 4].try_into().unwrap()) >> 16, u32::from_be_bytes(tkhd[n - 4..].try_into().unwrap()) >> 16);
     assert_eq!((w, h), (160, 90));
     // Nothing temporary left beside it.
-    let left: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name())
-        .collect();
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(left.len(), 2, "{left:?}");
 }
 
@@ -143,33 +101,20 @@ fn a_missing_ffmpeg_is_a_clear_error_and_gif_and_png_output_still_work() {
     let empty = tempfile::tempdir().unwrap();
     let cfg = cfg.to_str().unwrap();
     let mp4 = dir.path().join("clip.mp4");
-    let o = cinedrone(
-        &film_args(mp4.to_str().unwrap(), cfg),
-        &[("PATH", empty.path())],
-    );
+    let o = cinedrone(&film_args(mp4.to_str().unwrap(), cfg), &[("PATH", empty.path())]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("ffmpeg not found") && err.contains("apt-get install ffmpeg"),
-        "{err}"
-    );
+    assert!(err.contains("ffmpeg not found") && err.contains("apt-get install ffmpeg"), "{err}");
     assert!(err.contains("CINEDRONE_FFMPEG"), "{err}");
     assert!(!mp4.exists());
     // The override names a program that is not there: the same error.
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_cinedrone"));
-    let o = cmd
-        .args(film_args(mp4.to_str().unwrap(), cfg))
-        .env("CINEDRONE_FFMPEG", "/nonexistent/ffmpeg")
-        .output()
-        .unwrap();
+    let o = cmd.args(film_args(mp4.to_str().unwrap(), cfg)).env("CINEDRONE_FFMPEG", "/nonexistent/ffmpeg").output().unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("tried '/nonexistent/ffmpeg'"));
 
     let gif = dir.path().join("clip.gif");
-    let o = cinedrone(
-        &film_args(gif.to_str().unwrap(), cfg),
-        &[("PATH", empty.path())],
-    );
+    let o = cinedrone(&film_args(gif.to_str().unwrap(), cfg), &[("PATH", empty.path())]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let data = std::fs::read(&gif).unwrap();
     assert_eq!(&data[..6], b"GIF89a");
@@ -177,18 +122,12 @@ fn a_missing_ffmpeg_is_a_clear_error_and_gif_and_png_output_still_work() {
     assert_eq!(u16::from_le_bytes([data[8], data[9]]), 90);
 
     let frames = dir.path().join("frames");
-    let o = cinedrone(
-        &film_args(&format!("{}/", frames.display()), cfg),
-        &[("PATH", empty.path())],
-    );
+    let o = cinedrone(&film_args(&format!("{}/", frames.display()), cfg), &[("PATH", empty.path())]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(std::fs::read_dir(&frames).unwrap().count(), 20);
     assert!(frames.join("frame_00019.png").is_file());
     // Only the files asked for: no temporary files left anywhere.
-    let mut left: Vec<String> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
+    let mut left: Vec<String> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     left.sort();
     assert_eq!(left, ["clip.gif", "frames", "small.toml"]);
 }
@@ -197,21 +136,7 @@ fn a_missing_ffmpeg_is_a_clear_error_and_gif_and_png_output_still_work() {
 fn snapshot_writes_one_frame_of_the_configured_size() {
     let (dir, cfg) = small_config();
     let out = dir.path().join("frame.png");
-    let args = [
-        "snapshot",
-        "--world",
-        "blockworld-train",
-        "--policy",
-        "back",
-        "--seed",
-        "2",
-        "--t",
-        "12.5",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let args = ["snapshot", "--world", "blockworld-train", "--policy", "back", "--seed", "2", "--t", "12.5", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()];
     let o = cinedrone(&args, &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let png = std::fs::read(&out).unwrap();
@@ -220,19 +145,7 @@ fn snapshot_writes_one_frame_of_the_configured_size() {
     assert_eq!(u32::from_be_bytes(png[16..20].try_into().unwrap()), 160);
     assert_eq!(u32::from_be_bytes(png[20..24].try_into().unwrap()), 90);
     // A time past the episode is refused with exit code 2.
-    let late = [
-        "snapshot",
-        "--world",
-        "blockworld-train",
-        "--policy",
-        "back",
-        "--t",
-        "99",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let late = ["snapshot", "--world", "blockworld-train", "--policy", "back", "--t", "99", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()];
     let o = cinedrone(&late, &[]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("outside the episode"));

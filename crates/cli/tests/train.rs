@@ -7,10 +7,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn cinedrone(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cinedrone"))
-        .args(args)
-        .output()
-        .expect("binary runs")
+    Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(args).output().expect("binary runs")
 }
 
 fn stderr(o: &Output) -> String {
@@ -26,10 +23,7 @@ fn ok(o: &Output) -> String {
 fn fails_with(o: &Output, needles: &[&str]) {
     assert_eq!(o.status.code(), Some(2), "stderr {}", stderr(o));
     let err = stderr(o);
-    let line = err
-        .lines()
-        .find(|l| l.starts_with("error:"))
-        .unwrap_or_else(|| panic!("no error line: {err}"));
+    let line = err.lines().find(|l| l.starts_with("error:")).unwrap_or_else(|| panic!("no error line: {err}"));
     for n in needles {
         assert!(line.contains(n), "'{n}' not in: {line}");
     }
@@ -47,21 +41,7 @@ fn small_config(dir: &Path) -> String {
 fn train(out: &Path, cfg: &str, episodes: u32, extra: &[&str]) -> Output {
     let episodes = episodes.to_string();
     let out = out.display().to_string();
-    let mut args = vec![
-        "train",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "path",
-        "--episodes",
-        &episodes,
-        "--seed",
-        "3",
-        "--out",
-        &out,
-        "--config",
-        cfg,
-    ];
+    let mut args = vec!["train", "--world", "blockworld-train", "--route", "path", "--episodes", &episodes, "--seed", "3", "--out", &out, "--config", cfg];
     args.extend_from_slice(extra);
     cinedrone(&args)
 }
@@ -73,97 +53,33 @@ fn smoke_training_writes_every_file_and_evaluates() {
     let out = tmp.path().join("run");
     let text = ok(&train(&out, &cfg, 6, &[]));
     assert!(text.contains("6 episodes"), "{text}");
-    for f in [
-        "model.safetensors",
-        "config.toml",
-        "metrics.csv",
-        "reward_curve.svg",
-        "reward_curve.png",
-        "checkpoint.bin",
-    ] {
+    for f in ["model.safetensors", "config.toml", "metrics.csv", "reward_curve.svg", "reward_curve.png", "checkpoint.bin"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines.len(), 7, "{csv}");
-    assert!(
-        lines[0].starts_with("episode,steps,mean_reward_per_step,return,epsilon,loss"),
-        "{csv}"
-    );
-    assert!(
-        lines[1].starts_with("1,") && lines[6].starts_with("6,"),
-        "{csv}"
-    );
+    assert!(lines[0].starts_with("episode,steps,mean_reward_per_step,return,epsilon,loss"), "{csv}");
+    assert!(lines[1].starts_with("1,") && lines[6].starts_with("6,"), "{csv}");
     let resolved = std::fs::read_to_string(out.join("config.toml")).unwrap();
-    assert!(
-        resolved.contains("[agent]")
-            && resolved.contains("map_hidden = [16]")
-            && resolved.contains("steps_per_episode = 3"),
-        "{resolved}"
-    );
-    assert!(
-        std::fs::read_to_string(out.join("reward_curve.svg"))
-            .unwrap()
-            .contains("<svg")
-    );
-    assert_eq!(
-        &std::fs::read(out.join("reward_curve.png")).unwrap()[1..4],
-        b"PNG"
-    );
+    assert!(resolved.contains("[agent]") && resolved.contains("map_hidden = [16]") && resolved.contains("steps_per_episode = 3"), "{resolved}");
+    assert!(std::fs::read_to_string(out.join("reward_curve.svg")).unwrap().contains("<svg"));
+    assert_eq!(&std::fs::read(out.join("reward_curve.png")).unwrap()[1..4], b"PNG");
 
     // The trained model evaluates like any policy, from the directory or the file.
     let dir = out.display().to_string();
     let file = out.join("model.safetensors").display().to_string();
-    let rec = ok(&cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-test1",
-        "--route",
-        "path",
-        "--policy",
-        &dir,
-        "--episodes",
-        "3",
-        "--planner",
-        "direct",
-        "--json",
-    ]));
+    let rec = ok(&cinedrone(&["eval", "--world", "blockworld-test1", "--route", "path", "--policy", &dir, "--episodes", "3", "--planner", "direct", "--json"]));
     let rec: serde_json::Value = serde_json::from_str(rec.trim()).expect("one JSON record");
     assert_eq!(rec["policy"], dir.as_str());
     assert_eq!(rec["episodes"], 3);
     assert!(rec["mean_reward_per_step"].as_f64().unwrap().is_finite());
-    let two = ok(&cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-test1",
-        "--route",
-        "path",
-        "--policy",
-        &format!("{file},random"),
-        "--episodes",
-        "2",
-        "--planner",
-        "direct",
-        "--json",
-    ]));
+    let two = ok(&cinedrone(&["eval", "--world", "blockworld-test1", "--route", "path", "--policy", &format!("{file},random"), "--episodes", "2", "--planner", "direct", "--json"]));
     let two: serde_json::Value = serde_json::from_str(two.trim()).unwrap();
     assert_eq!(two["records"].as_array().unwrap().len(), 2);
     // The run's resolved config (with its [agent] table) is a valid --config for eval.
     let run_cfg = out.join("config.toml").display().to_string();
-    let same = ok(&cinedrone(&[
-        "eval",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "path",
-        "--policy",
-        &dir,
-        "--episodes",
-        "2",
-        "--config",
-        &run_cfg,
-        "--json",
-    ]));
+    let same = ok(&cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", &dir, "--episodes", "2", "--config", &run_cfg, "--json"]));
     let same: serde_json::Value = serde_json::from_str(same.trim()).unwrap();
     assert_eq!(same["planner"], "direct", "{same}");
     // Three steps per episode in that config (fewer where an episode ends in a collision).
@@ -181,28 +97,11 @@ fn bad_weight_files_exit_2_with_a_clear_message() {
     let out = tmp.path().join("run");
     ok(&train(&out, &cfg, 2, &[]));
     let good = std::fs::read(out.join("model.safetensors")).unwrap();
-    let eval = |policy: &Path| {
-        cinedrone(&[
-            "eval",
-            "--world",
-            "blockworld-train",
-            "--route",
-            "path",
-            "--policy",
-            &policy.display().to_string(),
-            "--episodes",
-            "1",
-            "--planner",
-            "direct",
-        ])
-    };
+    let eval = |policy: &Path| cinedrone(&["eval", "--world", "blockworld-train", "--route", "path", "--policy", &policy.display().to_string(), "--episodes", "1", "--planner", "direct"]);
 
     let truncated = tmp.path().join("truncated.safetensors");
     std::fs::write(&truncated, &good[..good.len() / 2]).unwrap();
-    fails_with(
-        &eval(&truncated),
-        &["truncated.safetensors", "truncated or corrupt"],
-    );
+    fails_with(&eval(&truncated), &["truncated.safetensors", "truncated or corrupt"]);
 
     let corrupt = tmp.path().join("corrupt.safetensors");
     let mut bytes = good.clone();
@@ -210,10 +109,7 @@ fn bad_weight_files_exit_2_with_a_clear_message() {
         *b = b'#';
     }
     std::fs::write(&corrupt, &bytes).unwrap();
-    fails_with(
-        &eval(&corrupt),
-        &["corrupt.safetensors", "truncated or corrupt"],
-    );
+    fails_with(&eval(&corrupt), &["corrupt.safetensors", "truncated or corrupt"]);
 
     // Damaged data inside a tensor (a NaN where a weight was): the header is intact.
     let nan = tmp.path().join("nan.safetensors");
@@ -225,36 +121,19 @@ fn bad_weight_files_exit_2_with_a_clear_message() {
 
     let empty = tmp.path().join("empty.safetensors");
     std::fs::write(&empty, b"").unwrap();
-    fails_with(
-        &eval(&empty),
-        &["empty.safetensors", "truncated or corrupt"],
-    );
+    fails_with(&eval(&empty), &["empty.safetensors", "truncated or corrupt"]);
 
     // Weights of the small network beside a config of the default one.
     let mismatch = tmp.path().join("mismatch");
     std::fs::create_dir(&mismatch).unwrap();
     std::fs::write(mismatch.join("model.safetensors"), &good).unwrap();
     std::fs::write(mismatch.join("config.toml"), "[agent]\n").unwrap();
-    fails_with(
-        &eval(&mismatch),
-        &["model.safetensors", "does not fit the network"],
-    );
+    fails_with(&eval(&mismatch), &["model.safetensors", "does not fit the network"]);
 
     let missing = tmp.path().join("nothing-here.safetensors");
     fails_with(&eval(&missing), &["nothing-here.safetensors"]);
 
-    fails_with(
-        &cinedrone(&[
-            "eval",
-            "--world",
-            "blockworld-train",
-            "--policy",
-            "randum",
-            "--episodes",
-            "1",
-        ]),
-        &["unknown policy 'randum'", "random", "trained model"],
-    );
+    fails_with(&cinedrone(&["eval", "--world", "blockworld-train", "--policy", "randum", "--episodes", "1"]), &["unknown policy 'randum'", "random", "trained model"]);
 }
 
 #[test]
@@ -268,66 +147,18 @@ fn a_resumed_run_ends_with_the_same_model() {
     let parts = tmp.path().join("parts");
     ok(&train(&parts, &cfg, 4, &[]));
     let out = parts.display().to_string();
-    let text = ok(&cinedrone(&[
-        "train",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "path",
-        "--episodes",
-        "6",
-        "--seed",
-        "3",
-        "--out",
-        &out,
-        "--resume",
-    ]));
+    let text = ok(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "6", "--seed", "3", "--out", &out, "--resume"]));
     assert!(text.contains("resumed at episode 4"), "{text}");
     for f in ["model.safetensors", "metrics.csv"] {
-        assert!(
-            std::fs::read(whole.join(f)).unwrap() == std::fs::read(parts.join(f)).unwrap(),
-            "{f} differs after resuming"
-        );
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(parts.join(f)).unwrap(), "{f} differs after resuming");
     }
     // A resume that asks for another seed is refused.
-    fails_with(
-        &cinedrone(&[
-            "train",
-            "--world",
-            "blockworld-train",
-            "--route",
-            "path",
-            "--episodes",
-            "8",
-            "--seed",
-            "4",
-            "--out",
-            &out,
-            "--resume",
-        ]),
-        &["checkpoint.bin", "--seed"],
-    );
+    fails_with(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "8", "--seed", "4", "--out", &out, "--resume"]), &["checkpoint.bin", "--seed"]);
     // A damaged checkpoint is refused.
     let ck = parts.join("checkpoint.bin");
     let bytes = std::fs::read(&ck).unwrap();
     std::fs::write(&ck, &bytes[..bytes.len() - 10]).unwrap();
-    fails_with(
-        &cinedrone(&[
-            "train",
-            "--world",
-            "blockworld-train",
-            "--route",
-            "path",
-            "--episodes",
-            "8",
-            "--seed",
-            "3",
-            "--out",
-            &out,
-            "--resume",
-        ]),
-        &["checkpoint.bin", "truncated or damaged"],
-    );
+    fails_with(&cinedrone(&["train", "--world", "blockworld-train", "--route", "path", "--episodes", "8", "--seed", "3", "--out", &out, "--resume"]), &["checkpoint.bin", "truncated or damaged"]);
 }
 
 #[test]
@@ -338,36 +169,14 @@ fn bad_training_input_exits_2_and_leaves_nothing_behind() {
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "[agent]\ngamma = 2.0\n").unwrap();
     let out = tmp.path().join("run");
-    fails_with(
-        &train(&out, &bad.display().to_string(), 2, &[]),
-        &["bad.toml", "agent.gamma"],
-    );
+    fails_with(&train(&out, &bad.display().to_string(), 2, &[]), &["bad.toml", "agent.gamma"]);
     // A route the world does not have: refused before the output directory is made.
-    let o = cinedrone(&[
-        "train",
-        "--world",
-        "blockworld-train",
-        "--route",
-        "nope",
-        "--episodes",
-        "2",
-        "--out",
-        &out.display().to_string(),
-        "--config",
-        &cfg,
-    ]);
+    let o = cinedrone(&["train", "--world", "blockworld-train", "--route", "nope", "--episodes", "2", "--out", &out.display().to_string(), "--config", &cfg]);
     fails_with(&o, &["no route 'nope'", "path"]);
-    assert!(
-        !out.exists(),
-        "a failed start left {} behind",
-        out.display()
-    );
+    assert!(!out.exists(), "a failed start left {} behind", out.display());
     // --out naming a file: refused, and the file is left as it was.
     let file = tmp.path().join("notes.txt");
     std::fs::write(&file, "keep me").unwrap();
-    fails_with(
-        &train(&file, &cfg, 2, &[]),
-        &["notes.txt", "not a directory"],
-    );
+    fails_with(&train(&file, &cfg, 2, &[]), &["notes.txt", "not a directory"]);
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
 }

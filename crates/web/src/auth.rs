@@ -16,9 +16,7 @@ pub fn random_token() -> String {
     let mut bytes = [0u8; 16];
     // /dev/urandom is always there on the Linux machines this runs on; a failed read is a
     // broken system, and a predictable token would be worse than stopping.
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut bytes))
-        .expect("reading /dev/urandom for a token");
+    std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut bytes)).expect("reading /dev/urandom for a token");
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
@@ -26,15 +24,9 @@ pub fn random_token() -> String {
 /// survives a URL unescaped.
 pub fn validate_token(token: &str) -> Result<(), String> {
     if !(8..=128).contains(&token.len()) {
-        return Err(format!(
-            "must be 8 to 128 characters long, not {}",
-            token.len()
-        ));
+        return Err(format!("must be 8 to 128 characters long, not {}", token.len()));
     }
-    if !token
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
-    {
+    if !token.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
         return Err("may hold only letters, digits, '-' and '_'".into());
     }
     Ok(())
@@ -54,31 +46,20 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 
 /// The token a request carries, from `Authorization: Bearer T` or the `token` query parameter.
 pub fn request_token(req: &Request) -> Option<String> {
-    if let Some(v) = req
-        .headers()
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
+    if let Some(v) = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok())
         && let Some(t) = v.strip_prefix("Bearer ")
     {
         return Some(t.trim().to_string());
     }
     let query = req.uri().query()?;
-    query
-        .split('&')
-        .find_map(|kv| kv.strip_prefix("token="))
-        .map(|t| t.to_string())
+    query.split('&').find_map(|kv| kv.strip_prefix("token=")).map(|t| t.to_string())
 }
 
 /// Middleware: passes requests with the right token, answers 401 to the rest.
 pub async fn require_token(State(token): State<Arc<str>>, req: Request, next: Next) -> Response {
     match request_token(&req) {
         Some(t) if constant_time_eq(t.as_bytes(), token.as_bytes()) => next.run(req).await,
-        _ => (
-            StatusCode::UNAUTHORIZED,
-            [(header::WWW_AUTHENTICATE, "Bearer")],
-            "401 unauthorized: pass the token as ?token=T or Authorization: Bearer T\n",
-        )
-            .into_response(),
+        _ => (StatusCode::UNAUTHORIZED, [(header::WWW_AUTHENTICATE, "Bearer")], "401 unauthorized: pass the token as ?token=T or Authorization: Bearer T\n").into_response(),
     }
 }
 

@@ -127,10 +127,7 @@ CREATE TABLE IF NOT EXISTS rankings (
 ";
 
 fn now() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs() as i64)
-        .unwrap_or(0)
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0)
 }
 
 /// SplitMix64: spreads (study seed, participant, scene) into independent generator seeds.
@@ -144,12 +141,7 @@ fn mix(mut z: u64) -> u64 {
 /// The policies in the order participant `seq` sees them in scene `scene_index` (position
 /// 0 gets label A): a ChaCha8 shuffle seeded from the study's order seed, the participant's
 /// number and the scene, so the same study and participant number give the same orders.
-pub fn clip_order(
-    order_seed: u64,
-    seq: i64,
-    scene_index: usize,
-    policies: &[String],
-) -> Vec<String> {
+pub fn clip_order(order_seed: u64, seq: i64, scene_index: usize, policies: &[String]) -> Vec<String> {
     let seed = mix(mix(order_seed ^ mix(seq as u64)) ^ scene_index as u64);
     let mut v = policies.to_vec();
     v.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
@@ -160,10 +152,7 @@ impl Db {
     /// Opens (creating if needed) the database at `path`.
     pub fn open(path: &Path) -> Result<Db, DbError> {
         let name = path.display().to_string();
-        let e = |x: rusqlite::Error| DbError {
-            path: name.clone(),
-            reason: x.to_string(),
-        };
+        let e = |x: rusqlite::Error| DbError { path: name.clone(), reason: x.to_string() };
         let conn = Connection::open(path).map_err(e)?;
         conn.pragma_update(None, "journal_mode", "WAL").map_err(e)?;
         conn.pragma_update(None, "synchronous", "FULL").map_err(e)?;
@@ -176,18 +165,12 @@ impl Db {
     }
 
     fn err(&self, x: rusqlite::Error) -> DbError {
-        DbError {
-            path: self.path.clone(),
-            reason: x.to_string(),
-        }
+        DbError { path: self.path.clone(), reason: x.to_string() }
     }
 
     /// A value of the meta table.
     pub fn meta(&self, key: &str) -> Result<Option<String>, DbError> {
-        self.conn
-            .query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0))
-            .optional()
-            .map_err(|e| self.err(e))
+        self.conn.query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0)).optional().map_err(|e| self.err(e))
     }
 
     /// Sets a value of the meta table.
@@ -197,35 +180,16 @@ impl Db {
 
     /// Registers a participant with a fresh random id and records the clip order of every
     /// scene for them; returns the id.
-    pub fn add_participant(
-        &mut self,
-        study: &Study,
-        synthetic: bool,
-        consent: bool,
-    ) -> Result<String, DbError> {
+    pub fn add_participant(&mut self, study: &Study, synthetic: bool, consent: bool) -> Result<String, DbError> {
         let id = crate::auth::random_token();
-        let policies: Vec<String> = study
-            .spec
-            .policies
-            .iter()
-            .map(|p| p.label.clone())
-            .collect();
-        let tx = self.conn.transaction().map_err(|e| DbError {
-            path: self.path.clone(),
-            reason: e.to_string(),
-        })?;
+        let policies: Vec<String> = study.spec.policies.iter().map(|p| p.label.clone()).collect();
+        let tx = self.conn.transaction().map_err(|e| DbError { path: self.path.clone(), reason: e.to_string() })?;
         let path = self.path.clone();
-        let e = move |x: rusqlite::Error| DbError {
-            path: path.clone(),
-            reason: x.to_string(),
-        };
+        let e = move |x: rusqlite::Error| DbError { path: path.clone(), reason: x.to_string() };
         tx.execute("INSERT INTO participants (id, created_at, synthetic, consent, order_seed) VALUES (?1, ?2, ?3, ?4, ?5)", params![id, now(), synthetic, consent, study.spec.study.order_seed as i64]).map_err(&e)?;
         let seq = tx.last_insert_rowid();
         for (si, scene) in study.spec.scenes.iter().enumerate() {
-            for (pos, policy) in clip_order(study.spec.study.order_seed, seq, si, &policies)
-                .iter()
-                .enumerate()
-            {
+            for (pos, policy) in clip_order(study.spec.study.order_seed, seq, si, &policies).iter().enumerate() {
                 tx.execute("INSERT INTO assignments (participant, scene, label, policy) VALUES (?1, ?2, ?3, ?4)", params![id, scene.id, blind_label(pos), policy]).map_err(&e)?;
             }
         }
@@ -235,67 +199,36 @@ impl Db {
 
     /// Whether `id` is a participant.
     pub fn has_participant(&self, id: &str) -> Result<bool, DbError> {
-        self.conn
-            .query_row("SELECT 1 FROM participants WHERE id = ?1", [id], |_| Ok(()))
-            .optional()
-            .map(|o| o.is_some())
-            .map_err(|e| self.err(e))
+        self.conn.query_row("SELECT 1 FROM participants WHERE id = ?1", [id], |_| Ok(())).optional().map(|o| o.is_some()).map_err(|e| self.err(e))
     }
 
     /// The clips of `scene` as `participant` sees them, by label.
-    pub fn shown(
-        &self,
-        study: &Study,
-        participant: &str,
-        scene: &str,
-    ) -> Result<Vec<ShownClip>, DbError> {
+    pub fn shown(&self, study: &Study, participant: &str, scene: &str) -> Result<Vec<ShownClip>, DbError> {
         let mut st = self.conn.prepare("SELECT label, policy FROM assignments WHERE participant = ?1 AND scene = ?2 ORDER BY label").map_err(|e| self.err(e))?;
-        let rows = st
-            .query_map([participant, scene], |r| {
-                Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?))
-            })
-            .map_err(|e| self.err(e))?;
+        let rows = st.query_map([participant, scene], |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?))).map_err(|e| self.err(e))?;
         let mut out = vec![];
         for row in rows {
             let (label, policy) = row.map_err(|e| self.err(e))?;
             let clip = study.spec.clip(scene, &policy).ok_or_else(|| DbError { path: self.path.clone(), reason: format!("assignment of scene '{scene}' names policy '{policy}', which the study has no clip of") })?;
-            out.push(ShownClip {
-                label,
-                policy,
-                file: clip.file.clone(),
-                poster: clip.poster.clone(),
-            });
+            out.push(ShownClip { label, policy, file: clip.file.clone(), poster: clip.poster.clone() });
         }
         Ok(out)
     }
 
     /// The scenes `participant` has ranked.
     pub fn ranked_scenes(&self, participant: &str) -> Result<HashSet<String>, DbError> {
-        let mut st = self
-            .conn
-            .prepare("SELECT scene FROM submissions WHERE participant = ?1")
-            .map_err(|e| self.err(e))?;
-        let rows = st
-            .query_map([participant], |r| r.get::<_, String>(0))
-            .map_err(|e| self.err(e))?;
+        let mut st = self.conn.prepare("SELECT scene FROM submissions WHERE participant = ?1").map_err(|e| self.err(e))?;
+        let rows = st.query_map([participant], |r| r.get::<_, String>(0)).map_err(|e| self.err(e))?;
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
     }
 
     /// The first scene (in study order) that `participant` has not ranked, or `None` when
     /// they are done. `Ok(None)` is also what an unknown participant gets: check first.
-    pub fn next_scene(
-        &self,
-        study: &Study,
-        participant: &str,
-    ) -> Result<Option<NextScene>, DbError> {
+    pub fn next_scene(&self, study: &Study, participant: &str) -> Result<Option<NextScene>, DbError> {
         let done = self.ranked_scenes(participant)?;
         for (i, s) in study.spec.scenes.iter().enumerate() {
             if !done.contains(&s.id) {
-                return Ok(Some(NextScene {
-                    scene: s.id.clone(),
-                    index: i + 1,
-                    clips: self.shown(study, participant, &s.id)?,
-                }));
+                return Ok(Some(NextScene { scene: s.id.clone(), index: i + 1, clips: self.shown(study, participant, &s.id)? }));
             }
         }
         Ok(None)
@@ -303,59 +236,28 @@ impl Db {
 
     /// Stores one ranking: `order` the labels best first, `comments` by label. Validated in
     /// full before anything is written; committed before it returns.
-    pub fn submit(
-        &mut self,
-        study: &Study,
-        participant: &str,
-        scene: &str,
-        order: &[String],
-        comments: &BTreeMap<String, String>,
-    ) -> Result<(), SubmitError> {
+    pub fn submit(&mut self, study: &Study, participant: &str, scene: &str, order: &[String], comments: &BTreeMap<String, String>) -> Result<(), SubmitError> {
         let dberr = |e: DbError| SubmitError::Db(e.to_string());
         if !self.has_participant(participant).map_err(dberr)? {
-            return Err(SubmitError::NotFound(
-                "participant",
-                format!("no participant '{participant}'"),
-            ));
+            return Err(SubmitError::NotFound("participant", format!("no participant '{participant}'")));
         }
         if study.spec.scene(scene).is_none() {
-            return Err(SubmitError::NotFound(
-                "scene",
-                format!("no scene '{scene}' in this study"),
-            ));
+            return Err(SubmitError::NotFound("scene", format!("no scene '{scene}' in this study")));
         }
         let shown = self.shown(study, participant, scene).map_err(dberr)?;
         let labels: Vec<&str> = shown.iter().map(|c| c.label.as_str()).collect();
         let mut seen = HashSet::new();
-        let permutation = order.len() == labels.len()
-            && order
-                .iter()
-                .all(|l| labels.contains(&l.as_str()) && seen.insert(l.as_str()));
+        let permutation = order.len() == labels.len() && order.iter().all(|l| labels.contains(&l.as_str()) && seen.insert(l.as_str()));
         if !permutation {
-            return Err(SubmitError::Invalid(
-                "order".into(),
-                format!(
-                    "must list each of the scene's labels {} once, best first",
-                    labels.join(", ")
-                ),
-            ));
+            return Err(SubmitError::Invalid("order".into(), format!("must list each of the scene's labels {} once, best first", labels.join(", "))));
         }
         for (label, text) in comments {
             if !labels.contains(&label.as_str()) {
-                return Err(SubmitError::Invalid(
-                    format!("comments.{label}"),
-                    format!(
-                        "'{label}' is not a label of this scene ({})",
-                        labels.join(", ")
-                    ),
-                ));
+                return Err(SubmitError::Invalid(format!("comments.{label}"), format!("'{label}' is not a label of this scene ({})", labels.join(", "))));
             }
             let n = text.chars().count();
             if n > MAX_COMMENT_CHARS {
-                return Err(SubmitError::Invalid(
-                    format!("comments.{label}"),
-                    format!("{n} characters, more than {MAX_COMMENT_CHARS}"),
-                ));
+                return Err(SubmitError::Invalid(format!("comments.{label}"), format!("{n} characters, more than {MAX_COMMENT_CHARS}")));
             }
         }
         let path = self.path.clone();
@@ -366,11 +268,7 @@ impl Db {
             return Err(SubmitError::AlreadyRanked);
         }
         for (rank, label) in order.iter().enumerate() {
-            let policy = &shown
-                .iter()
-                .find(|c| &c.label == label)
-                .expect("checked above")
-                .policy;
+            let policy = &shown.iter().find(|c| &c.label == label).expect("checked above").policy;
             let comment = comments.get(label).map(String::as_str).unwrap_or("");
             tx.execute("INSERT INTO rankings (participant, scene, label, policy, rank, comment) VALUES (?1, ?2, ?3, ?4, ?5, ?6)", params![participant, scene, label, policy, rank as i64 + 1, comment]).map_err(&e)?;
         }
@@ -390,17 +288,7 @@ impl Db {
             .map_err(|e| self.err(e))?;
         let rows = st
             .query_map([], |r| {
-                Ok(RankingRow {
-                    participant: r.get(0)?,
-                    participant_seq: r.get(1)?,
-                    synthetic: r.get(2)?,
-                    scene: r.get(3)?,
-                    label: r.get(4)?,
-                    policy: r.get(5)?,
-                    rank: r.get::<_, i64>(6)? as f64,
-                    comment: r.get(7)?,
-                    submitted_at: r.get(8)?,
-                })
+                Ok(RankingRow { participant: r.get(0)?, participant_seq: r.get(1)?, synthetic: r.get(2)?, scene: r.get(3)?, label: r.get(4)?, policy: r.get(5)?, rank: r.get::<_, i64>(6)? as f64, comment: r.get(7)?, submitted_at: r.get(8)? })
             })
             .map_err(|e| self.err(e))?;
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
@@ -408,21 +296,8 @@ impl Db {
 
     /// Every participant with the number of scenes ranked.
     pub fn participants(&self) -> Result<Vec<ParticipantRow>, DbError> {
-        let mut st = self
-            .conn
-            .prepare("SELECT p.id, p.seq, p.synthetic, p.created_at, (SELECT COUNT(*) FROM submissions s WHERE s.participant = p.id) FROM participants p ORDER BY p.seq")
-            .map_err(|e| self.err(e))?;
-        let rows = st
-            .query_map([], |r| {
-                Ok(ParticipantRow {
-                    id: r.get(0)?,
-                    seq: r.get(1)?,
-                    synthetic: r.get(2)?,
-                    created_at: r.get(3)?,
-                    scenes_ranked: r.get::<_, i64>(4)? as usize,
-                })
-            })
-            .map_err(|e| self.err(e))?;
+        let mut st = self.conn.prepare("SELECT p.id, p.seq, p.synthetic, p.created_at, (SELECT COUNT(*) FROM submissions s WHERE s.participant = p.id) FROM participants p ORDER BY p.seq").map_err(|e| self.err(e))?;
+        let rows = st.query_map([], |r| Ok(ParticipantRow { id: r.get(0)?, seq: r.get(1)?, synthetic: r.get(2)?, created_at: r.get(3)?, scenes_ranked: r.get::<_, i64>(4)? as usize })).map_err(|e| self.err(e))?;
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
     }
 }
@@ -434,10 +309,7 @@ mod tests {
 
     fn setup() -> (tempfile::TempDir, Study, Db) {
         let dir = tempfile::tempdir().unwrap();
-        let study = Study {
-            dir: dir.path().to_path_buf(),
-            spec: spec(2, &["hc", "human", "back", "random"]),
-        };
+        let study = Study { dir: dir.path().to_path_buf(), spec: spec(2, &["hc", "human", "back", "random"]) };
         let db = Db::open(&study.db_path()).unwrap();
         (dir, study, db)
     }
@@ -450,18 +322,8 @@ mod tests {
         assert!(orders.len() > 5, "orders should vary over participants");
         let (_d, study, mut db) = setup();
         let id = db.add_participant(&study, false, true).unwrap();
-        let shown: Vec<String> = db
-            .shown(&study, &id, "s2")
-            .unwrap()
-            .iter()
-            .map(|c| c.policy.clone())
-            .collect();
-        let labels: Vec<String> = study
-            .spec
-            .policies
-            .iter()
-            .map(|p| p.label.clone())
-            .collect();
+        let shown: Vec<String> = db.shown(&study, &id, "s2").unwrap().iter().map(|c| c.policy.clone()).collect();
+        let labels: Vec<String> = study.spec.policies.iter().map(|p| p.label.clone()).collect();
         assert_eq!(shown, clip_order(0, 1, 1, &labels));
     }
 
@@ -471,37 +333,20 @@ mod tests {
         let id = db.add_participant(&study, false, true).unwrap();
         let order: Vec<String> = ["B", "A", "D", "C"].iter().map(|s| s.to_string()).collect();
         let none = BTreeMap::new();
-        assert!(
-            matches!(db.submit(&study, &id, "s1", &order[..3], &none), Err(SubmitError::Invalid(f, _)) if f == "order")
-        );
+        assert!(matches!(db.submit(&study, &id, "s1", &order[..3], &none), Err(SubmitError::Invalid(f, _)) if f == "order"));
         let dup: Vec<String> = ["A", "A", "B", "C"].iter().map(|s| s.to_string()).collect();
-        assert!(
-            matches!(db.submit(&study, &id, "s1", &dup, &none), Err(SubmitError::Invalid(f, _)) if f == "order")
-        );
+        assert!(matches!(db.submit(&study, &id, "s1", &dup, &none), Err(SubmitError::Invalid(f, _)) if f == "order"));
         let long = BTreeMap::from([("A".to_string(), "x".repeat(2001))]);
-        assert!(
-            matches!(db.submit(&study, &id, "s1", &order, &long), Err(SubmitError::Invalid(f, _)) if f == "comments.A")
-        );
+        assert!(matches!(db.submit(&study, &id, "s1", &order, &long), Err(SubmitError::Invalid(f, _)) if f == "comments.A"));
         let bad = BTreeMap::from([("E".to_string(), "?".to_string())]);
-        assert!(
-            matches!(db.submit(&study, &id, "s1", &order, &bad), Err(SubmitError::Invalid(f, _)) if f == "comments.E")
-        );
-        assert!(matches!(
-            db.submit(&study, "nobody", "s1", &order, &none),
-            Err(SubmitError::NotFound("participant", _))
-        ));
-        assert!(matches!(
-            db.submit(&study, &id, "s9", &order, &none),
-            Err(SubmitError::NotFound("scene", _))
-        ));
+        assert!(matches!(db.submit(&study, &id, "s1", &order, &bad), Err(SubmitError::Invalid(f, _)) if f == "comments.E"));
+        assert!(matches!(db.submit(&study, "nobody", "s1", &order, &none), Err(SubmitError::NotFound("participant", _))));
+        assert!(matches!(db.submit(&study, &id, "s9", &order, &none), Err(SubmitError::NotFound("scene", _))));
         // Exactly 2,000 characters (not bytes: 'é' is two) is allowed.
         let ok = BTreeMap::from([("A".to_string(), "é".repeat(2000))]);
         assert_eq!(db.next_scene(&study, &id).unwrap().unwrap().scene, "s1");
         db.submit(&study, &id, "s1", &order, &ok).unwrap();
-        assert_eq!(
-            db.submit(&study, &id, "s1", &order, &none),
-            Err(SubmitError::AlreadyRanked)
-        );
+        assert_eq!(db.submit(&study, &id, "s1", &order, &none), Err(SubmitError::AlreadyRanked));
         // A fresh connection (the tab closed, the server restarted) resumes at scene 2.
         drop(db);
         let db = Db::open(&study.db_path()).unwrap();

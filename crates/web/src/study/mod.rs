@@ -37,11 +37,7 @@ pub struct Tokens {
 /// The tokens to serve `db`'s study with: the ones given, else the ones stored in the
 /// database by an earlier `serve`, else fresh random ones, which are then stored — so an
 /// invite URL keeps working when the server is restarted (participants resume with it).
-pub fn resolve_tokens(
-    db: &Db,
-    participant: Option<&str>,
-    admin: Option<&str>,
-) -> Result<Tokens, String> {
+pub fn resolve_tokens(db: &Db, participant: Option<&str>, admin: Option<&str>) -> Result<Tokens, String> {
     let pick = |given: Option<&str>, key: &str, flag: &str| -> Result<String, String> {
         let t = match given {
             Some(t) => {
@@ -76,12 +72,7 @@ pub struct Server {
 impl Server {
     /// Opens the study in `dir` and binds `addr` (call inside a tokio runtime), with the
     /// tokens of [`resolve_tokens`] (stored in the database for the next start).
-    pub async fn bind(
-        dir: &std::path::Path,
-        addr: SocketAddr,
-        token: Option<&str>,
-        admin_token: Option<&str>,
-    ) -> Result<Server, String> {
+    pub async fn bind(dir: &std::path::Path, addr: SocketAddr, token: Option<&str>, admin_token: Option<&str>) -> Result<Server, String> {
         let study = Study::open(dir, true).map_err(|e| e.to_string())?;
         let db = Db::open(&study.db_path()).map_err(|e| e.to_string())?;
         let tokens = resolve_tokens(&db, token, admin_token)?;
@@ -90,37 +81,17 @@ impl Server {
 
     /// Like [`Server::bind`] with `tokens` used as they are and not stored: a private server
     /// (the simulator's) leaves the study's invite URL alone.
-    pub async fn bind_private(
-        dir: &std::path::Path,
-        addr: SocketAddr,
-        tokens: Tokens,
-    ) -> Result<Server, String> {
+    pub async fn bind_private(dir: &std::path::Path, addr: SocketAddr, tokens: Tokens) -> Result<Server, String> {
         let study = Study::open(dir, true).map_err(|e| e.to_string())?;
         let db = Db::open(&study.db_path()).map_err(|e| e.to_string())?;
         Server::start(study, db, addr, tokens).await
     }
 
-    async fn start(
-        study: Study,
-        db: Db,
-        addr: SocketAddr,
-        tokens: Tokens,
-    ) -> Result<Server, String> {
-        let listener = tokio::net::TcpListener::bind(addr)
-            .await
-            .map_err(|e| format!("--bind {addr}: {e}"))?;
+    async fn start(study: Study, db: Db, addr: SocketAddr, tokens: Tokens) -> Result<Server, String> {
+        let listener = tokio::net::TcpListener::bind(addr).await.map_err(|e| format!("--bind {addr}: {e}"))?;
         let addr = listener.local_addr().map_err(|e| e.to_string())?;
-        let app = server::router(
-            server::AppState::new(study, db),
-            &tokens.participant,
-            &tokens.admin,
-        );
-        Ok(Server {
-            addr,
-            tokens,
-            listener,
-            app,
-        })
+        let app = server::router(server::AppState::new(study, db), &tokens.participant, &tokens.admin);
+        Ok(Server { addr, tokens, listener, app })
     }
 
     /// The participant invite URL.
@@ -143,10 +114,6 @@ impl Server {
 pub fn report(dir: &std::path::Path) -> Result<(Study, Report), String> {
     let study = Study::open(dir, false).map_err(|e| e.to_string())?;
     let db = Db::open(&study.db_path()).map_err(|e| e.to_string())?;
-    let r = Report::new(
-        &study.spec,
-        &db.participants().map_err(|e| e.to_string())?,
-        &db.rankings().map_err(|e| e.to_string())?,
-    );
+    let r = Report::new(&study.spec, &db.participants().map_err(|e| e.to_string())?, &db.rankings().map_err(|e| e.to_string())?);
     Ok((study, r))
 }

@@ -103,17 +103,9 @@ fn blocks(spec: &StudySpec, rows: &[RankingRow]) -> Vec<(String, Vec<f64>)> {
         let Some(pi) = labels.iter().position(|l| *l == r.policy) else {
             continue;
         };
-        by.entry((r.participant_seq, si))
-            .or_insert_with(|| vec![None; labels.len()])[pi] = Some(r.rank);
+        by.entry((r.participant_seq, si)).or_insert_with(|| vec![None; labels.len()])[pi] = Some(r.rank);
     }
-    by.into_iter()
-        .filter_map(|((_, si), ranks)| {
-            ranks
-                .into_iter()
-                .collect::<Option<Vec<f64>>>()
-                .map(|r| (spec.scenes[si].id.clone(), r))
-        })
-        .collect()
+    by.into_iter().filter_map(|((_, si), ranks)| ranks.into_iter().collect::<Option<Vec<f64>>>().map(|r| (spec.scenes[si].id.clone(), r))).collect()
 }
 
 impl Report {
@@ -122,22 +114,9 @@ impl Report {
         let k = spec.policies.len();
         let blocks = blocks(spec, rows);
         let all: Vec<Vec<f64>> = blocks.iter().map(|(_, r)| stats::midranks(r)).collect();
-        let mean = |set: &[&Vec<f64>], j: usize| {
-            (!set.is_empty()).then(|| set.iter().map(|r| r[j]).sum::<f64>() / set.len() as f64)
-        };
+        let mean = |set: &[&Vec<f64>], j: usize| (!set.is_empty()).then(|| set.iter().map(|r| r[j]).sum::<f64>() / set.len() as f64);
         let all_refs: Vec<&Vec<f64>> = all.iter().collect();
-        let per_scene: Vec<Vec<&Vec<f64>>> = spec
-            .scenes
-            .iter()
-            .map(|s| {
-                blocks
-                    .iter()
-                    .zip(&all)
-                    .filter(|((id, _), _)| id == &s.id)
-                    .map(|(_, r)| r)
-                    .collect()
-            })
-            .collect();
+        let per_scene: Vec<Vec<&Vec<f64>>> = spec.scenes.iter().map(|s| blocks.iter().zip(&all).filter(|((id, _), _)| id == &s.id).map(|(_, r)| r).collect()).collect();
         let paper_set = spec.is_paper_set();
         let table = spec
             .policies
@@ -153,58 +132,22 @@ impl Report {
                 }
                 let paper = p.paper_row.as_ref().filter(|_| paper_set).map(|row| {
                     let i = PAPER_ROWS.iter().position(|r| r == row).expect("validated");
-                    PaperRow {
-                        row: row.clone(),
-                        average: PAPER_TABLE[i][0],
-                        scenes: PAPER_TABLE[i][1..].to_vec(),
-                    }
+                    PaperRow { row: row.clone(), average: PAPER_TABLE[i][0], scenes: PAPER_TABLE[i][1..].to_vec() }
                 });
-                PolicyRow {
-                    label: p.label.clone(),
-                    policy: p.policy.clone(),
-                    mean_rank: mr,
-                    average: mr.map(|m| stats::score(m, k)),
-                    scenes: per_scene
-                        .iter()
-                        .map(|s| mean(s, j).map(|m| stats::score(m, k)))
-                        .collect(),
-                    paper,
-                    rank_counts: counts,
-                }
+                PolicyRow { label: p.label.clone(), policy: p.policy.clone(), mean_rank: mr, average: mr.map(|m| stats::score(m, k)), scenes: per_scene.iter().map(|s| mean(s, j).map(|m| stats::score(m, k))).collect(), paper, rank_counts: counts }
             })
             .collect();
-        let friedman = stats::friedman(&all).map(|Test { statistic, p_value }| FriedmanResult {
-            chi2: statistic,
-            df: k - 1,
-            p_value,
-        });
+        let friedman = stats::friedman(&all).map(|Test { statistic, p_value }| FriedmanResult { chi2: statistic, df: k - 1, p_value });
         let mut pairwise = vec![];
         for a in 0..k {
             for b in a + 1..k {
                 let d: Vec<f64> = all.iter().map(|r| r[a] - r[b]).collect();
-                let md = if d.is_empty() {
-                    0.0
-                } else {
-                    d.iter().sum::<f64>() / d.len() as f64
-                };
-                pairwise.push(Pairwise {
-                    a: spec.policies[a].label.clone(),
-                    b: spec.policies[b].label.clone(),
-                    mean_rank_difference: md,
-                    wilcoxon: stats::wilcoxon(&d),
-                    p_holm: None,
-                });
+                let md = if d.is_empty() { 0.0 } else { d.iter().sum::<f64>() / d.len() as f64 };
+                pairwise.push(Pairwise { a: spec.policies[a].label.clone(), b: spec.policies[b].label.clone(), mean_rank_difference: md, wilcoxon: stats::wilcoxon(&d), p_holm: None });
             }
         }
-        let tested: Vec<usize> = (0..pairwise.len())
-            .filter(|&i| pairwise[i].wilcoxon.is_some())
-            .collect();
-        let adj = stats::holm(
-            &tested
-                .iter()
-                .map(|&i| pairwise[i].wilcoxon.unwrap().p_value)
-                .collect::<Vec<_>>(),
-        );
+        let tested: Vec<usize> = (0..pairwise.len()).filter(|&i| pairwise[i].wilcoxon.is_some()).collect();
+        let adj = stats::holm(&tested.iter().map(|&i| pairwise[i].wilcoxon.unwrap().p_value).collect::<Vec<_>>());
         for (&i, p) in tested.iter().zip(adj) {
             pairwise[i].p_holm = Some(p);
         }
@@ -212,19 +155,9 @@ impl Report {
             .scenes
             .iter()
             .zip(&per_scene)
-            .map(|(s, set)| SceneInfo {
-                id: s.id.clone(),
-                world: s.world.clone(),
-                route: s.route.clone(),
-                seed: s.seed,
-                rankings: set.len(),
-                kendall_w: stats::kendall_w(&set.iter().map(|r| (*r).clone()).collect::<Vec<_>>()),
-            })
+            .map(|(s, set)| SceneInfo { id: s.id.clone(), world: s.world.clone(), route: s.route.clone(), seed: s.seed, rankings: set.len(), kendall_w: stats::kendall_w(&set.iter().map(|r| (*r).clone()).collect::<Vec<_>>()) })
             .collect();
-        let complete = participants
-            .iter()
-            .filter(|p| p.scenes_ranked >= spec.scenes.len())
-            .count();
+        let complete = participants.iter().filter(|p| p.scenes_ranked >= spec.scenes.len()).count();
         let methods = vec![
             format!("score = 10 * (k - mean rank) / (k - 1) with k = {k} policies and rank 1 = most pleasing (the paper's linear map); Average is the score of the mean rank over all blocks"),
             "a block is one participant's ranking of one scene; incomplete participants contribute the scenes they ranked".into(),
@@ -250,16 +183,9 @@ impl Report {
 
     /// The participants line: how many, how many simulated.
     pub fn participants_line(&self) -> String {
-        let mut s = format!(
-            "{} participants ({} ranked every scene), {} rankings (participant x scene)",
-            self.participants, self.complete_participants, self.blocks
-        );
+        let mut s = format!("{} participants ({} ranked every scene), {} rankings (participant x scene)", self.participants, self.complete_participants, self.blocks);
         if self.synthetic_participants > 0 {
-            let _ = write!(
-                s,
-                "; {} of the participants are SYNTHETIC (simulated by `cinedrone study simulate`, not people)",
-                self.synthetic_participants
-            );
+            let _ = write!(s, "; {} of the participants are SYNTHETIC (simulated by `cinedrone study simulate`, not people)", self.synthetic_participants);
         }
         s
     }
@@ -268,18 +194,9 @@ impl Report {
     pub fn text(&self) -> String {
         let f1 = |x: Option<f64>| x.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());
         let mut s = String::new();
-        let _ = writeln!(
-            s,
-            "Table IV: score of each policy's mean rank, 0 (always last) to 10 (always first)"
-        );
+        let _ = writeln!(s, "Table IV: score of each policy's mean rank, 0 (always last) to 10 (always first)");
         let _ = writeln!(s, "{}", self.participants_line());
-        let w = self
-            .table
-            .iter()
-            .map(|r| r.label.len())
-            .max()
-            .unwrap_or(6)
-            .max(6);
+        let w = self.table.iter().map(|r| r.label.len()).max().unwrap_or(6).max(6);
         let _ = write!(s, "{:<w$} {:>8}", "policy", "average");
         for (i, _) in self.scenes.iter().enumerate() {
             let _ = write!(s, " {:>8}", format!("scene {}", i + 1));
@@ -295,58 +212,17 @@ impl Report {
                 let _ = write!(s, " {:>8}", f1(*x));
             }
             if let Some(p) = &r.paper {
-                let _ = write!(
-                    s,
-                    "   | {:<13} {:>7.1}  {}",
-                    p.row,
-                    p.average,
-                    p.scenes
-                        .iter()
-                        .map(|x| format!("{x:.1}"))
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                );
+                let _ = write!(s, "   | {:<13} {:>7.1}  {}", p.row, p.average, p.scenes.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(" "));
             }
             let _ = writeln!(s);
         }
-        let _ = writeln!(
-            s,
-            "scenes: {}",
-            self.scenes
-                .iter()
-                .enumerate()
-                .map(|(i, sc)| format!("{} = {}/{} seed {}", i + 1, sc.world, sc.route, sc.seed))
-                .collect::<Vec<_>>()
-                .join("; ")
-        );
+        let _ = writeln!(s, "scenes: {}", self.scenes.iter().enumerate().map(|(i, sc)| format!("{} = {}/{} seed {}", i + 1, sc.world, sc.route, sc.seed)).collect::<Vec<_>>().join("; "));
         let _ = writeln!(s);
         match &self.friedman {
-            Some(f) => {
-                _ = writeln!(
-                    s,
-                    "Friedman test: chi2 = {:.3}, df = {}, p = {}",
-                    f.chi2,
-                    f.df,
-                    fmt_p(f.p_value)
-                )
-            }
-            None => {
-                _ = writeln!(
-                    s,
-                    "Friedman test: not defined (fewer than 2 rankings, or all ties)"
-                )
-            }
+            Some(f) => _ = writeln!(s, "Friedman test: chi2 = {:.3}, df = {}, p = {}", f.chi2, f.df, fmt_p(f.p_value)),
+            None => _ = writeln!(s, "Friedman test: not defined (fewer than 2 rankings, or all ties)"),
         }
-        let _ = writeln!(
-            s,
-            "Kendall's W (agreement, 0..1): {} overall; per scene {}",
-            fmt_opt(self.kendall_w),
-            self.scenes
-                .iter()
-                .map(|sc| fmt_opt(sc.kendall_w))
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
+        let _ = writeln!(s, "Kendall's W (agreement, 0..1): {} overall; per scene {}", fmt_opt(self.kendall_w), self.scenes.iter().map(|sc| fmt_opt(sc.kendall_w)).collect::<Vec<_>>().join(", "));
         let _ = writeln!(s, "pairwise Wilcoxon signed-rank tests (Holm-corrected):");
         for p in &self.pairwise {
             match &p.wilcoxon {
@@ -372,9 +248,7 @@ impl Report {
 
     /// Every ranking and comment as CSV (RFC 4180 quoting).
     pub fn csv(&self, spec: &StudySpec) -> String {
-        let mut s = String::from(
-            "participant,participant_seq,synthetic,scene,world,route,seed,label,policy,rank,comment,submitted_at\n",
-        );
+        let mut s = String::from("participant,participant_seq,synthetic,scene,world,route,seed,label,policy,rank,comment,submitted_at\n");
         for r in &self.rankings {
             let sc = spec.scene(&r.scene);
             let _ = writeln!(
@@ -400,47 +274,19 @@ impl Report {
     /// The rank histogram: per rank position, one bar per policy (how many blocks gave that
     /// policy that rank).
     pub fn histogram_svg(&self) -> String {
-        const COLORS: [&str; 8] = [
-            "#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666",
-        ];
+        const COLORS: [&str; 8] = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666"];
         let (w, h, left, bottom, top) = (640.0, 320.0, 50.0, 40.0, 40.0);
-        let max = self
-            .table
-            .iter()
-            .flat_map(|r| r.rank_counts.iter())
-            .copied()
-            .max()
-            .unwrap_or(0)
-            .max(1) as f64;
+        let max = self.table.iter().flat_map(|r| r.rank_counts.iter()).copied().max().unwrap_or(0).max(1) as f64;
         let plot_h = h - bottom - top;
         let group_w = (w - left - 20.0) / self.k as f64;
         let bar_w = group_w * 0.8 / self.table.len().max(1) as f64;
-        let mut s = format!(
-            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
-        );
-        let _ = writeln!(
-            s,
-            "<text x=\"{left}\" y=\"16\" font-size=\"14\">Rank histogram ({} rankings): how often each policy got each rank</text>",
-            self.blocks
-        );
-        let _ = writeln!(
-            s,
-            "<line x1=\"{left}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"black\"/>",
-            h - bottom,
-            w - 10.0,
-            h - bottom
-        );
+        let mut s = format!("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n");
+        let _ = writeln!(s, "<text x=\"{left}\" y=\"16\" font-size=\"14\">Rank histogram ({} rankings): how often each policy got each rank</text>", self.blocks);
+        let _ = writeln!(s, "<line x1=\"{left}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"black\"/>", h - bottom, w - 10.0, h - bottom);
         for t in 0..=4 {
             let v = max * t as f64 / 4.0;
             let y = h - bottom - plot_h * t as f64 / 4.0;
-            let _ = writeln!(
-                s,
-                "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{:.0}</text><line x1=\"{left}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>",
-                left - 4.0,
-                y + 4.0,
-                v,
-                w - 10.0
-            );
+            let _ = writeln!(s, "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{:.0}</text><line x1=\"{left}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>", left - 4.0, y + 4.0, v, w - 10.0);
         }
         for rank in 0..self.k {
             let gx = left + group_w * rank as f64 + group_w * 0.1;
@@ -448,38 +294,14 @@ impl Report {
                 let c = row.rank_counts[rank] as f64;
                 let bh = plot_h * c / max;
                 let x = gx + bar_w * pi as f64;
-                let _ = writeln!(
-                    s,
-                    "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{bh:.1}\" fill=\"{}\"><title>{}: rank {} x{}</title></rect>",
-                    h - bottom - bh,
-                    bar_w * 0.95,
-                    COLORS[pi % COLORS.len()],
-                    xml(&row.label),
-                    rank + 1,
-                    c
-                );
+                let _ = writeln!(s, "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{bh:.1}\" fill=\"{}\"><title>{}: rank {} x{}</title></rect>", h - bottom - bh, bar_w * 0.95, COLORS[pi % COLORS.len()], xml(&row.label), rank + 1, c);
             }
-            let label = if rank == 0 {
-                "1 (best)".to_string()
-            } else {
-                (rank + 1).to_string()
-            };
-            let _ = writeln!(
-                s,
-                "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">rank {label}</text>",
-                gx + group_w * 0.4,
-                h - bottom + 16.0
-            );
+            let label = if rank == 0 { "1 (best)".to_string() } else { (rank + 1).to_string() };
+            let _ = writeln!(s, "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">rank {label}</text>", gx + group_w * 0.4, h - bottom + 16.0);
         }
         let mut lx = left;
         for (pi, row) in self.table.iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "<rect x=\"{lx:.1}\" y=\"24\" width=\"10\" height=\"10\" fill=\"{}\"/><text x=\"{:.1}\" y=\"33\">{}</text>",
-                COLORS[pi % COLORS.len()],
-                lx + 14.0,
-                xml(&row.label)
-            );
+            let _ = writeln!(s, "<rect x=\"{lx:.1}\" y=\"24\" width=\"10\" height=\"10\" fill=\"{}\"/><text x=\"{:.1}\" y=\"33\">{}</text>", COLORS[pi % COLORS.len()], lx + 14.0, xml(&row.label));
             lx += 24.0 + 7.0 * row.label.len() as f64;
         }
         s.push_str("</svg>\n");
@@ -489,10 +311,7 @@ impl Report {
     /// A self-contained HTML page of the report (the histogram inline); `extra` is HTML put
     /// after the tables (the admin page's participant list).
     pub fn html(&self, title: &str, extra: &str) -> String {
-        let f1 = |x: Option<f64>| {
-            x.map(|v| format!("{v:.1}"))
-                .unwrap_or_else(|| "&ndash;".into())
-        };
+        let f1 = |x: Option<f64>| x.map(|v| format!("{v:.1}")).unwrap_or_else(|| "&ndash;".into());
         let mut s = format!(
             "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{t}</title><style>body{{font-family:sans-serif;margin:2em;max-width:70em}}table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 8px;text-align:right}}td:first-child,th:first-child{{text-align:left}}.synthetic{{background:#fff3cd;border:1px solid #e0c060;padding:.5em 1em}}.paper{{color:#666}}</style></head><body>\n<h1>{t}</h1>\n",
             t = xml(title)
@@ -505,19 +324,9 @@ impl Report {
                 self.synthetic_participants, self.participants
             );
         }
-        let _ = writeln!(
-            s,
-            "<h2>Table IV: scores (0 worst, 10 best)</h2><table><tr><th>policy</th><th>Average</th>"
-        );
+        let _ = writeln!(s, "<h2>Table IV: scores (0 worst, 10 best)</h2><table><tr><th>policy</th><th>Average</th>");
         for (i, sc) in self.scenes.iter().enumerate() {
-            let _ = write!(
-                s,
-                "<th title=\"{}/{} seed {}\">Scene {}</th>",
-                xml(&sc.world),
-                xml(&sc.route),
-                sc.seed,
-                i + 1
-            );
+            let _ = write!(s, "<th title=\"{}/{} seed {}\">Scene {}</th>", xml(&sc.world), xml(&sc.route), sc.seed, i + 1);
         }
         let paper = self.table.iter().any(|r| r.paper.is_some());
         if paper {
@@ -525,28 +334,12 @@ impl Report {
         }
         s.push_str("</tr>\n");
         for r in &self.table {
-            let _ = write!(
-                s,
-                "<tr><td>{} <small>({})</small></td><td><b>{}</b></td>",
-                xml(&r.label),
-                xml(&r.policy),
-                f1(r.average)
-            );
+            let _ = write!(s, "<tr><td>{} <small>({})</small></td><td><b>{}</b></td>", xml(&r.label), xml(&r.policy), f1(r.average));
             for x in &r.scenes {
                 let _ = write!(s, "<td>{}</td>", f1(*x));
             }
             if let Some(p) = &r.paper {
-                let _ = write!(
-                    s,
-                    "<td class=\"paper\">{}</td><td class=\"paper\">{:.1}</td><td class=\"paper\">{}</td>",
-                    xml(&p.row),
-                    p.average,
-                    p.scenes
-                        .iter()
-                        .map(|x| format!("{x:.1}"))
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                );
+                let _ = write!(s, "<td class=\"paper\">{}</td><td class=\"paper\">{:.1}</td><td class=\"paper\">{}</td>", xml(&p.row), p.average, p.scenes.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(" "));
             } else if paper {
                 s.push_str("<td></td><td></td><td></td>");
             }
@@ -554,27 +347,10 @@ impl Report {
         }
         s.push_str("</table>\n<h2>Tests</h2>\n<ul>\n");
         match &self.friedman {
-            Some(f) => {
-                _ = writeln!(
-                    s,
-                    "<li>Friedman: &chi;&sup2; = {:.3}, df = {}, p = {}</li>",
-                    f.chi2,
-                    f.df,
-                    fmt_p(f.p_value)
-                )
-            }
+            Some(f) => _ = writeln!(s, "<li>Friedman: &chi;&sup2; = {:.3}, df = {}, p = {}</li>", f.chi2, f.df, fmt_p(f.p_value)),
             None => s.push_str("<li>Friedman: not defined yet</li>\n"),
         }
-        let _ = writeln!(
-            s,
-            "<li>Kendall's W: {} overall; per scene {}</li></ul>",
-            fmt_opt(self.kendall_w),
-            self.scenes
-                .iter()
-                .map(|sc| fmt_opt(sc.kendall_w))
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
+        let _ = writeln!(s, "<li>Kendall's W: {} overall; per scene {}</li></ul>", fmt_opt(self.kendall_w), self.scenes.iter().map(|sc| fmt_opt(sc.kendall_w)).collect::<Vec<_>>().join(", "));
         s.push_str("<table><tr><th>pair</th><th>mean rank diff</th><th>T</th><th>n</th><th>p</th><th>p (Holm)</th><th>method</th></tr>\n");
         for p in &self.pairwise {
             match &p.wilcoxon {
@@ -592,15 +368,7 @@ impl Report {
                         w.method
                     )
                 }
-                None => {
-                    _ = writeln!(
-                        s,
-                        "<tr><td>{} vs {}</td><td>{:+.2}</td><td colspan=\"5\">no non-zero difference</td></tr>",
-                        xml(&p.a),
-                        xml(&p.b),
-                        p.mean_rank_difference
-                    )
-                }
+                None => _ = writeln!(s, "<tr><td>{} vs {}</td><td>{:+.2}</td><td colspan=\"5\">no non-zero difference</td></tr>", xml(&p.a), xml(&p.b), p.mean_rank_difference),
             }
         }
         s.push_str("</table>\n<h2>Rank histogram</h2>\n");
@@ -616,11 +384,7 @@ impl Report {
 }
 
 fn fmt_p(p: f64) -> String {
-    if p < 1e-4 {
-        format!("{p:.2e}")
-    } else {
-        format!("{p:.4}")
-    }
+    if p < 1e-4 { format!("{p:.2e}") } else { format!("{p:.4}") }
 }
 
 fn fmt_opt(x: Option<f64>) -> String {
@@ -629,19 +393,11 @@ fn fmt_opt(x: Option<f64>) -> String {
 
 /// Escapes text for HTML and SVG.
 pub fn xml(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-        .replace('\'', "&#39;")
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;").replace('\'', "&#39;")
 }
 
 fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
+    if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
 
 #[cfg(test)]
@@ -652,41 +408,15 @@ mod tests {
     /// The stats fixture as stored rows: participants 1–3 rank both scenes, participant 4
     /// only scene 1 (incomplete); columns hc, human, back, random.
     fn rows() -> (Vec<ParticipantRow>, Vec<RankingRow>) {
-        let blocks = [
-            (1, "s1", [1, 2, 3, 4]),
-            (1, "s2", [2, 1, 3, 4]),
-            (2, "s1", [1, 3, 2, 4]),
-            (2, "s2", [1, 2, 4, 3]),
-            (3, "s1", [2, 1, 3, 4]),
-            (3, "s2", [1, 2, 3, 4]),
-            (4, "s1", [3, 1, 2, 4]),
-        ];
+        let blocks = [(1, "s1", [1, 2, 3, 4]), (1, "s2", [2, 1, 3, 4]), (2, "s1", [1, 3, 2, 4]), (2, "s2", [1, 2, 4, 3]), (3, "s1", [2, 1, 3, 4]), (3, "s2", [1, 2, 3, 4]), (4, "s1", [3, 1, 2, 4])];
         let labels = ["hc", "human", "back", "random"];
         let mut rows = vec![];
         for (seq, scene, ranks) in blocks {
             for (l, r) in labels.iter().zip(ranks) {
-                rows.push(RankingRow {
-                    participant: format!("p{seq}"),
-                    participant_seq: seq,
-                    synthetic: seq == 4,
-                    scene: scene.into(),
-                    label: "A".into(),
-                    policy: l.to_string(),
-                    rank: r as f64,
-                    comment: format!("c, \"{l}\""),
-                    submitted_at: 0,
-                });
+                rows.push(RankingRow { participant: format!("p{seq}"), participant_seq: seq, synthetic: seq == 4, scene: scene.into(), label: "A".into(), policy: l.to_string(), rank: r as f64, comment: format!("c, \"{l}\""), submitted_at: 0 });
             }
         }
-        let parts = (1..=4)
-            .map(|seq| ParticipantRow {
-                id: format!("p{seq}"),
-                seq,
-                synthetic: seq == 4,
-                created_at: 0,
-                scenes_ranked: if seq == 4 { 1 } else { 2 },
-            })
-            .collect();
+        let parts = (1..=4).map(|seq| ParticipantRow { id: format!("p{seq}"), seq, synthetic: seq == 4, created_at: 0, scenes_ranked: if seq == 4 { 1 } else { 2 } }).collect();
         (parts, rows)
     }
 
@@ -698,15 +428,7 @@ mod tests {
         }
         let (parts, rows) = rows();
         let r = Report::new(&s, &parts, &rows);
-        assert_eq!(
-            (
-                r.blocks,
-                r.participants,
-                r.complete_participants,
-                r.synthetic_participants
-            ),
-            (7, 4, 3, 1)
-        );
+        assert_eq!((r.blocks, r.participants, r.complete_participants, r.synthetic_participants), (7, 4, 3, 1));
         // hc: ranks 1,2,1,1,2,1,3 → mean 11/7, score 10·(4 − 11/7)/3 = 170/21.
         let hc = &r.table[0];
         assert!((hc.mean_rank.unwrap() - 11.0 / 7.0).abs() < 1e-12);
@@ -739,24 +461,8 @@ mod tests {
     fn ties_incomplete_blocks_and_no_data() {
         let s = spec(1, &["a", "b", "c"]);
         // A block missing a policy is not a block; tied ranks count as midranks.
-        let row = |seq: i64, policy: &str, rank: f64| RankingRow {
-            participant: format!("p{seq}"),
-            participant_seq: seq,
-            synthetic: false,
-            scene: "s1".into(),
-            label: "A".into(),
-            policy: policy.into(),
-            rank,
-            comment: String::new(),
-            submitted_at: 0,
-        };
-        let rows = vec![
-            row(1, "a", 1.0),
-            row(1, "b", 2.5),
-            row(1, "c", 2.5),
-            row(2, "a", 1.0),
-            row(2, "b", 2.0),
-        ];
+        let row = |seq: i64, policy: &str, rank: f64| RankingRow { participant: format!("p{seq}"), participant_seq: seq, synthetic: false, scene: "s1".into(), label: "A".into(), policy: policy.into(), rank, comment: String::new(), submitted_at: 0 };
+        let rows = vec![row(1, "a", 1.0), row(1, "b", 2.5), row(1, "c", 2.5), row(2, "a", 1.0), row(2, "b", 2.0)];
         let r = Report::new(&s, &[], &rows);
         assert_eq!(r.blocks, 1);
         assert_eq!(r.table[0].average, Some(10.0));

@@ -39,19 +39,12 @@ impl AppState {
     /// The server state of an opened study and its database.
     pub fn new(study: Study, db: Db) -> Arc<AppState> {
         let files = study.served_files();
-        Arc::new(AppState {
-            study,
-            db: Mutex::new(db),
-            files,
-        })
+        Arc::new(AppState { study, db: Mutex::new(db), files })
     }
 }
 
 /// Runs `f` on the database off the async threads (SQLite blocks while it syncs).
-async fn with_db<T: Send + 'static>(
-    st: &Arc<AppState>,
-    f: impl FnOnce(&mut Db, &Study) -> T + Send + 'static,
-) -> T {
+async fn with_db<T: Send + 'static>(st: &Arc<AppState>, f: impl FnOnce(&mut Db, &Study) -> T + Send + 'static) -> T {
     let st = st.clone();
     tokio::task::spawn_blocking(move || {
         // A panic while the lock was held leaves SQLite consistent (transactions roll back),
@@ -81,28 +74,15 @@ pub fn router(state: Arc<AppState>, token: &str, admin_token: &str) -> Router {
         .route("/api/rankings", post(rank))
         .route("/clips/{file}", get(clip))
         .route_layer(from_fn_with_state(Arc::<str>::from(token), require_token));
-    let admin = Router::new()
-        .route("/admin", get(admin_page))
-        .route("/api/admin/report", get(admin_report))
-        .route_layer(from_fn_with_state(
-            Arc::<str>::from(admin_token),
-            require_token,
-        ));
-    participant
-        .merge(admin)
-        .layer(DefaultBodyLimit::max(BODY_LIMIT))
-        .with_state(state)
+    let admin = Router::new().route("/admin", get(admin_page)).route("/api/admin/report", get(admin_report)).route_layer(from_fn_with_state(Arc::<str>::from(admin_token), require_token));
+    participant.merge(admin).layer(DefaultBodyLimit::max(BODY_LIMIT)).with_state(state)
 }
 
 async fn page() -> Response {
     let mut r = Html(include_str!("page.html")).into_response();
     // The page carries the token in its URL: keep it out of other sites' Referer headers.
-    r.headers_mut().insert(
-        header::REFERRER_POLICY,
-        HeaderValue::from_static("no-referrer"),
-    );
-    r.headers_mut()
-        .insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    r.headers_mut().insert(header::REFERRER_POLICY, HeaderValue::from_static("no-referrer"));
+    r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
     r
 }
 
@@ -119,14 +99,8 @@ fn object(body: &Bytes) -> Result<serde_json::Map<String, Value>, Response> {
     }
     match serde_json::from_slice::<Value>(body) {
         Ok(Value::Object(m)) => Ok(m),
-        Ok(_) => Err(json_error(
-            StatusCode::BAD_REQUEST,
-            "body: must be a JSON object",
-        )),
-        Err(e) => Err(json_error(
-            StatusCode::BAD_REQUEST,
-            format!("body: not JSON: {e}"),
-        )),
+        Ok(_) => Err(json_error(StatusCode::BAD_REQUEST, "body: must be a JSON object")),
+        Err(e) => Err(json_error(StatusCode::BAD_REQUEST, format!("body: not JSON: {e}"))),
     }
 }
 
@@ -134,10 +108,7 @@ fn optional_bool(m: &serde_json::Map<String, Value>, key: &str) -> Result<bool, 
     match m.get(key) {
         None | Some(Value::Null) => Ok(false),
         Some(Value::Bool(b)) => Ok(*b),
-        Some(_) => Err(json_error(
-            StatusCode::BAD_REQUEST,
-            format!("{key}: must be true or false"),
-        )),
+        Some(_) => Err(json_error(StatusCode::BAD_REQUEST, format!("{key}: must be true or false"))),
     }
 }
 
@@ -147,25 +118,14 @@ async fn new_participant(State(st): State<Arc<AppState>>, body: Bytes) -> Respon
         Ok(m) => m,
         Err(r) => return r,
     };
-    if let Some(k) = m
-        .keys()
-        .find(|k| !["consent", "synthetic"].contains(&k.as_str()))
-    {
-        return json_error(
-            StatusCode::BAD_REQUEST,
-            format!("{k}: unknown field (fields: consent, synthetic)"),
-        );
+    if let Some(k) = m.keys().find(|k| !["consent", "synthetic"].contains(&k.as_str())) {
+        return json_error(StatusCode::BAD_REQUEST, format!("{k}: unknown field (fields: consent, synthetic)"));
     }
-    let (consent, synthetic) = match (optional_bool(&m, "consent"), optional_bool(&m, "synthetic"))
-    {
+    let (consent, synthetic) = match (optional_bool(&m, "consent"), optional_bool(&m, "synthetic")) {
         (Ok(c), Ok(s)) => (c, s),
         (Err(r), _) | (_, Err(r)) => return r,
     };
-    match with_db(&st, move |db, study| {
-        db.add_participant(study, synthetic, consent)
-    })
-    .await
-    {
+    match with_db(&st, move |db, study| db.add_participant(study, synthetic, consent)).await {
         Ok(id) => (StatusCode::OK, axum::Json(json!({"id": id}))).into_response(),
         Err(e) => db_error(e),
     }
@@ -173,15 +133,12 @@ async fn new_participant(State(st): State<Arc<AppState>>, body: Bytes) -> Respon
 
 /// `GET /api/participants/{id}/next` → the next scene to rank, or `{"done": true}`.
 async fn next(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Response {
-    let r = with_db(
-        &st,
-        move |db, study| -> Result<Option<Option<super::db::NextScene>>, DbError> {
-            if !db.has_participant(&id)? {
-                return Ok(None);
-            }
-            db.next_scene(study, &id).map(Some)
-        },
-    )
+    let r = with_db(&st, move |db, study| -> Result<Option<Option<super::db::NextScene>>, DbError> {
+        if !db.has_participant(&id)? {
+            return Ok(None);
+        }
+        db.next_scene(study, &id).map(Some)
+    })
     .await;
     let n = st.study.spec.scenes.len();
     match r {
@@ -190,10 +147,7 @@ async fn next(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Respon
         Ok(Some(None)) => axum::Json(json!({"done": true, "scenes": n})).into_response(),
         Ok(Some(Some(next))) => {
             let clips: Vec<Value> = next.clips.iter().map(|c| json!({"label": c.label, "url": format!("/clips/{}", c.file), "poster": format!("/clips/{}", c.poster)})).collect();
-            axum::Json(
-                json!({"scene": next.scene, "index": next.index, "scenes": n, "clips": clips}),
-            )
-            .into_response()
+            axum::Json(json!({"scene": next.scene, "index": next.index, "scenes": n, "clips": clips})).into_response()
         }
     }
 }
@@ -205,20 +159,10 @@ async fn rank(State(st): State<Arc<AppState>>, body: Bytes) -> Response {
         Err(r) => return r,
     };
     let bad = |f: &str, why: &str| json_error(StatusCode::BAD_REQUEST, format!("{f}: {why}"));
-    if let Some(k) = m
-        .keys()
-        .find(|k| !["participant", "scene", "order", "comments"].contains(&k.as_str()))
-    {
-        return bad(
-            k,
-            "unknown field (fields: participant, scene, order, comments)",
-        );
+    if let Some(k) = m.keys().find(|k| !["participant", "scene", "order", "comments"].contains(&k.as_str())) {
+        return bad(k, "unknown field (fields: participant, scene, order, comments)");
     }
-    let Some(participant) = m
-        .get("participant")
-        .and_then(Value::as_str)
-        .map(str::to_string)
-    else {
+    let Some(participant) = m.get("participant").and_then(Value::as_str).map(str::to_string) else {
         return bad("participant", "required, a participant id string");
     };
     let Some(scene) = m.get("scene").and_then(Value::as_str).map(str::to_string) else {
@@ -227,11 +171,7 @@ async fn rank(State(st): State<Arc<AppState>>, body: Bytes) -> Response {
     let Some(order) = m.get("order").and_then(Value::as_array) else {
         return bad("order", "required, an array of the clip labels, best first");
     };
-    let Some(order) = order
-        .iter()
-        .map(|v| v.as_str().map(str::to_string))
-        .collect::<Option<Vec<String>>>()
-    else {
+    let Some(order) = order.iter().map(|v| v.as_str().map(str::to_string)).collect::<Option<Vec<String>>>() else {
         return bad("order", "every entry must be a label string");
     };
     let mut comments = BTreeMap::new();
@@ -247,23 +187,12 @@ async fn rank(State(st): State<Arc<AppState>>, body: Bytes) -> Response {
         }
         Some(_) => return bad("comments", "must be an object of label: text"),
     }
-    match with_db(&st, move |db, study| {
-        db.submit(study, &participant, &scene, &order, &comments)
-    })
-    .await
-    {
+    match with_db(&st, move |db, study| db.submit(study, &participant, &scene, &order, &comments)).await {
         Ok(()) => axum::Json(json!({"ok": true})).into_response(),
         Err(SubmitError::Invalid(f, why)) => bad(&f, &why),
-        Err(SubmitError::NotFound(f, why)) => {
-            json_error(StatusCode::NOT_FOUND, format!("{f}: {why}"))
-        }
-        Err(SubmitError::AlreadyRanked) => json_error(
-            StatusCode::CONFLICT,
-            "scene: this participant has ranked this scene already",
-        ),
-        Err(SubmitError::Db(e)) => {
-            json_error(StatusCode::INTERNAL_SERVER_ERROR, format!("database: {e}"))
-        }
+        Err(SubmitError::NotFound(f, why)) => json_error(StatusCode::NOT_FOUND, format!("{f}: {why}")),
+        Err(SubmitError::AlreadyRanked) => json_error(StatusCode::CONFLICT, "scene: this participant has ranked this scene already"),
+        Err(SubmitError::Db(e)) => json_error(StatusCode::INTERNAL_SERVER_ERROR, format!("database: {e}")),
     }
 }
 
@@ -285,11 +214,7 @@ fn parse_range(h: Option<&HeaderValue>, len: u64) -> Option<Result<(u64, u64), (
         (len.saturating_sub(n), len - 1)
     } else {
         let start: u64 = a.parse().ok()?;
-        let end = if b.is_empty() {
-            len.saturating_sub(1)
-        } else {
-            b.parse::<u64>().ok()?.min(len.saturating_sub(1))
-        };
+        let end = if b.is_empty() { len.saturating_sub(1) } else { b.parse::<u64>().ok()?.min(len.saturating_sub(1)) };
         if start >= len || end < start {
             return Some(Err(()));
         }
@@ -299,78 +224,50 @@ fn parse_range(h: Option<&HeaderValue>, len: u64) -> Option<Result<(u64, u64), (
 }
 
 /// `GET /clips/{file}`: a clip or poster of the study, whole or a byte range.
-async fn clip(
-    State(st): State<Arc<AppState>>,
-    Path(name): Path<String>,
-    headers: HeaderMap,
-) -> Response {
+async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, headers: HeaderMap) -> Response {
     let Some((path, mime)) = st.files.get(&name).cloned() else {
         return json_error(StatusCode::NOT_FOUND, "file: not a clip of this study");
     };
     let range = headers.get(header::RANGE).cloned();
     // Plain blocking file reads off the async threads: clips are a few MB and read in ranges.
-    let read = tokio::task::spawn_blocking(
-        move || -> std::io::Result<(u64, Option<Result<(u64, u64), ()>>, Vec<u8>)> {
-            use std::io::{Read, Seek};
-            let mut f = std::fs::File::open(&path)?;
-            let len = f.metadata()?.len();
-            let r = parse_range(range.as_ref(), len);
-            let buf = match r {
-                Some(Err(())) => vec![],
-                Some(Ok((start, end))) => {
-                    let mut buf = vec![0u8; (end - start + 1) as usize];
-                    f.seek(std::io::SeekFrom::Start(start))?;
-                    f.read_exact(&mut buf)?;
-                    buf
-                }
-                None => {
-                    let mut buf = Vec::with_capacity(len as usize);
-                    f.read_to_end(&mut buf)?;
-                    buf
-                }
-            };
-            Ok((len, r, buf))
-        },
-    )
+    let read = tokio::task::spawn_blocking(move || -> std::io::Result<(u64, Option<Result<(u64, u64), ()>>, Vec<u8>)> {
+        use std::io::{Read, Seek};
+        let mut f = std::fs::File::open(&path)?;
+        let len = f.metadata()?.len();
+        let r = parse_range(range.as_ref(), len);
+        let buf = match r {
+            Some(Err(())) => vec![],
+            Some(Ok((start, end))) => {
+                let mut buf = vec![0u8; (end - start + 1) as usize];
+                f.seek(std::io::SeekFrom::Start(start))?;
+                f.read_exact(&mut buf)?;
+                buf
+            }
+            None => {
+                let mut buf = Vec::with_capacity(len as usize);
+                f.read_to_end(&mut buf)?;
+                buf
+            }
+        };
+        Ok((len, r, buf))
+    })
     .await
     .expect("file task panicked");
     let (len, range, buf) = match read {
         Ok(x) => x,
         Err(e) => {
-            return json_error(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("file: {name}: {e}"),
-            );
+            return json_error(StatusCode::INTERNAL_SERVER_ERROR, format!("file: {name}: {e}"));
         }
     };
-    let base = |code: StatusCode| {
-        Response::builder()
-            .status(code)
-            .header(header::CONTENT_TYPE, mime)
-            .header(header::ACCEPT_RANGES, "bytes")
-            .header(header::CACHE_CONTROL, "private, max-age=3600")
-            .header(header::REFERRER_POLICY, "no-referrer")
-    };
+    let base = |code: StatusCode| Response::builder().status(code).header(header::CONTENT_TYPE, mime).header(header::ACCEPT_RANGES, "bytes").header(header::CACHE_CONTROL, "private, max-age=3600").header(header::REFERRER_POLICY, "no-referrer");
     match range {
-        Some(Err(())) => base(StatusCode::RANGE_NOT_SATISFIABLE)
-            .header(header::CONTENT_RANGE, format!("bytes */{len}"))
-            .body(Body::empty())
-            .expect("valid response"),
-        Some(Ok((start, end))) => base(StatusCode::PARTIAL_CONTENT)
-            .header(header::CONTENT_RANGE, format!("bytes {start}-{end}/{len}"))
-            .header(header::CONTENT_LENGTH, buf.len())
-            .body(Body::from(buf))
-            .expect("valid response"),
-        None => base(StatusCode::OK)
-            .header(header::CONTENT_LENGTH, buf.len())
-            .body(Body::from(buf))
-            .expect("valid response"),
+        Some(Err(())) => base(StatusCode::RANGE_NOT_SATISFIABLE).header(header::CONTENT_RANGE, format!("bytes */{len}")).body(Body::empty()).expect("valid response"),
+        Some(Ok((start, end))) => base(StatusCode::PARTIAL_CONTENT).header(header::CONTENT_RANGE, format!("bytes {start}-{end}/{len}")).header(header::CONTENT_LENGTH, buf.len()).body(Body::from(buf)).expect("valid response"),
+        None => base(StatusCode::OK).header(header::CONTENT_LENGTH, buf.len()).body(Body::from(buf)).expect("valid response"),
     }
 }
 
-async fn report_of(
-    st: &Arc<AppState>,
-) -> Result<(Report, Vec<super::db::ParticipantRow>), DbError> {
+async fn report_of(st: &Arc<AppState>) -> Result<(Report, Vec<super::db::ParticipantRow>), DbError> {
     with_db(st, |db, study| {
         let parts = db.participants()?;
         let rows = db.rankings()?;
@@ -385,22 +282,13 @@ async fn admin_page(State(st): State<Arc<AppState>>) -> Response {
         Err(e) => db_error(e),
         Ok((report, parts)) => {
             let n = st.study.spec.scenes.len();
-            let mut extra = String::from(
-                "<h2>Participants</h2><table><tr><th>#</th><th>id</th><th>scenes ranked</th><th>synthetic</th></tr>",
-            );
+            let mut extra = String::from("<h2>Participants</h2><table><tr><th>#</th><th>id</th><th>scenes ranked</th><th>synthetic</th></tr>");
             for p in &parts {
-                extra.push_str(&format!(
-                    "<tr><td>{}</td><td><code>{}</code></td><td>{} / {n}</td><td>{}</td></tr>",
-                    p.seq,
-                    super::report::xml(&p.id[..8.min(p.id.len())]),
-                    p.scenes_ranked,
-                    if p.synthetic { "yes" } else { "" }
-                ));
+                extra.push_str(&format!("<tr><td>{}</td><td><code>{}</code></td><td>{} / {n}</td><td>{}</td></tr>", p.seq, super::report::xml(&p.id[..8.min(p.id.len())]), p.scenes_ranked, if p.synthetic { "yes" } else { "" }));
             }
             extra.push_str("</table>");
             let mut r = Html(report.html("User study: results so far", &extra)).into_response();
-            r.headers_mut()
-                .insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+            r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
             r
         }
     }
@@ -425,10 +313,7 @@ mod tests {
         assert_eq!(parse_range(Some(&h("bytes=0-9")), 100), Some(Ok((0, 9))));
         assert_eq!(parse_range(Some(&h("bytes=90-")), 100), Some(Ok((90, 99))));
         assert_eq!(parse_range(Some(&h("bytes=-10")), 100), Some(Ok((90, 99))));
-        assert_eq!(
-            parse_range(Some(&h("bytes=50-1000")), 100),
-            Some(Ok((50, 99)))
-        );
+        assert_eq!(parse_range(Some(&h("bytes=50-1000")), 100), Some(Ok((50, 99))));
         assert_eq!(parse_range(Some(&h("bytes=100-")), 100), Some(Err(())));
         assert_eq!(parse_range(Some(&h("bytes=5-2")), 100), Some(Err(())));
         assert_eq!(parse_range(Some(&h("bytes=0-1,5-6")), 100), None);

@@ -15,40 +15,18 @@ use super::spec::Study;
 
 /// One blocking HTTP/1.1 request (`Connection: close`) with a bearer token and optional JSON
 /// body: the status code and body. Enough for the simulator; not a general client.
-pub fn http(
-    addr: SocketAddr,
-    method: &str,
-    path: &str,
-    token: &str,
-    body: Option<&str>,
-) -> std::io::Result<(u16, String)> {
+pub fn http(addr: SocketAddr, method: &str, path: &str, token: &str, body: Option<&str>) -> std::io::Result<(u16, String)> {
     let mut s = TcpStream::connect(addr)?;
-    let mut req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\n"
-    );
+    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\n");
     let body = body.unwrap_or("");
-    req.push_str(&format!(
-        "Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    ));
+    req.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()));
     s.write_all(req.as_bytes())?;
     let mut raw = Vec::new();
     s.read_to_end(&mut raw)?;
     let text = String::from_utf8_lossy(&raw).into_owned();
-    let code = text
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
+    let code = text.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
     let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        dechunk(rest)
-    } else {
-        rest.to_string()
-    };
+    let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(rest) } else { rest.to_string() };
     Ok((code, body))
 }
 
@@ -82,17 +60,9 @@ pub struct Simulated {
 /// Runs `participants` simulated participants against the study server at `addr` (token
 /// `token`), seeded by `seed` (participant i draws from ChaCha8(seed, i)), with noise of
 /// standard deviation `noise` (reward units per step).
-pub fn simulate(
-    study: &Study,
-    addr: SocketAddr,
-    token: &str,
-    participants: usize,
-    seed: u64,
-    noise: f64,
-) -> Result<Vec<Simulated>, String> {
+pub fn simulate(study: &Study, addr: SocketAddr, token: &str, participants: usize, seed: u64, noise: f64) -> Result<Vec<Simulated>, String> {
     let call = |method: &str, path: &str, body: Option<&str>| -> Result<Value, String> {
-        let (code, text) =
-            http(addr, method, path, token, body).map_err(|e| format!("{method} {path}: {e}"))?;
+        let (code, text) = http(addr, method, path, token, body).map_err(|e| format!("{method} {path}: {e}"))?;
         if code != 200 {
             return Err(format!("{method} {path}: HTTP {code}: {text}"));
         }
@@ -102,15 +72,8 @@ pub fn simulate(
     for i in 0..participants {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(i as u64 + 1);
-        let v = call(
-            "POST",
-            "/api/participants",
-            Some(&json!({"consent": true, "synthetic": true}).to_string()),
-        )?;
-        let id = v["id"]
-            .as_str()
-            .ok_or("POST /api/participants: no id")?
-            .to_string();
+        let v = call("POST", "/api/participants", Some(&json!({"consent": true, "synthetic": true}).to_string()))?;
+        let id = v["id"].as_str().ok_or("POST /api/participants: no id")?.to_string();
         let mut scenes = 0;
         loop {
             let next = call("GET", &format!("/api/participants/{id}/next"), None)?;
@@ -121,32 +84,15 @@ pub fn simulate(
             let mut scored = vec![];
             let mut comments = serde_json::Map::new();
             for c in next["clips"].as_array().ok_or("next: no clips")? {
-                let label = c["label"]
-                    .as_str()
-                    .ok_or("next: clip without label")?
-                    .to_string();
+                let label = c["label"].as_str().ok_or("next: clip without label")?.to_string();
                 let url = c["url"].as_str().ok_or("next: clip without url")?;
                 // The simulated viewer "watches" the clip it is given: it looks the file up in
                 // the study to find its episode's reward, its only notion of quality.
                 let file = url.rsplit('/').next().unwrap_or("");
-                let clip = study
-                    .spec
-                    .clips
-                    .iter()
-                    .find(|k| k.file == file)
-                    .ok_or_else(|| format!("next: clip {url} is not in the study"))?;
+                let clip = study.spec.clips.iter().find(|k| k.file == file).ok_or_else(|| format!("next: clip {url} is not in the study"))?;
                 let e = noise * gaussian(&mut rng);
                 let score = clip.mean_reward_per_step + e;
-                comments.insert(
-                    label.clone(),
-                    json!(format!(
-                        "synthetic participant: reward {:.3} per step {} noise {:.3} = score {:.3}",
-                        clip.mean_reward_per_step,
-                        if e < 0.0 { "-" } else { "+" },
-                        e.abs(),
-                        score
-                    )),
-                );
+                comments.insert(label.clone(), json!(format!("synthetic participant: reward {:.3} per step {} noise {:.3} = score {:.3}", clip.mean_reward_per_step, if e < 0.0 { "-" } else { "+" }, e.abs(), score)));
                 scored.push((score, label));
             }
             scored.sort_by(|a, b| b.0.total_cmp(&a.0));

@@ -18,12 +18,7 @@ pub const STUDY_VERSION: u32 = 1;
 pub const PAPER_ROWS: [&str; 4] = ["hand-crafted", "human", "back", "random"];
 
 /// The paper's Table IV (average, then scenes 1–5), in the order of [`PAPER_ROWS`].
-pub const PAPER_TABLE: [[f64; 6]; 4] = [
-    [8.2, 10.0, 5.3, 9.3, 7.7, 8.7],
-    [7.1, 5.0, 9.0, 6.0, 7.7, 8.0],
-    [3.8, 4.0, 4.7, 4.3, 4.0, 2.0],
-    [0.9, 1.0, 1.0, 0.3, 0.7, 1.3],
-];
+pub const PAPER_TABLE: [[f64; 6]; 4] = [[8.2, 10.0, 5.3, 9.3, 7.7, 8.7], [7.1, 5.0, 9.0, 6.0, 7.7, 8.0], [3.8, 4.0, 4.7, 4.3, 4.0, 2.0], [0.9, 1.0, 1.0, 0.3, 0.7, 1.3]];
 
 /// A bad study file: the file, the field and the reason, printed as `FILE: FIELD: reason`.
 #[derive(Debug, thiserror::Error)]
@@ -116,10 +111,7 @@ pub const CLIP_DIR: &str = "clips";
 
 /// Hex SHA-256 of a byte string.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// The blind label of the clip shown at `position` (0 → `A`).
@@ -129,78 +121,41 @@ pub fn blind_label(position: usize) -> String {
 }
 
 fn valid_label(s: &str) -> bool {
-    !s.is_empty()
-        && s.len() <= 40
-        && s.bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"-_.()".contains(&b))
+    !s.is_empty() && s.len() <= 40 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.()".contains(&b))
 }
 
 fn plain_file_name(s: &str) -> bool {
-    !s.is_empty()
-        && !s.starts_with('.')
-        && s.bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-' || b == b'_')
+    !s.is_empty() && !s.starts_with('.') && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-' || b == b'_')
 }
 
 impl StudySpec {
     /// Checks the spec's own consistency; `file` names it in errors.
     pub fn validate(&self, file: &str) -> Result<(), SpecError> {
-        let err = |field: &str, reason: String| SpecError {
-            file: file.into(),
-            field: field.into(),
-            reason,
-        };
+        let err = |field: &str, reason: String| SpecError { file: file.into(), field: field.into(), reason };
         if self.study.version != STUDY_VERSION {
-            return Err(err(
-                "study.version",
-                format!(
-                    "this build reads version {STUDY_VERSION}, not {}",
-                    self.study.version
-                ),
-            ));
+            return Err(err("study.version", format!("this build reads version {STUDY_VERSION}, not {}", self.study.version)));
         }
         if !(self.study.duration_s.is_finite() && self.study.duration_s > 0.0) {
-            return Err(err(
-                "study.duration_s",
-                "must be a number of seconds > 0".into(),
-            ));
+            return Err(err("study.duration_s", "must be a number of seconds > 0".into()));
         }
         if !(self.study.fps.is_finite() && self.study.fps > 0.0) {
             return Err(err("study.fps", "must be > 0".into()));
         }
         if !(2..=26).contains(&self.policies.len()) {
-            return Err(err(
-                "policies",
-                format!(
-                    "a study compares 2 to 26 policies, not {}",
-                    self.policies.len()
-                ),
-            ));
+            return Err(err("policies", format!("a study compares 2 to 26 policies, not {}", self.policies.len())));
         }
         let mut labels = HashSet::new();
         for (i, p) in self.policies.iter().enumerate() {
             if !valid_label(&p.label) {
-                return Err(err(
-                    &format!("policies[{i}].label"),
-                    format!(
-                        "'{}' must be 1-40 characters of letters, digits and -_.()",
-                        p.label
-                    ),
-                ));
+                return Err(err(&format!("policies[{i}].label"), format!("'{}' must be 1-40 characters of letters, digits and -_.()", p.label)));
             }
             if !labels.insert(p.label.as_str()) {
-                return Err(err(
-                    &format!("policies[{i}].label"),
-                    format!("'{}' appears twice", p.label),
-                ));
+                return Err(err(&format!("policies[{i}].label"), format!("'{}' appears twice", p.label)));
             }
             if let Some(r) = &p.paper_row
                 && !PAPER_ROWS.contains(&r.as_str())
             {
-                return Err(err(
-                    &format!("policies[{i}].paper_row"),
-                    format!("'{r}' is not one of {}", PAPER_ROWS.join(", ")),
-                ));
+                return Err(err(&format!("policies[{i}].paper_row"), format!("'{r}' is not one of {}", PAPER_ROWS.join(", "))));
             }
         }
         if self.scenes.is_empty() {
@@ -209,67 +164,36 @@ impl StudySpec {
         let mut ids = HashSet::new();
         for (i, s) in self.scenes.iter().enumerate() {
             if !valid_label(&s.id) || !ids.insert(s.id.as_str()) {
-                return Err(err(
-                    &format!("scenes[{i}].id"),
-                    format!(
-                        "'{}' must be a unique name of letters, digits and -_.()",
-                        s.id
-                    ),
-                ));
+                return Err(err(&format!("scenes[{i}].id"), format!("'{}' must be a unique name of letters, digits and -_.()", s.id)));
             }
         }
         let mut seen = HashSet::new();
         let mut files = HashSet::new();
         for (i, c) in self.clips.iter().enumerate() {
             if !ids.contains(c.scene.as_str()) {
-                return Err(err(
-                    &format!("clips[{i}].scene"),
-                    format!("'{}' is not a scene of the study", c.scene),
-                ));
+                return Err(err(&format!("clips[{i}].scene"), format!("'{}' is not a scene of the study", c.scene)));
             }
             if !labels.contains(c.policy.as_str()) {
-                return Err(err(
-                    &format!("clips[{i}].policy"),
-                    format!("'{}' is not a policy label of the study", c.policy),
-                ));
+                return Err(err(&format!("clips[{i}].policy"), format!("'{}' is not a policy label of the study", c.policy)));
             }
             if !seen.insert((c.scene.as_str(), c.policy.as_str())) {
-                return Err(err(
-                    &format!("clips[{i}]"),
-                    format!(
-                        "a second clip of scene '{}' and policy '{}'",
-                        c.scene, c.policy
-                    ),
-                ));
+                return Err(err(&format!("clips[{i}]"), format!("a second clip of scene '{}' and policy '{}'", c.scene, c.policy)));
             }
             for (field, name) in [("file", &c.file), ("poster", &c.poster)] {
                 if !plain_file_name(name) || !files.insert(name.as_str()) {
-                    return Err(err(
-                        &format!("clips[{i}].{field}"),
-                        format!("'{name}' must be a unique plain file name inside {CLIP_DIR}/"),
-                    ));
+                    return Err(err(&format!("clips[{i}].{field}"), format!("'{name}' must be a unique plain file name inside {CLIP_DIR}/")));
                 }
             }
         }
         if seen.len() != self.scenes.len() * self.policies.len() {
-            return Err(err(
-                "clips",
-                format!(
-                    "needs one clip per scene and policy ({} × {}), has {}",
-                    self.scenes.len(),
-                    self.policies.len(),
-                    seen.len()
-                ),
-            ));
+            return Err(err("clips", format!("needs one clip per scene and policy ({} × {}), has {}", self.scenes.len(), self.policies.len(), seen.len())));
         }
         Ok(())
     }
 
     /// The clip of `scene` by the policy labelled `policy`.
     pub fn clip(&self, scene: &str, policy: &str) -> Option<&ClipSpec> {
-        self.clips
-            .iter()
-            .find(|c| c.scene == scene && c.policy == policy)
+        self.clips.iter().find(|c| c.scene == scene && c.policy == policy)
     }
 
     /// The scene with id `id`.
@@ -279,11 +203,7 @@ impl StudySpec {
 
     /// Whether the policies are the paper's four rows, each once.
     pub fn is_paper_set(&self) -> bool {
-        let rows: HashSet<&str> = self
-            .policies
-            .iter()
-            .filter_map(|p| p.paper_row.as_deref())
-            .collect();
+        let rows: HashSet<&str> = self.policies.iter().filter_map(|p| p.paper_row.as_deref()).collect();
         self.policies.len() == 4 && rows.len() == 4
     }
 }
@@ -294,48 +214,18 @@ impl Study {
     pub fn open(dir: &Path, verify: bool) -> Result<Study, SpecError> {
         let path = dir.join(SPEC_FILE);
         let file = path.display().to_string();
-        let err = |field: &str, reason: String| SpecError {
-            file: file.clone(),
-            field: field.into(),
-            reason,
-        };
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            err(
-                "file",
-                format!(
-                    "cannot read: {e} (is {} a study made by `cinedrone study make`?)",
-                    dir.display()
-                ),
-            )
-        })?;
-        let spec: StudySpec = toml::from_str(&text).map_err(|e| {
-            err(
-                &format!("TOML (line {})", line_of(&text, e.span())),
-                e.message().to_string(),
-            )
-        })?;
+        let err = |field: &str, reason: String| SpecError { file: file.clone(), field: field.into(), reason };
+        let text = std::fs::read_to_string(&path).map_err(|e| err("file", format!("cannot read: {e} (is {} a study made by `cinedrone study make`?)", dir.display())))?;
+        let spec: StudySpec = toml::from_str(&text).map_err(|e| err(&format!("TOML (line {})", line_of(&text, e.span())), e.message().to_string()))?;
         spec.validate(&file)?;
-        let study = Study {
-            dir: dir.to_path_buf(),
-            spec,
-        };
+        let study = Study { dir: dir.to_path_buf(), spec };
         if verify {
             for (i, c) in study.spec.clips.iter().enumerate() {
-                for (field, name, hash) in [
-                    ("sha256", &c.file, &c.sha256),
-                    ("poster_sha256", &c.poster, &c.poster_sha256),
-                ] {
+                for (field, name, hash) in [("sha256", &c.file, &c.sha256), ("poster_sha256", &c.poster, &c.poster_sha256)] {
                     let p = study.clip_path(name);
-                    let bytes = std::fs::read(&p).map_err(|e| SpecError {
-                        file: p.display().to_string(),
-                        field: "file".into(),
-                        reason: format!("cannot read: {e}"),
-                    })?;
+                    let bytes = std::fs::read(&p).map_err(|e| SpecError { file: p.display().to_string(), field: "file".into(), reason: format!("cannot read: {e}") })?;
                     if &sha256_hex(&bytes) != hash {
-                        return Err(err(
-                            &format!("clips[{i}].{field}"),
-                            format!("{} has changed since the study was made", p.display()),
-                        ));
+                        return Err(err(&format!("clips[{i}].{field}"), format!("{} has changed since the study was made", p.display())));
                     }
                 }
             }
@@ -366,8 +256,7 @@ impl Study {
 }
 
 fn line_of(text: &str, span: Option<std::ops::Range<usize>>) -> usize {
-    span.map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
-        .unwrap_or(0)
+    span.map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1).unwrap_or(0)
 }
 
 #[cfg(test)]
@@ -376,22 +265,8 @@ pub(crate) mod tests {
 
     /// A valid spec of `scenes` scenes and the given policy labels (files need not exist).
     pub fn spec(scenes: usize, labels: &[&str]) -> StudySpec {
-        let policies = labels
-            .iter()
-            .map(|l| PolicySpec {
-                label: l.to_string(),
-                policy: l.to_string(),
-                paper_row: None,
-            })
-            .collect();
-        let scenes: Vec<SceneSpec> = (1..=scenes)
-            .map(|i| SceneSpec {
-                id: format!("s{i}"),
-                world: "blockworld-test1".into(),
-                route: "path".into(),
-                seed: i as u64,
-            })
-            .collect();
+        let policies = labels.iter().map(|l| PolicySpec { label: l.to_string(), policy: l.to_string(), paper_row: None }).collect();
+        let scenes: Vec<SceneSpec> = (1..=scenes).map(|i| SceneSpec { id: format!("s{i}"), world: "blockworld-test1".into(), route: "path".into(), seed: i as u64 }).collect();
         let mut clips = vec![];
         for s in &scenes {
             for l in labels {
@@ -409,18 +284,7 @@ pub(crate) mod tests {
                 });
             }
         }
-        StudySpec {
-            study: StudyMeta {
-                version: STUDY_VERSION,
-                duration_s: 30.0,
-                fps: 15.0,
-                order_seed: 0,
-                made_by: "test".into(),
-            },
-            policies,
-            scenes,
-            clips,
-        }
+        StudySpec { study: StudyMeta { version: STUDY_VERSION, duration_s: 30.0, fps: 15.0, order_seed: 0, made_by: "test".into() }, policies, scenes, clips }
     }
 
     #[test]
@@ -431,12 +295,7 @@ pub(crate) mod tests {
         assert_eq!(toml::from_str::<StudySpec>(&text).unwrap(), s);
         let mut bad = s.clone();
         bad.clips.pop();
-        assert!(
-            bad.validate("t")
-                .unwrap_err()
-                .to_string()
-                .starts_with("t: clips")
-        );
+        assert!(bad.validate("t").unwrap_err().to_string().starts_with("t: clips"));
         let mut bad = s.clone();
         bad.clips[0].file = "../x.mp4".into();
         assert_eq!(bad.validate("t").unwrap_err().field, "clips[0].file");
@@ -445,10 +304,7 @@ pub(crate) mod tests {
         assert_eq!(bad.validate("t").unwrap_err().field, "policies[1].label");
         let mut bad = s;
         bad.policies[0].paper_row = Some("humans".into());
-        assert_eq!(
-            bad.validate("t").unwrap_err().field,
-            "policies[0].paper_row"
-        );
+        assert_eq!(bad.validate("t").unwrap_err().field, "policies[0].paper_row");
         assert_eq!(blind_label(0), "A");
         assert_eq!(blind_label(3), "D");
     }

@@ -57,17 +57,8 @@ pub fn score(mean_rank: f64, k: usize) -> f64 {
 /// ln Γ(x) for x > 0 (Lanczos, g = 7, 9 terms; about 15 significant digits).
 pub fn ln_gamma(x: f64) -> f64 {
     const G: f64 = 7.0;
-    const C: [f64; 9] = [
-        0.999_999_999_999_809_9,
-        676.520_368_121_885_1,
-        -1_259.139_216_722_402_8,
-        771.323_428_777_653_1,
-        -176.615_029_162_140_6,
-        12.507_343_278_686_905,
-        -0.138_571_095_265_720_12,
-        9.984_369_578_019_572e-6,
-        1.505_632_735_149_311_6e-7,
-    ];
+    const C: [f64; 9] =
+        [0.999_999_999_999_809_9, 676.520_368_121_885_1, -1_259.139_216_722_402_8, 771.323_428_777_653_1, -176.615_029_162_140_6, 12.507_343_278_686_905, -0.138_571_095_265_720_12, 9.984_369_578_019_572e-6, 1.505_632_735_149_311_6e-7];
     if x < 0.5 {
         // Reflection: Γ(x)Γ(1−x) = π / sin(πx).
         return (std::f64::consts::PI / (std::f64::consts::PI * x).sin()).ln() - ln_gamma(1.0 - x);
@@ -85,10 +76,7 @@ pub fn ln_gamma(x: f64) -> f64 {
 /// x ≥ 0: the series of P below x < a + 1, Lentz's continued fraction above (the split of
 /// Numerical Recipes, where each converges fast).
 pub fn gamma_q(a: f64, x: f64) -> f64 {
-    assert!(
-        a > 0.0 && x >= 0.0,
-        "gamma_q({a}, {x}) is outside its domain"
-    );
+    assert!(a > 0.0 && x >= 0.0, "gamma_q({a}, {x}) is outside its domain");
     if x == 0.0 {
         return 1.0;
     }
@@ -142,11 +130,7 @@ pub fn chi2_sf(x: f64, df: f64) -> f64 {
 
 /// erfc(x), through erfc(x) = Q(1/2, x²) for x ≥ 0 and erfc(−x) = 2 − erfc(x).
 pub fn erfc(x: f64) -> f64 {
-    if x >= 0.0 {
-        gamma_q(0.5, x * x)
-    } else {
-        2.0 - gamma_q(0.5, x * x)
-    }
+    if x >= 0.0 { gamma_q(0.5, x * x) } else { 2.0 - gamma_q(0.5, x * x) }
 }
 
 /// The standard normal survival function P(Z ≥ z).
@@ -187,10 +171,7 @@ pub fn friedman(blocks: &[Vec<f64>]) -> Option<Test> {
         return None;
     }
     let chi2 = (12.0 / (nf * kf * (kf + 1.0)) * ssq - 3.0 * nf * (kf + 1.0)) / c;
-    Some(Test {
-        statistic: chi2,
-        p_value: chi2_sf(chi2, kf - 1.0),
-    })
+    Some(Test { statistic: chi2, p_value: chi2_sf(chi2, kf - 1.0) })
 }
 
 /// Kendall's coefficient of concordance W of `raters` (each a row ranking the same k
@@ -256,18 +237,8 @@ pub fn wilcoxon(d: &[f64]) -> Option<Wilcoxon> {
     }
     let abs: Vec<f64> = nz.iter().map(|x| x.abs()).collect();
     let ranks = midranks(&abs);
-    let w_plus: f64 = nz
-        .iter()
-        .zip(&ranks)
-        .filter(|(x, _)| **x > 0.0)
-        .map(|(_, r)| r)
-        .sum();
-    let w_minus: f64 = nz
-        .iter()
-        .zip(&ranks)
-        .filter(|(x, _)| **x < 0.0)
-        .map(|(_, r)| r)
-        .sum();
+    let w_plus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x > 0.0).map(|(_, r)| r).sum();
+    let w_minus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x < 0.0).map(|(_, r)| r).sum();
     let t = w_plus.min(w_minus);
     let ties = tie_term(&abs);
     if !had_zeros && ties == 0.0 && n <= 50 {
@@ -283,12 +254,7 @@ pub fn wilcoxon(d: &[f64]) -> Option<Wilcoxon> {
         let total = 2f64.powi(n as i32);
         let below: f64 = counts[..=(t as usize)].iter().sum();
         let p = (2.0 * below / total).min(1.0);
-        return Some(Wilcoxon {
-            statistic: t,
-            p_value: p,
-            n,
-            method: WilcoxonMethod::Exact,
-        });
+        return Some(Wilcoxon { statistic: t, p_value: p, n, method: WilcoxonMethod::Exact });
     }
     let nf = n as f64;
     let mu = nf * (nf + 1.0) / 4.0;
@@ -308,12 +274,7 @@ pub fn wilcoxon(d: &[f64]) -> Option<Wilcoxon> {
         let z = (diff + corr) / var.sqrt();
         (2.0 * norm_sf(z.abs())).min(1.0)
     };
-    Some(Wilcoxon {
-        statistic: t,
-        p_value: p,
-        n,
-        method: WilcoxonMethod::Normal,
-    })
+    Some(Wilcoxon { statistic: t, p_value: p, n, method: WilcoxonMethod::Normal })
 }
 
 /// Holm's step-down adjustment of `p` (same order out as in): the i-th smallest becomes
@@ -336,10 +297,7 @@ mod tests {
     use super::*;
 
     fn close(a: f64, b: f64, tol: f64) {
-        assert!(
-            (a - b).abs() <= tol * b.abs().max(1e-300),
-            "{a} vs {b} (relative tolerance {tol})"
-        );
+        assert!((a - b).abs() <= tol * b.abs().max(1e-300), "{a} vs {b} (relative tolerance {tol})");
     }
 
     #[test]
@@ -382,18 +340,7 @@ mod tests {
     /// The fixture of the study tests: 7 (participant, scene) blocks ranking 4 policies
     /// (columns), the last from a participant who ranked one scene only.
     fn fixture() -> Vec<Vec<f64>> {
-        [
-            [1, 2, 3, 4],
-            [2, 1, 3, 4],
-            [1, 3, 2, 4],
-            [1, 2, 4, 3],
-            [2, 1, 3, 4],
-            [1, 2, 3, 4],
-            [3, 1, 2, 4],
-        ]
-        .iter()
-        .map(|r| r.iter().map(|&x| x as f64).collect())
-        .collect()
+        [[1, 2, 3, 4], [2, 1, 3, 4], [1, 3, 2, 4], [1, 2, 4, 3], [2, 1, 3, 4], [1, 2, 3, 4], [3, 1, 2, 4]].iter().map(|r| r.iter().map(|&x| x as f64).collect()).collect()
     }
 
     #[test]
@@ -410,12 +357,7 @@ mod tests {
 
     #[test]
     fn friedman_and_kendall_correct_for_ties() {
-        let t = vec![
-            vec![1.0, 2.5, 2.5, 4.0],
-            vec![1.0, 2.0, 3.0, 4.0],
-            vec![2.0, 2.0, 2.0, 4.0],
-            vec![1.0, 3.0, 2.0, 4.0],
-        ];
+        let t = vec![vec![1.0, 2.5, 2.5, 4.0], vec![1.0, 2.0, 3.0, 4.0], vec![2.0, 2.0, 2.0, 4.0], vec![1.0, 3.0, 2.0, 4.0]];
         let f = friedman(&t).unwrap();
         close(f.statistic, 10.542857142857136, 1e-12);
         close(f.p_value, 0.01447297298590896, 1e-10);
@@ -432,14 +374,7 @@ mod tests {
         // method='approx') (rank differences are tied, so the normal approximation applies);
         // Holm by hand over the six p-values.
         let r = fixture();
-        let want = [
-            (12.5, 0.8604904229558006),
-            (2.5, 0.05783127734199193),
-            (0.0, 0.02060029908628238),
-            (2.5, 0.05643751148657404),
-            (0.0, 0.021067886715212817),
-            (3.0, 0.06498314450821076),
-        ];
+        let want = [(12.5, 0.8604904229558006), (2.5, 0.05783127734199193), (0.0, 0.02060029908628238), (2.5, 0.05643751148657404), (0.0, 0.021067886715212817), (3.0, 0.06498314450821076)];
         let mut ps = vec![];
         let mut w = want.iter();
         for i in 0..4 {
@@ -448,24 +383,13 @@ mod tests {
                 let got = wilcoxon(&d).unwrap();
                 let (stat, p) = w.next().unwrap();
                 assert_eq!(got.method, WilcoxonMethod::Normal);
-                assert!(
-                    (got.statistic - stat).abs() < 1e-12,
-                    "{} vs {stat}",
-                    got.statistic
-                );
+                assert!((got.statistic - stat).abs() < 1e-12, "{} vs {stat}", got.statistic);
                 close(got.p_value, *p, 1e-10);
                 ps.push(got.p_value);
             }
         }
         let adj = holm(&ps);
-        let want = [
-            0.8604904229558006,
-            0.22575004594629616,
-            0.12360179451769428,
-            0.22575004594629616,
-            0.12360179451769428,
-            0.22575004594629616,
-        ];
+        let want = [0.8604904229558006, 0.22575004594629616, 0.12360179451769428, 0.22575004594629616, 0.12360179451769428, 0.22575004594629616];
         for (a, b) in adj.iter().zip(want) {
             close(*a, b, 1e-10);
         }
