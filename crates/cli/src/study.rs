@@ -18,8 +18,9 @@ use crate::common::{load_config, load_world, policy_factory, progress, write_tex
 use crate::film::{FFMPEG_ENV, clip_options, fly_world, render_clip};
 
 /// The paper's five scenes: two on the first block-world test map and three on the
-/// neighborhood's test route, places the trained policies never saw.
-pub const DEFAULT_SCENES: [&str; 5] = ["blockworld-test1:path:1", "blockworld-test1:path:2", "neighborhood:test:1", "neighborhood:test:2", "neighborhood:test:3"];
+/// neighborhood's test route, places the trained policies never saw. The seeds differ
+/// across all five, so that the random policy does not repeat its shots in two scenes.
+pub const DEFAULT_SCENES: [&str; 5] = ["blockworld-test1:path:1", "blockworld-test1:path:2", "neighborhood:test:3", "neighborhood:test:4", "neighborhood:test:5"];
 
 #[derive(Args)]
 pub struct StudyArgs {
@@ -52,7 +53,7 @@ struct MakeArgs {
     #[arg(long = "policy", required = true)]
     policies: Vec<String>,
     /// A scene as WORLD:ROUTE:SEED (repeat; default: the paper's five,
-    /// blockworld-test1:path:1,2 and neighborhood:test:1,2,3).
+    /// blockworld-test1:path:1,2 and neighborhood:test:3,4,5).
     #[arg(long = "scene")]
     scenes: Vec<String>,
     /// Seconds of each clip, from the episode's start.
@@ -223,6 +224,7 @@ fn make(a: MakeArgs) -> Result<()> {
 
 /// Renders every clip into `dir` and writes the spec and an empty database there.
 fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps: f64, duration: f64) -> Result<()> {
+    let order_seed = spec.study.order_seed;
     let clips = dir.join(CLIP_DIR);
     std::fs::create_dir_all(&clips).with_context(|| format!("creating {}", clips.display()))?;
     let frames_per_clip = (duration * fps).ceil().max(1.0) as u64;
@@ -246,14 +248,17 @@ fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps
             })?;
             let bytes = std::fs::read(&tmp_mp4).with_context(|| format!("reading {}", tmp_mp4.display()))?;
             let sha = sha256_hex(&bytes);
-            // Named by content: the URL tells a participant nothing about the policy.
-            let file = format!("{}.mp4", &sha[..16]);
+            // An opaque name, unique per (scene, policy) even when two policies fly the same
+            // episode, that tells a participant nothing about the policy: a hash of the order
+            // seed (which participants do not know), the scene and the label.
+            let stem = &sha256_hex(format!("cinedrone-study\0{order_seed}\0{}\0{}", s.id, p.label).as_bytes())[..16];
+            let file = format!("{stem}.mp4");
             std::fs::rename(&tmp_mp4, clips.join(&file)).with_context(|| format!("renaming {}", tmp_mp4.display()))?;
             let tmp_png = clips.join("poster.tmp.png");
             write_png(&tmp_png, w, h, poster.as_deref().expect("a clip has a frame"))?;
             let png = std::fs::read(&tmp_png).with_context(|| format!("reading {}", tmp_png.display()))?;
             let poster_sha = sha256_hex(&png);
-            let poster_file = format!("{}.png", &poster_sha[..16]);
+            let poster_file = format!("{stem}.png");
             std::fs::rename(&tmp_png, clips.join(&poster_file)).with_context(|| format!("renaming {}", tmp_png.display()))?;
             let total: f64 = steps.iter().map(|x| x.reward.total).sum();
             spec.clips.push(ClipSpec {
@@ -272,7 +277,7 @@ fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps
     }
     pb.finish_and_clear();
     spec.validate(SPEC_FILE).map_err(|e| anyhow!("{e}"))?;
-    let text = format!("# A user study made by `cinedrone study make`; clips are in {CLIP_DIR}/, named by content hash.\n{}", toml::to_string(spec).context("writing study.toml")?);
+    let text = format!("# A user study made by `cinedrone study make`; clips are in {CLIP_DIR}/ under opaque names.\n{}", toml::to_string(spec).context("writing study.toml")?);
     write_text(&dir.join(SPEC_FILE), &text)?;
     let db = Db::open(&dir.join(DB_FILE)).map_err(|e| anyhow!("{e}"))?;
     db.set_meta("made_by", &spec.study.made_by).map_err(|e| anyhow!("{e}"))?;

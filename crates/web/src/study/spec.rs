@@ -2,8 +2,9 @@
 //! policies (label and policy name), and one clip per (scene, policy) with the SHA-256 of
 //! its files — and the checks a loaded study passes before anyone is shown a clip.
 //!
-//! Clip files are named by their content hash, never by their policy, so that a participant
-//! who looks at a clip's URL learns nothing about which policy filmed it.
+//! Clip files have opaque names (a hash of the order seed, scene and label), never their
+//! policy's, so that a participant who looks at a clip's URL learns nothing about which
+//! policy filmed it; their SHA-256 is recorded and checked when the study is served.
 
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
