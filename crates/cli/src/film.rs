@@ -91,11 +91,21 @@ pub fn fly_world(world: cinedrone_world::World, route: Option<&str>, policy: &st
     Ok((env, steps))
 }
 
-/// Renders the first `duration` seconds of an episode at `fps` into `clip` (with the strip
-/// when `strip_label` is given), calling `on_frame` with each frame's RGB bytes after it is
-/// pushed; finishes the clip and returns its frame count. The caller has started `clip`
-/// (so that a missing encoder is reported before the episode is flown).
-pub fn render_clip(env: &Env, steps: &[StepInfo], mut clip: ClipWriter, out: &std::path::Path, fps: f64, duration: f64, strip_label: Option<&str>, mut on_frame: impl FnMut(&[u8])) -> Result<usize> {
+/// What [`render_clip`] makes: the clip's path (for messages), its frame rate and length,
+/// and the strip's label (`None`: no strip).
+pub struct ClipJob<'a> {
+    pub out: &'a std::path::Path,
+    pub fps: f64,
+    pub duration: f64,
+    pub strip_label: Option<&'a str>,
+}
+
+/// Renders the first `job.duration` seconds of an episode at `job.fps` into `clip` (with the
+/// strip when `job.strip_label` is given), calling `on_frame` with each frame's RGB bytes
+/// after it is pushed; finishes the clip and returns its frame count. The caller has started
+/// `clip` (so that a missing encoder is reported before the episode is flown).
+pub fn render_clip(env: &Env, steps: &[StepInfo], mut clip: ClipWriter, job: &ClipJob, mut on_frame: impl FnMut(&[u8])) -> Result<usize> {
+    let ClipJob { out, fps, duration, strip_label } = *job;
     let cfg = env.config();
     let (w, h) = (cfg.camera.width, cfg.camera.height);
     let timeline = Timeline::new(steps)?;
@@ -140,7 +150,8 @@ pub fn run(a: FilmArgs) -> Result<()> {
     let timeline = Timeline::new(&steps)?;
     let label = label(&env, &a.episode);
     let pb = progress(timeline.frame_times(a.fps, a.duration).len() as u64, "film");
-    let n = render_clip(&env, &steps, clip, &a.out, a.fps, a.duration, (!a.no_strip).then_some(label.as_str()), |_| pb.inc(1))?;
+    let job = ClipJob { out: &a.out, fps: a.fps, duration: a.duration, strip_label: (!a.no_strip).then_some(label.as_str()) };
+    let n = render_clip(&env, &steps, clip, &job, |_| pb.inc(1))?;
     pb.finish_and_clear();
     let shots: Vec<&str> = steps.iter().map(|s| s.shot.name()).collect();
     let total: f64 = steps.iter().map(|s| s.reward.total).sum();

@@ -15,7 +15,7 @@ use cinedrone_web::study::{Db, Server, Study};
 use clap::{Args, Subcommand};
 
 use crate::common::{load_config, load_world, policy_factory, progress, write_text};
-use crate::film::{FFMPEG_ENV, clip_options, fly_world, render_clip};
+use crate::film::{ClipJob, FFMPEG_ENV, clip_options, fly_world, render_clip};
 
 /// The paper's five scenes: two on the first block-world test map and three on the
 /// neighborhood's test route, places the trained policies never saw. The seeds differ
@@ -239,7 +239,8 @@ fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps
             let clip = ClipWriter::create(&tmp_mp4, w, h, fps, &opts).with_context(|| format!("starting the MP4 encoder (ffmpeg program '{}'; set {FFMPEG_ENV} to use another)", opts.ffmpeg.display()))?;
             let (env, steps) = fly_world(world.clone(), Some(&s.route), &p.policy, s.seed, cfg.clone()).with_context(|| format!("scene {} ({}:{}:{}), policy {}", s.id, s.world, s.route, s.seed, p.label))?;
             let mut poster: Option<Vec<u8>> = None;
-            let frames = render_clip(&env, &steps, clip, &tmp_mp4, fps, duration, None, |rgb| {
+            let job = ClipJob { out: &tmp_mp4, fps, duration, strip_label: None };
+            let frames = render_clip(&env, &steps, clip, &job, |rgb| {
                 // The first frame is the poster: what the page shows before the clip plays.
                 if poster.is_none() {
                     poster = Some(rgb.to_vec());

@@ -282,7 +282,9 @@ fn choose(b: &mut Browser, label: &str, pos: usize) {
 
 /// Drops a clip's label on a position slot, as a mouse user would.
 fn drop_on(b: &mut Browser, label: &str, pos: usize) {
-    b.eval(&format!("(() => {{ const dt = new DataTransfer(); dt.setData('text/plain', '{label}'); document.getElementById('slot-{pos}').dispatchEvent(new DragEvent('drop', {{ dataTransfer: dt, bubbles: true, cancelable: true }})); return true; }})()"));
+    b.eval(&format!(
+        "(() => {{ const dt = new DataTransfer(); dt.setData('text/plain', '{label}'); document.getElementById('slot-{pos}').dispatchEvent(new DragEvent('drop', {{ dataTransfer: dt, bubbles: true, cancelable: true }})); return true; }})()"
+    ));
 }
 
 #[test]

@@ -472,6 +472,6 @@ mod tests {
         let empty = Report::new(&s, &[], &[]);
         assert_eq!(empty.table[0].average, None);
         assert!(empty.text().contains("not defined"));
-        assert!(!r.table[0].paper.is_some());
+        assert!(r.table[0].paper.is_none());
     }
 }

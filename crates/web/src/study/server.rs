@@ -223,6 +223,9 @@ fn parse_range(h: Option<&HeaderValue>, len: u64) -> Option<Result<(u64, u64), (
     Some(Ok(r))
 }
 
+/// What a clip request read: the file's length, the range asked for, the bytes to send.
+type ClipRead = (u64, Option<Result<(u64, u64), ()>>, Vec<u8>);
+
 /// `GET /clips/{file}`: a clip or poster of the study, whole or a byte range.
 async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, headers: HeaderMap) -> Response {
     let Some((path, mime)) = st.files.get(&name).cloned() else {
@@ -230,7 +233,7 @@ async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, headers
     };
     let range = headers.get(header::RANGE).cloned();
     // Plain blocking file reads off the async threads: clips are a few MB and read in ranges.
-    let read = tokio::task::spawn_blocking(move || -> std::io::Result<(u64, Option<Result<(u64, u64), ()>>, Vec<u8>)> {
+    let read = tokio::task::spawn_blocking(move || -> std::io::Result<ClipRead> {
         use std::io::{Read, Seek};
         let mut f = std::fs::File::open(&path)?;
         let len = f.metadata()?.len();
