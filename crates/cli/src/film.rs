@@ -62,7 +62,7 @@ pub struct SnapshotArgs {
 }
 
 /// Encoder options, with the ffmpeg program from `CINEDRONE_FFMPEG` when it is set.
-fn clip_options() -> ClipOptions {
+pub fn clip_options() -> ClipOptions {
     let mut opts = ClipOptions::default();
     if let Some(p) = std::env::var_os(FFMPEG_ENV).filter(|p| !p.is_empty()) {
         opts.ffmpeg = PathBuf::from(p);
@@ -74,16 +74,55 @@ fn clip_options() -> ClipOptions {
 /// config) and the steps.
 fn fly(scene: &SceneArgs, episode: &EpisodeArgs, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
     let world = load_world(&scene.world)?;
-    let route = scene.route.as_deref();
+    fly_world(world, scene.route.as_deref(), &episode.policy, episode.seed, cfg)
+}
+
+/// Flies episode 0 of `seed` with the policy named `policy` on `world` and `route` (the
+/// world's first route when `None`): the episode `film`, `map --policy` and `eval --seed`
+/// (first episode) all show.
+pub fn fly_world(world: cinedrone_world::World, route: Option<&str>, policy: &str, seed: u64, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
     if let Some(r) = route {
         world.route(r)?;
     }
-    let make = policy_factory(&episode.policy)?;
+    let make = policy_factory(policy)?;
     let mut env = make_env(world, cfg, route)?;
     let mut p = make();
-    let seed = episode.seed;
     let steps = run_episode(&mut env, p.as_mut(), episode_seed(seed, 0), policy_seed(seed, 0));
     Ok((env, steps))
+}
+
+/// What [`render_clip`] makes: the clip's path (for messages), its frame rate and length,
+/// and the strip's label (`None`: no strip).
+pub struct ClipJob<'a> {
+    pub out: &'a std::path::Path,
+    pub fps: f64,
+    pub duration: f64,
+    pub strip_label: Option<&'a str>,
+}
+
+/// Renders the first `job.duration` seconds of an episode at `job.fps` into `clip` (with the
+/// strip when `job.strip_label` is given), calling `on_frame` with each frame's RGB bytes
+/// after it is pushed; finishes the clip and returns its frame count. The caller has started
+/// `clip` (so that a missing encoder is reported before the episode is flown).
+pub fn render_clip(env: &Env, steps: &[StepInfo], mut clip: ClipWriter, job: &ClipJob, mut on_frame: impl FnMut(&[u8])) -> Result<usize> {
+    let ClipJob { out, fps, duration, strip_label } = *job;
+    let cfg = env.config();
+    let (w, h) = (cfg.camera.width, cfg.camera.height);
+    let timeline = Timeline::new(steps)?;
+    let scene = scene(env)?;
+    let times = timeline.frame_times(fps, duration);
+    ensure!(!times.is_empty(), "--duration {duration} at --fps {fps} gives no frame (the episode lasts {:.1} s)", timeline.end());
+    let mut frame = Frame::new(w, h);
+    for &t in &times {
+        let pose = timeline.pose(t)?;
+        render_pose(&scene, &pose, &cfg.actor, &cfg.camera, &mut frame);
+        if let Some(label) = strip_label {
+            draw_strip(&mut frame.rgb, w, h, &Strip { t, step: pose.step, steps, label })?;
+        }
+        clip.push(&frame.rgb).with_context(|| format!("writing {}", out.display()))?;
+        on_frame(&frame.rgb);
+    }
+    clip.finish().with_context(|| format!("writing {}", out.display()))
 }
 
 /// The label at the right of the strip.
@@ -103,30 +142,17 @@ pub fn run(a: FilmArgs) -> Result<()> {
     let (w, h) = (cfg.camera.width, cfg.camera.height);
     // Start the encoder first: a missing ffmpeg should not cost a simulated episode.
     let opts = clip_options();
-    let mut clip = ClipWriter::create(&a.out, w, h, a.fps, &opts).with_context(|| match format {
+    let clip = ClipWriter::create(&a.out, w, h, a.fps, &opts).with_context(|| match format {
         ClipFormat::Mp4 => format!("starting the MP4 encoder for {} (ffmpeg program '{}'; set {FFMPEG_ENV} to use another)", a.out.display(), opts.ffmpeg.display()),
         _ => format!("creating {}", a.out.display()),
     })?;
     let (env, steps) = fly(&a.scene, &a.episode, cfg)?;
-    let cfg = env.config();
     let timeline = Timeline::new(&steps)?;
-    let scene = scene(&env)?;
-    let times = timeline.frame_times(a.fps, a.duration);
-    ensure!(!times.is_empty(), "--duration {} at --fps {} gives no frame (the episode lasts {:.1} s)", a.duration, a.fps, timeline.end());
     let label = label(&env, &a.episode);
-    let pb = progress(times.len() as u64, "film");
-    let mut frame = Frame::new(w, h);
-    for &t in &times {
-        let pose = timeline.pose(t)?;
-        render_pose(&scene, &pose, &cfg.actor, &cfg.camera, &mut frame);
-        if !a.no_strip {
-            draw_strip(&mut frame.rgb, w, h, &Strip { t, step: pose.step, steps: &steps, label: &label })?;
-        }
-        clip.push(&frame.rgb).with_context(|| format!("writing {}", a.out.display()))?;
-        pb.inc(1);
-    }
+    let pb = progress(timeline.frame_times(a.fps, a.duration).len() as u64, "film");
+    let job = ClipJob { out: &a.out, fps: a.fps, duration: a.duration, strip_label: (!a.no_strip).then_some(label.as_str()) };
+    let n = render_clip(&env, &steps, clip, &job, |_| pb.inc(1))?;
     pb.finish_and_clear();
-    let n = clip.finish().with_context(|| format!("writing {}", a.out.display()))?;
     let shots: Vec<&str> = steps.iter().map(|s| s.shot.name()).collect();
     let total: f64 = steps.iter().map(|s| s.reward.total).sum();
     eprintln!(

@@ -10,6 +10,7 @@ mod film;
 mod import;
 mod maps;
 mod rate;
+mod study;
 mod train;
 mod worlds;
 
@@ -63,6 +64,8 @@ enum Cmd {
     Snapshot(film::SnapshotArgs),
     /// Import a LiDAR point cloud (LAS/LAZ) or an elevation raster (GeoTIFF, ESRI ASCII) as a world.
     Import(import::ImportArgs),
+    /// The user study (paper §IV-C): make the clips, serve the ranking page, report Table IV.
+    Study(study::StudyArgs),
 }
 
 fn main() -> ExitCode {
@@ -78,6 +81,7 @@ fn main() -> ExitCode {
         Cmd::Film(a) => film::run(a),
         Cmd::Snapshot(a) => film::snapshot(a),
         Cmd::Import(a) => import::run(a),
+        Cmd::Study(a) => study::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
