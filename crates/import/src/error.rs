@@ -22,6 +22,10 @@ pub enum ImportError {
     /// An import option is invalid for this file (cell size, window, a grid that is too large).
     #[error("{}: {option}: {reason}", path.display())]
     InvalidOption { path: PathBuf, option: String, reason: String },
+    /// The imported world breaks a limit of `cinedrone_world::limits` (too small, too many
+    /// cells, a surface too high); `field` is what breaks it (`cols`, `rows`, `heights`).
+    #[error("{}: {field}: {reason}", path.display())]
+    OutOfLimits { path: PathBuf, field: String, reason: String },
     /// A `--route` argument that does not parse.
     #[error("--route '{arg}': {reason}")]
     RouteArg { arg: String, reason: String },

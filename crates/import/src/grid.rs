@@ -74,8 +74,17 @@ const MULTI_RETURN_VEGETATION: f64 = 0.3;
 /// Vegetation at least this tall (metres) is a tree, lower a bush.
 const TREE_MIN_HEIGHT: f64 = 2.0;
 
+/// Why [`finish`] failed.
+#[derive(Debug)]
+pub(crate) enum FinishError {
+    /// A cell stands higher above its ground than `cinedrone_world::limits::MAX_HEIGHT_M`.
+    TooHigh { row: usize, col: usize, height: f64 },
+    /// The grid broke the height map's invariant (a bug).
+    Inconsistent(String),
+}
+
 /// Turns samples into the height map.
-pub(crate) fn finish(s: Samples, p: &FinishParams) -> Result<Finished, String> {
+pub(crate) fn finish(s: Samples, p: &FinishParams) -> Result<Finished, FinishError> {
     let (rows, cols) = (s.rows, s.cols);
     let n = rows * cols;
     let class2_cells = s.class2.as_ref().map_or(0, |g| g.iter().filter(|v| !v.is_nan()).count());
@@ -106,10 +115,16 @@ pub(crate) fn finish(s: Samples, p: &FinishParams) -> Result<Finished, String> {
         classes[i] = class;
     }
     let (filled_cells, off_map_cells) = fill_holes(&mut heights, &mut classes, rows, cols, p.max_fill_cells);
+    // A surface higher than the world limit is the data's fault (a spike, an unmarked no-data
+    // value), not a bug: say where it is and what the limit is.
+    let max = cinedrone_world::limits::MAX_HEIGHT_M;
+    if let Some(i) = heights.iter().position(|h| *h > max) {
+        return Err(FinishError::TooHigh { row: i / cols, col: i % cols, height: heights[i] });
+    }
     let heights: Vec<f32> = heights.iter().map(|h| if h.is_nan() { 0.0 } else { *h as f32 }).collect();
     // Every height is finite and >= 0 by construction; an error here would be a bug, but it
     // still reaches the user as an error rather than a panic.
-    let map = HeightMap::from_rasters(rows, cols, s.cell, heights, classes).map_err(|e| e.to_string())?;
+    let map = HeightMap::from_rasters(rows, cols, s.cell, heights, classes).map_err(|e| FinishError::Inconsistent(e.to_string()))?;
     Ok(Finished { map, ground: method, filled_cells, off_map_cells })
 }
 

@@ -32,18 +32,20 @@ pub use grid::GroundMethod;
 pub use routes::{RouteSpec, parse_route_arg};
 pub use units::Units;
 
-use cinedrone_world::{DVec2, ObjectClass, World};
+use cinedrone_world::{DVec2, ObjectClass, World, WorldError};
 
-use crate::grid::{FinishParams, Samples, finish};
+use crate::grid::{FinishError, FinishParams, Samples, finish};
 use crate::units::StatedUnits;
 
 /// Largest cell size accepted, metres (a coarser grid has nothing left to fly around).
-pub const MAX_CELL_M: f64 = 1000.0;
+pub const MAX_CELL_M: f64 = cinedrone_world::limits::MAX_CELL_M;
+/// Smallest cell size accepted, metres.
+pub const MIN_CELL_M: f64 = cinedrone_world::limits::MIN_CELL_M;
 
 /// How to import. Every field has a default ([`ImportOptions::default`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ImportOptions {
-    /// Cell size of the world grid, metres. Default 1.0; must be in (0, [`MAX_CELL_M`]].
+    /// Cell size of the world grid, metres. Default 1.0; must be in [[`MIN_CELL_M`], [`MAX_CELL_M`]].
     pub cell: f64,
     /// Units of the source coordinates, horizontal and vertical alike. Default `None`: the
     /// units the file states (GeoTIFF GeoKeys or a WKT record in a LAS file, GeoKeys in a
@@ -62,7 +64,8 @@ pub struct ImportOptions {
     /// Empty regions that are larger, or open to the grid edge, become off-map. Default 3.
     pub max_fill_cells: usize,
     /// Most cells the world grid may have; a finer cell over a larger area is an error, not an
-    /// out-of-memory crash. Default 50 000 000.
+    /// out-of-memory crash. Default and most [`cinedrone_world::limits::MAX_CELLS`] (16 000 000);
+    /// a larger value is capped to it, since no such world could be loaded.
     pub max_cells: usize,
     /// World name. Default `None`: the input file's stem.
     pub name: Option<String>,
@@ -76,7 +79,7 @@ impl Default for ImportOptions {
             routes: vec![],
             ground_window_m: 15.0,
             max_fill_cells: 3,
-            max_cells: 50_000_000,
+            max_cells: cinedrone_world::limits::MAX_CELLS,
             name: None,
         }
     }
@@ -203,8 +206,8 @@ pub fn import_with_progress(path: &Path, opts: &ImportOptions, progress: &mut dy
 
 /// Checks the options that do not depend on the data.
 fn check_options(path: &Path, o: &ImportOptions) -> Result<(), ImportError> {
-    if !(o.cell.is_finite() && o.cell > 0.0 && o.cell <= MAX_CELL_M) {
-        return Err(ImportError::option(path, "cell", format!("must be in (0, {MAX_CELL_M}] metres, got {}", o.cell)));
+    if !(o.cell.is_finite() && (MIN_CELL_M..=MAX_CELL_M).contains(&o.cell)) {
+        return Err(ImportError::option(path, "cell", format!("must be in [{MIN_CELL_M}, {MAX_CELL_M}] metres, got {}", o.cell)));
     }
     if !(o.ground_window_m.is_finite() && o.ground_window_m > 0.0 && o.ground_window_m <= 10_000.0) {
         return Err(ImportError::option(path, "ground_window_m", format!("must be in (0, 10000] metres, got {}", o.ground_window_m)));
@@ -241,7 +244,7 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
             }
             let units = resolve_units(path, opts.units, cloud.units.clone(), &mut warnings)?;
             let (kh, kv) = (units.0.metres(), units.1.metres());
-            let (samples, origin) = cloud.grid(path, opts.cell, kh, kv, opts.max_cells)?;
+            let (samples, origin) = cloud.grid(path, opts.cell, kh, kv, opts.max_cells.min(cinedrone_world::limits::MAX_CELLS))?;
             (samples, origin, kh, units, cloud.what.clone(), Some(cloud.len() as u64))
         }
         SourceFormat::GeoTiff | SourceFormat::AsciiGrid => {
@@ -250,17 +253,33 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
             warnings.append(&mut r.warnings);
             let units = resolve_units(path, opts.units, r.units.clone(), &mut warnings)?;
             let (kh, kv) = (units.0.metres(), units.1.metres());
-            let (samples, origin) = r.resample(path, opts.cell, kh, kv, opts.max_cells)?;
+            let (samples, origin) = r.resample(path, opts.cell, kh, kv, opts.max_cells.min(cinedrone_world::limits::MAX_CELLS))?;
             progress(1, 1);
             (samples, origin, kh, units, r.what.clone(), None)
         }
     };
     let params = FinishParams { ground_radius_m: opts.ground_window_m, max_fill_cells: opts.max_fill_cells };
-    let done = finish(samples, &params).map_err(|e| ImportError::corrupt(path, format!("the imported grid is inconsistent: {e}")))?;
+    let done = finish(samples, &params).map_err(|e| match e {
+        FinishError::TooHigh { row, col, height } => ImportError::OutOfLimits {
+            path: path.to_path_buf(),
+            field: "heights".into(),
+            reason: format!(
+                "cell (row {row}, col {col}) is {height:.1} m above the ground, the limit is {} m (a spike or an unmarked no-data value?)",
+                cinedrone_world::limits::MAX_HEIGHT_M
+            ),
+        },
+        FinishError::Inconsistent(e) => ImportError::corrupt(path, format!("the imported grid is inconsistent: {e}")),
+    })?;
     let map = done.map;
     if map.classes().iter().all(|c| *c == ObjectClass::OffMap) {
         return Err(ImportError::empty(path, "no cell of the grid has data"));
     }
+    // The same limits the world loader checks: a world that could not be loaded (or
+    // simulated) is refused here rather than written.
+    cinedrone_world::limits::check(&map).map_err(|e| match e {
+        WorldError::Inconsistent { field, reason } => ImportError::OutOfLimits { path: path.to_path_buf(), field, reason },
+        other => ImportError::corrupt(path, other.to_string()),
+    })?;
     let routes = routes::build_routes(path, &map, origin, kh, &opts.routes)?;
     let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let name = opts.name.clone().unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "imported".into()));

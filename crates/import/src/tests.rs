@@ -439,17 +439,19 @@ fn absurd_cell_sizes_are_errors() {
     let p = good_las(dir.path(), "cells.las");
     for cell in [0.0, -1.0, f64::NAN, f64::INFINITY, 1000.5] {
         let e = err(&p, &ImportOptions { cell, ..Default::default() });
-        assert!(e.contains("cell: must be in (0, 1000] metres"), "{e}");
+        assert!(e.contains("cell: must be in [0.01, 1000] metres"), "{e}");
     }
     let e = err(&p, &ImportOptions { cell: 0.001, ..Default::default() });
-    assert!(e.contains("more than the limit of 50000000"), "{e}");
+    assert!(e.contains("cell: must be in [0.01, 1000] metres"), "{e}");
+    let e = err(&p, &ImportOptions { cell: 1.0, max_cells: 100, ..Default::default() });
+    assert!(e.contains("more than the limit of 100"), "{e}");
     let asc = dir.path().join("cells.asc");
     std::fs::write(&asc, asc_scene()).unwrap();
     let e = err(&asc, &ImportOptions { cell: 0.005, ..Default::default() });
-    assert!(e.contains("more than the limit"), "{e}");
-    // A whole world in one cell is fine.
-    let w = import_ascii_grid(&asc, &ImportOptions { cell: 1000.0, ..Default::default() }).unwrap();
-    assert_eq!((w.map.rows(), w.map.cols()), (1, 1));
+    assert!(e.contains("cell: must be in"), "{e}");
+    // A whole world in one cell is too small to fly in (limits::MIN_SIDE_CELLS).
+    let e = err(&asc, &ImportOptions { cell: 1000.0, ..Default::default() });
+    assert!(e.contains("cells.asc: rows: the world is 1 cells south–north, at least 4 are needed"), "{e}");
 }
 
 /// The Autzen sample of the shared data: its units (international feet) come from its
@@ -471,4 +473,47 @@ fn autzen_sample_units_are_detected() {
     let off = imp.off_map_share();
     assert!(off > 0.05 && off < 0.8, "off-map share {off}");
     assert!(m.heights().iter().zip(m.classes()).any(|(h, c)| *c == ObjectClass::Tree && *h > 5.0));
+}
+
+// ---- limits (issue 14: tiny worlds, unbounded heights) ----
+
+fn asc(dir: &Path, name: &str, ncols: usize, nrows: usize, cellsize: f64, value: impl Fn(usize, usize) -> f64) -> PathBuf {
+    let mut t = format!("ncols {ncols}\nnrows {nrows}\nxllcorner 0\nyllcorner 0\ncellsize {cellsize}\nNODATA_value -9999\n");
+    for r in 0..nrows {
+        let row: Vec<String> = (0..ncols).map(|c| value(r, c).to_string()).collect();
+        t.push_str(&row.join(" "));
+        t.push('\n');
+    }
+    let p = dir.join(name);
+    std::fs::write(&p, t).unwrap();
+    p
+}
+
+#[test]
+fn tiny_rasters_and_clouds_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ImportOptions::default();
+    for (name, ncols, nrows, cellsize) in [("one.asc", 1, 1, 1.0), ("row.asc", 5000, 1, 1.0), ("col.asc", 1, 5000, 1.0), ("nano.asc", 20, 20, 1e-9)] {
+        let p = asc(dir.path(), name, ncols, nrows, cellsize, |_, _| 100.0);
+        let e = err(&p, &o);
+        assert!(e.contains("at least"), "{name}: {e}");
+    }
+    let tif = dir.path().join("pixel.tif");
+    let mut enc = TiffEncoder::new(std::fs::File::create(&tif).unwrap()).unwrap();
+    enc.write_image::<colortype::Gray32Float>(1, 1, &[5.0f32]).unwrap();
+    assert!(err(&tif, &o).contains("at least"));
+    let same = dir.path().join("same.las");
+    write_las(&same, &[(X0, Y0, 100.0, 2, 1, 1); 50], vec![units_vlr(9001)]);
+    assert!(err(&same, &o).contains("at least"));
+}
+
+#[test]
+fn heights_above_the_limit_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = asc(dir.path(), "spike.asc", 40, 40, 1.0, |r, c| if (r, c) == (20, 20) { 100_000.0 } else { 100.0 });
+    let e = err(&p, &ImportOptions::default());
+    assert!(e.contains("spike.asc: heights: cell (row 20, col 20)") && e.contains("limit is 1000 m"), "{e}");
+    // 900 m above the ground is allowed.
+    let p = asc(dir.path(), "tower.asc", 40, 40, 1.0, |r, c| if (r, c) == (20, 20) { 1000.0 } else { 100.0 });
+    import(&p, &ImportOptions::default()).unwrap();
 }

@@ -26,6 +26,7 @@ use tiff::decoder::{Decoder, DecodingResult, Limits};
 use tiff::encoder::{TiffEncoder, colortype};
 use tiff::tags::Tag;
 
+use crate::limits;
 use crate::world::check_route;
 use crate::{DVec2, HeightMap, ObjectClass, Route, World, WorldError};
 
@@ -139,9 +140,11 @@ pub fn read_raster(path: &Path) -> Result<Raster, WorldError> {
         DecodingResult::I32(v) => v.into_iter().map(f64::from).collect(),
         DecodingResult::F32(v) => v.into_iter().map(f64::from).collect(),
         DecodingResult::F64(v) => v,
-        other => {
-            return Err(WorldError::invalid(path, "raster", format!("unsupported sample type {:?}", std::mem::discriminant(&other))));
-        }
+        // Every sample type the decoder knows is read: 16-bit floats exactly, 64-bit integers
+        // rounded to the nearest f64 (elevations never need their last bits).
+        DecodingResult::F16(v) => v.into_iter().map(|x| x.to_f64()).collect(),
+        DecodingResult::U64(v) => v.into_iter().map(|x| x as f64).collect(),
+        DecodingResult::I64(v) => v.into_iter().map(|x| x as f64).collect(),
     };
     let (cols, rows) = (cols as usize, rows as usize);
     if values.len() != cols * rows {
@@ -223,11 +226,21 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         let (field, reason) = toml_error(&text, &e);
         WorldError::invalid(path, field, reason)
     })?;
-    if !(doc.cell_size.is_finite() && doc.cell_size > 0.0 && doc.cell_size <= 1000.0) {
-        return Err(WorldError::invalid(path, "cell_size", format!("must be in (0, 1000] metres, got {}", doc.cell_size)));
+    // The size limits are checked before the rasters are read, so a file claiming a huge or
+    // tiny grid is refused without reading (or allocating for) its rasters.
+    let (min_cell, max_cell) = (limits::MIN_CELL_M, limits::MAX_CELL_M);
+    if !(doc.cell_size.is_finite() && (min_cell..=max_cell).contains(&doc.cell_size)) {
+        return Err(WorldError::invalid(path, "cell_size", format!("must be in [{min_cell}, {max_cell}] metres, got {}", doc.cell_size)));
     }
     if doc.rows == 0 || doc.cols == 0 {
         return Err(WorldError::invalid(path, "rows/cols", format!("must be positive, got {} × {}", doc.rows, doc.cols)));
+    }
+    if doc.rows.saturating_mul(doc.cols) > limits::MAX_CELLS {
+        return Err(WorldError::invalid(
+            path,
+            "rows",
+            format!("{} × {} cells is more than the limit of {} cells", doc.rows, doc.cols, limits::MAX_CELLS),
+        ));
     }
     let dir = path.parent().unwrap_or(Path::new("."));
     let hpath = dir.join(&doc.heights);
@@ -275,17 +288,27 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         }
     };
     for (i, v) in h.values.iter().enumerate() {
-        if !v.is_finite() || *v < 0.0 {
+        if !v.is_finite() || *v < 0.0 || *v > limits::MAX_HEIGHT_M {
             return Err(WorldError::invalid(
                 path,
                 "heights",
-                format!("cell (row {}, col {}) of {} has height {v}; heights must be finite and >= 0", i / doc.cols, i % doc.cols, hpath.display()),
+                format!(
+                    "cell (row {}, col {}) of {} has height {v}; heights must be finite and in [0, {}] m",
+                    i / doc.cols,
+                    i % doc.cols,
+                    hpath.display(),
+                    limits::MAX_HEIGHT_M
+                ),
             ));
         }
     }
     let heights: Vec<f32> = h.values.iter().map(|v| *v as f32).collect();
     let map = HeightMap::from_rasters(doc.rows, doc.cols, doc.cell_size, heights, classes)
         .map_err(|e| WorldError::invalid(path, "heights", e.to_string()))?;
+    limits::check(&map).map_err(|e| match e {
+        WorldError::Inconsistent { field, reason } => WorldError::invalid(path, field, reason),
+        other => other,
+    })?;
     let mut routes = BTreeMap::new();
     for (name, pts) in doc.routes {
         let route = Route { points: pts.iter().map(|p| DVec2::new(p[0], p[1])).collect() };

@@ -1,12 +1,15 @@
 //! The 2.5D height map: a row-major grid of surface heights (metres above ground level) and
 //! object classes, with the raster convention of `SPEC.md` (row 0 is the north edge).
 
+use crate::limits::MAX_HEIGHT_M;
 use crate::{DVec2, ObjectClass, WorldError};
 
 /// A grid of surface heights with one object class per cell.
 ///
 /// **Invariant:** `heights.len() == classes.len() == rows * cols`, every height is finite and
-/// ≥ 0, and `cell > 0`. Constructors and loaders check it; the rest of the code relies on it.
+/// in [0, [`MAX_HEIGHT_M`]] (1000 m), and `cell > 0`. Constructors and loaders check it; the
+/// rest of the code relies on it. Worlds from files and imports must also meet the size
+/// limits of [`crate::limits`] (at least 5 m and 4 cells a side, at most 16 M cells).
 #[derive(Clone, Debug, PartialEq)]
 pub struct HeightMap {
     rows: usize,
@@ -54,10 +57,10 @@ impl HeightMap {
                 format!("has {} values, expected {rows} × {cols} = {}", classes.len(), rows * cols),
             ));
         }
-        if let Some(i) = heights.iter().position(|h| !h.is_finite() || *h < 0.0) {
+        if let Some(i) = heights.iter().position(|h| !h.is_finite() || *h < 0.0 || f64::from(*h) > MAX_HEIGHT_M) {
             return Err(WorldError::inconsistent(
                 "heights",
-                format!("cell (row {}, col {}) has height {}, heights must be finite and >= 0", i / cols, i % cols, heights[i]),
+                format!("cell (row {}, col {}) has height {}, heights must be finite and in [0, {MAX_HEIGHT_M}] m", i / cols, i % cols, heights[i]),
             ));
         }
         Ok(HeightMap { rows, cols, cell, heights, classes })
@@ -107,9 +110,10 @@ impl HeightMap {
         self.classes[r * self.cols + c]
     }
 
-    /// Sets cell (r, c). Heights below zero or not finite are clamped to 0 so the invariant holds.
+    /// Sets cell (r, c). Heights below zero or not finite are clamped to 0, heights above
+    /// [`MAX_HEIGHT_M`] to that, so the invariant holds.
     pub fn set(&mut self, r: usize, c: usize, h: f64, class: ObjectClass) {
-        let h = if h.is_finite() { h.max(0.0) } else { 0.0 };
+        let h = if h.is_finite() { h.clamp(0.0, MAX_HEIGHT_M) } else { 0.0 };
         self.heights[r * self.cols + c] = h as f32;
         self.classes[r * self.cols + c] = class;
     }

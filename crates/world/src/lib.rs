@@ -13,6 +13,7 @@ pub mod error;
 pub mod file;
 pub mod generate;
 pub mod heightmap;
+pub mod limits;
 pub mod raycast;
 pub mod world;
 
