@@ -418,6 +418,12 @@ pub mod files {
     pub const CURVE_SVG: &str = "reward_curve.svg";
     /// The reward curve (PNG).
     pub const CURVE_PNG: &str = "reward_curve.png";
+    /// The run directory's lock: a run holds an OS advisory lock on it (`flock`/`LockFileEx`)
+    /// while it runs, so a second run into the same directory is refused, not interleaved.
+    pub const LOCK: &str = ".lock";
+    /// The files a run writes atomically, whose `.NAME.PID.tmp` scratch files a run killed
+    /// mid-write leaves behind (the next run removes them).
+    pub const WRITTEN: [&str; 6] = [MODEL, CONFIG, METRICS, CHECKPOINT, CURVE_SVG, CURVE_PNG];
 }
 
 /// `dir/name`.

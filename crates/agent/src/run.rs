@@ -4,6 +4,8 @@
 //! the end, each written atomically, `DIR/model.safetensors` (the weights so far),
 //! `DIR/metrics.csv` (one row per episode) and `DIR/checkpoint.bin`; at the end
 //! `DIR/reward_curve.{svg,png}`.
+//! `DIR/.lock` is held (an OS advisory lock) while the run goes, so a second run into the same
+//! directory is refused; scratch files of writes a killed run left are removed at the start.
 //! A resumed run loads the checkpoint and continues; since the checkpoint holds the whole
 //! learner state, it ends with the same model, byte for byte, as a run never interrupted.
 
@@ -155,13 +157,81 @@ pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Re
     train_with(job, &mut builtin_source, on_episode)
 }
 
+/// Creates the run directory if need be and takes the OS advisory lock on `DIR/.lock`,
+/// held until the returned file is dropped (or the process dies: the OS releases it, so a
+/// killed run never leaves a stale lock). A directory another run holds is an error.
+pub fn lock_run_dir(out: &Path) -> Result<std::fs::File, AgentError> {
+    std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
+    let path = out.join(files::LOCK);
+    let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&path).map_err(|e| AgentError::io(&path, e))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(AgentError::io(
+            out,
+            std::io::Error::new(
+                std::io::ErrorKind::ResourceBusy,
+                "another training run is using this directory (it holds DIR/.lock); wait for it to finish or choose another --out",
+            ),
+        )),
+        Err(std::fs::TryLockError::Error(e)) => Err(AgentError::io(&path, e)),
+    }
+}
+
+/// Removes the scratch files of atomic writes (`.NAME.PID.tmp` for the run's own file names)
+/// that a run killed mid-write left behind. Only called with the lock held, so none of them
+/// belongs to a live run. Returns how many were removed.
+pub fn remove_stale_scratch(out: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(out) else { return 0 };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let ours = files::WRITTEN.iter().any(|f| {
+            name.strip_prefix('.')
+                .and_then(|n| n.strip_prefix(*f))
+                .and_then(|n| n.strip_prefix('.'))
+                .and_then(|n| n.strip_suffix(".tmp"))
+                .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+        });
+        if ours && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
 /// Runs `job` with the reward source `make_source` builds, calling `on_episode` after every
 /// episode.
+///
+/// The run holds the lock of its directory ([`lock_run_dir`]) from before it looks for a
+/// checkpoint until its last file is written, so two runs into one directory cannot both
+/// start fresh and overwrite each other: the second is refused.
 pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
     let out = job.out.clone();
     if out.exists() && !out.is_dir() {
         return Err(AgentError::io(&out, std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists and is not a directory (--out names the run's directory)")));
     }
+    let existed = out.exists();
+    let lock = lock_run_dir(&out)?;
+    let stale = remove_stale_scratch(&out);
+    let mut result = train_locked(job, make_source, on_episode);
+    if let Ok(report) = &mut result
+        && stale > 0
+    {
+        report.warnings.push(format!("removed {stale} scratch file(s) of an interrupted write from {}", out.display()));
+    }
+    if result.is_err() && !existed {
+        // A run that failed before writing anything (a bad route, say) leaves no empty
+        // directory behind; `remove_dir` refuses one that holds files, which is kept.
+        let _ = std::fs::remove_file(out.join(files::LOCK));
+        let _ = std::fs::remove_dir(&out);
+    }
+    drop(lock);
+    result
+}
+
+/// [`train_with`] once the directory is locked.
+fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
+    let out = job.out.clone();
     let ckpt = out.join(files::CHECKPOINT);
     let world_name = job.world.name.clone();
     let mut warnings = vec![];
@@ -196,10 +266,9 @@ pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_epi
         let dqn = Dqn::new(&cfg, job.seed);
         (cfg, dqn, None)
     };
-    // The environment first: a bad route should not leave an empty output directory behind.
+    // The environment before any file: a bad route should leave nothing behind.
     let geo = Arc::new(Geometry::new(job.world, &cfg.sim));
     let mut env = Env::new(geo.clone(), Arc::new(cfg.sim.clone()), &job.route)?;
-    std::fs::create_dir_all(&out).map_err(|e| AgentError::io(&out, e))?;
     weights::atomic_write(&out.join(files::CONFIG), cfg.to_toml().as_bytes())?;
     let ctx = SourceContext { config: &cfg, geometry: &geo, route: &job.route, seed: job.seed, episodes_done: dqn.episode, episodes: job.episodes, out: &out };
     let mut source = make_source(&ctx)?;
@@ -234,4 +303,38 @@ pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_epi
         wall_s,
         warnings,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_locked_run_directory_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("run");
+        let held = lock_run_dir(&out).unwrap();
+        // flock locks belong to the open file, so a second open conflicts even in one process.
+        let e = lock_run_dir(&out).unwrap_err().to_string();
+        assert!(e.contains("another training run is using this directory"), "{e}");
+        drop(held);
+        lock_run_dir(&out).unwrap();
+    }
+
+    #[test]
+    fn stale_scratch_files_of_our_names_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let ours = [".checkpoint.bin.4242.tmp", ".model.safetensors.17.tmp", ".metrics.csv.1.tmp"];
+        let theirs = [".notes.txt.12.tmp", ".model.safetensors.tmp", "model.safetensors", ".checkpoint.bin.12x.tmp"];
+        for n in ours.iter().chain(&theirs) {
+            std::fs::write(dir.path().join(n), b"x").unwrap();
+        }
+        assert_eq!(remove_stale_scratch(dir.path()), ours.len());
+        for n in ours {
+            assert!(!dir.path().join(n).exists(), "{n}");
+        }
+        for n in theirs {
+            assert!(dir.path().join(n).exists(), "{n}");
+        }
+    }
 }

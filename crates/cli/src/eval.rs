@@ -8,7 +8,7 @@ use anyhow::Result;
 use cinedrone_sim::{EvalRecord, evaluate};
 use clap::Args;
 
-use crate::common::{SceneArgs, load_world, make_env, policy_factory, progress, write_text};
+use crate::common::{SceneArgs, load_world, make_env, policy_factory, progress};
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -39,7 +39,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let cfg = a.scene.config()?;
     let config_toml = cfg.to_toml();
     let env = make_env(world, cfg, a.scene.route.as_deref())?;
-    let policies: Vec<&str> = a.policy.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+    let policies = policy_list(&a.policy)?;
     let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
     let mut records = vec![];
     let mut secs = vec![];
@@ -53,8 +53,15 @@ pub fn run(a: EvalArgs) -> Result<()> {
     }
     let json = if records.len() == 1 { serde_json::to_string(&records[0])? } else { serde_json::to_string(&serde_json::json!({ "records": records }))? };
     if let Some(out) = &a.out {
-        write_text(out, &format!("{json}\n"))?;
-        write_text(&out.with_extension("config.toml"), &config_toml)?;
+        // The record and its config as a unit: both files or neither.
+        use std::io::Write;
+        let record = format!("{json}\n");
+        type Fill<'a> = Box<dyn FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()> + 'a>;
+        let files: Vec<(std::path::PathBuf, Fill)> = vec![
+            (out.clone(), Box::new(|w| w.write_all(record.as_bytes()))),
+            (out.with_extension("config.toml"), Box::new(|w| w.write_all(config_toml.as_bytes()))),
+        ];
+        cinedrone_world::file::write_all_or_none(files)?;
     }
     if a.json {
         println!("{json}");
@@ -87,4 +94,19 @@ fn print_table(records: &[EvalRecord], secs: &[f64]) {
             s
         );
     }
+}
+
+/// The policies of `--policy A,B,...`: every entry non-empty (`back,,front` is a typo, not
+/// two policies) and none given twice (two records of one name could not be told apart).
+fn policy_list(arg: &str) -> Result<Vec<&str>> {
+    let list: Vec<&str> = arg.split(',').map(str::trim).collect();
+    for (i, p) in list.iter().enumerate() {
+        if p.is_empty() {
+            anyhow::bail!("--policy '{arg}': entry {} is empty (separate policies by single commas)", i + 1);
+        }
+        if list[..i].contains(p) {
+            anyhow::bail!("--policy '{arg}': '{p}' is given twice");
+        }
+    }
+    Ok(list)
 }

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use cinedrone_import::{ImportOptions, SourceFormat, Units, import_with_progress, parse_route_arg};
 use cinedrone_render::{MapOptions, draw_map};
 use cinedrone_world::file::world_file_stem;
@@ -75,7 +75,12 @@ pub fn run(a: ImportArgs) -> Result<()> {
     let png = map_path(&a.out, &name);
     let title = format!("{} (imported from {}, {} m cells)", imported.world.name, a.input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), imported.world.map.cell());
     let map_opts = MapOptions { route: None, episode: None, occluded_threshold: 0.5, title };
-    draw_map(&imported.world, &map_opts, &png).with_context(|| format!("drawing the map to {}", png.display()))?;
+    if let Err(e) = draw_map(&imported.world, &map_opts, &png) {
+        // An import is its world and its map: without the map, the world goes too, so a
+        // failed import leaves nothing behind.
+        remove_world_files(&a.out);
+        return Err(anyhow::Error::new(e).context(format!("drawing the map to {}", png.display())));
+    }
     eprintln!("imported {} -> {} (map {}): {}", a.input.display(), a.out.display(), png.display(), imported.summary());
     Ok(())
 }
@@ -83,4 +88,14 @@ pub fn run(a: ImportArgs) -> Result<()> {
 /// `DIR/NAME.png` beside `DIR/NAME.world.toml`.
 fn map_path(out: &Path, name: &str) -> PathBuf {
     out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")).join(format!("{name}.png"))
+}
+
+/// Removes the files [`cinedrone_world::file::save`] wrote for `out`.
+fn remove_world_files(out: &Path) {
+    let dir = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let stem = world_file_stem(out);
+    let _ = std::fs::remove_file(out);
+    for f in [format!("{stem}.height.tif"), format!("{stem}.class.tif")] {
+        let _ = std::fs::remove_file(dir.join(f));
+    }
 }

@@ -34,8 +34,11 @@ pub fn parse_route_arg(arg: &str) -> Result<(String, RouteSpec), ImportError> {
     }
     let value = value.trim();
     let lower = value.to_ascii_lowercase();
-    let looks_numeric = value.chars().all(|c| c.is_ascii_digit() || " ,;.-+eE".contains(c));
-    if lower.ends_with(".geojson") || lower.ends_with(".json") || !looks_numeric {
+    // A file is named by its extension, or is a value without the list separators; anything
+    // else is a point list, so a typo in one ('x,y;1,1') is reported as a bad point rather
+    // than as a GeoJSON file that cannot be read.
+    let is_list = value.contains(',') || value.contains(';');
+    if lower.ends_with(".geojson") || lower.ends_with(".json") || !is_list {
         return Ok((name.to_string(), RouteSpec::GeoJson(PathBuf::from(value))));
     }
     let mut points = vec![];
@@ -78,8 +81,10 @@ fn read_geojson(file: &Path, name: &str) -> Result<Vec<DVec2>, ImportError> {
         .iter()
         .enumerate()
         .map(|(i, c)| {
-            let xy = c.as_array().filter(|a| a.len() >= 2).and_then(|a| a[0].as_f64().zip(a[1].as_f64()));
-            xy.map(|(x, y)| DVec2::new(x, y)).ok_or_else(|| err(format!("coordinate {i} is not a [x, y] pair of numbers")))
+            // RFC 7946 positions are [x, y] or [x, y, elevation]; the elevation is ignored
+            // (the actor walks on the map's ground). More numbers are not a position.
+            let xy = c.as_array().filter(|a| a.len() == 2 || a.len() == 3).and_then(|a| a[0].as_f64().zip(a[1].as_f64()));
+            xy.map(|(x, y)| DVec2::new(x, y)).ok_or_else(|| err(format!("coordinate {i} is not an [x, y] or [x, y, elevation] position of numbers")))
         })
         .collect()
 }
@@ -122,6 +127,11 @@ mod tests {
         assert!(parse_route_arg("walk=1,2").unwrap_err().to_string().contains("at least 2"));
         assert!(parse_route_arg("walk=1,2;3").unwrap_err().to_string().contains("point 2"));
         assert!(parse_route_arg("=1,2;3,4").is_err());
+        // A typo in a point list is a bad point, not an unreadable GeoJSON file.
+        let e = parse_route_arg("a=x,y;1,1").unwrap_err().to_string();
+        assert!(e.contains("--route 'a=x,y;1,1': point 1 ('x,y') is not x,y in metres"), "{e}");
+        assert!(parse_route_arg("a=1,2,3;4,5,6").unwrap_err().to_string().contains("point 1 ('1,2,3')"));
+        assert_eq!(parse_route_arg("a=routes/walk").unwrap().1, RouteSpec::GeoJson("routes/walk".into()));
     }
 
     #[test]
@@ -139,5 +149,8 @@ mod tests {
         std::fs::write(&p, r#"{"type":"Point","coordinates":[0,0]}"#).unwrap();
         let e = read_geojson(&p, "r").unwrap_err().to_string();
         assert!(e.contains("bad.geojson") && e.contains("routes.r") && e.contains("LineString"), "{e}");
+        std::fs::write(&p, r#"{"type":"LineString","coordinates":[[1,2],[3,4,5,6]]}"#).unwrap();
+        let e = read_geojson(&p, "r").unwrap_err().to_string();
+        assert!(e.contains("coordinate 1 is not an [x, y] or [x, y, elevation] position"), "{e}");
     }
 }

@@ -8,7 +8,8 @@
 //! - a folder of PNG frames (a path without an extension or ending in `/`).
 //!
 //! Every output appears atomically: MP4 and GIF are written to a temporary file beside the
-//! target and renamed into place when complete; each PNG frame is written the same way.
+//! target and renamed into place when complete; PNG frames go to a scratch folder beside the
+//! target folder and are moved into it when the clip is complete, so a failed clip leaves none.
 
 use std::fs::File;
 use std::io::{BufWriter, Read, Write};
@@ -323,7 +324,8 @@ impl Default for ClipOptions {
 enum Sink {
     Mp4 { child: Child, stdin: Option<ChildStdin>, stderr: Option<JoinHandle<String>>, tmp: PathBuf },
     Gif { enc: Option<gif::Encoder<BufWriter<File>>>, tmp: PathBuf, fps: f64, speed: i32 },
-    Pngs { dir: PathBuf },
+    /// Frames go to `tmp` (a scratch folder beside `dir`) and into `dir` only at the end.
+    Pngs { dir: PathBuf, tmp: PathBuf },
     Done,
 }
 
@@ -396,8 +398,15 @@ impl ClipWriter {
                 Sink::Gif { enc: Some(enc), tmp, fps, speed: opts.gif_speed.clamp(1, 30) }
             }
             ClipFormat::PngFrames => {
-                std::fs::create_dir_all(path).map_err(|e| io_err(path, e))?;
-                Sink::Pngs { dir: path.to_path_buf() }
+                // A scratch folder, so a failed clip (a full disk) leaves no partial frames.
+                let dir = path.components().as_path().to_path_buf();
+                if dir.exists() && !dir.is_dir() {
+                    return Err(io_err(&dir, "exists and is not a folder"));
+                }
+                let tmp = temp_beside(&dir)?;
+                let _ = std::fs::remove_dir_all(&tmp);
+                std::fs::create_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
+                Sink::Pngs { dir, tmp }
             }
         };
         Ok(ClipWriter { path: path.to_path_buf(), width, height, frames: 0, sink })
@@ -433,8 +442,8 @@ impl ClipWriter {
                 frame.delay = delay;
                 enc.as_mut().expect("open until finish").write_frame(&frame).map_err(|e| io_err(tmp, e))?;
             }
-            Sink::Pngs { dir } => {
-                write_png(&dir.join(format!("frame_{k:05}.png")), self.width, self.height, rgb)?;
+            Sink::Pngs { tmp, .. } => {
+                write_png(&tmp.join(format!("frame_{k:05}.png")), self.width, self.height, rgb)?;
             }
             Sink::Done => unreachable!("a finished writer is consumed"),
         }
@@ -484,15 +493,10 @@ impl ClipWriter {
                     return Err(FilmError::Io { path: self.path.display().to_string(), reason });
                 }
             }
-            Sink::Pngs { dir } => {
-                let stale = std::fs::read_dir(&dir).map_err(|e| io_err(&dir, e))?;
-                for entry in stale.flatten() {
-                    let name = entry.file_name().to_string_lossy().to_string();
-                    let index = name.strip_prefix("frame_").and_then(|n| n.strip_suffix(".png")).filter(|n| n.len() == 5).and_then(|n| n.parse::<usize>().ok());
-                    if index.is_some_and(|i| i >= frames) {
-                        std::fs::remove_file(entry.path()).map_err(|e| io_err(&entry.path(), e))?;
-                    }
-                }
+            Sink::Pngs { dir, tmp } => {
+                let result = move_frames(&tmp, &dir, frames);
+                let _ = std::fs::remove_dir_all(&tmp);
+                result?;
             }
             Sink::Done => {}
         }
@@ -513,9 +517,37 @@ impl Drop for ClipWriter {
                 drop(enc);
                 let _ = std::fs::remove_file(tmp);
             }
-            Sink::Pngs { .. } | Sink::Done => {}
+            Sink::Pngs { tmp, .. } => {
+                let _ = std::fs::remove_dir_all(tmp);
+            }
+            Sink::Done => {}
         }
     }
+}
+
+/// Puts the finished frames of the scratch folder `tmp` into `dir`: a rename of the folder
+/// when `dir` does not exist yet, else frame by frame (renames, which need no space), after
+/// which any `frame_NNNNN.png` from a longer earlier clip is removed.
+fn move_frames(tmp: &Path, dir: &Path, frames: usize) -> Result<(), FilmError> {
+    if !dir.exists() {
+        if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
+        }
+        return std::fs::rename(tmp, dir).map_err(|e| io_err(dir, e));
+    }
+    for k in 0..frames {
+        let name = format!("frame_{k:05}.png");
+        std::fs::rename(tmp.join(&name), dir.join(&name)).map_err(|e| io_err(&dir.join(&name), e))?;
+    }
+    let stale = std::fs::read_dir(dir).map_err(|e| io_err(dir, e))?;
+    for entry in stale.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        let index = name.strip_prefix("frame_").and_then(|n| n.strip_suffix(".png")).filter(|n| n.len() == 5).and_then(|n| n.parse::<usize>().ok());
+        if index.is_some_and(|i| i >= frames) {
+            std::fs::remove_file(entry.path()).map_err(|e| io_err(&entry.path(), e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Writes RGB bytes as a PNG, atomically (a temporary file renamed into place).

@@ -156,7 +156,11 @@ pub fn draw_map(world: &World, opts: &MapOptions, out: &Path) -> Result<(), Rend
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| RenderError::Write { path: dir.display().to_string(), reason: e.to_string() })?;
     }
-    img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| RenderError::Write { path: out.display().to_string(), reason: e.to_string() })?;
-    std::fs::rename(&tmp, out).map_err(|e| RenderError::Write { path: out.display().to_string(), reason: e.to_string() })?;
+    // The scratch file goes on every error path (a full disk leaves a partial or 0-byte PNG).
+    let written = img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, out).map_err(|e| e.to_string()));
+    if let Err(reason) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(RenderError::Write { path: out.display().to_string(), reason });
+    }
     Ok(())
 }

@@ -1,8 +1,8 @@
 //! World files: `NAME.world.toml` (name, cell size, raster size, routes and the paths of its
 //! rasters) beside a float32 GeoTIFF height raster and an 8-bit GeoTIFF class raster.
 //! Loading checks everything and reports the file, the field and the reason; saving writes
-//! each file atomically (a temporary file renamed over the target), so a failed save never
-//! leaves a half-written world behind.
+//! the three files as a unit (all to temporary files, then all renamed), so a failed save
+//! never leaves a half-written world or a stray temporary file behind.
 //!
 //! ```toml
 //! name = "blockworld-train"
@@ -43,8 +43,10 @@ struct WorldToml {
     heights: PathBuf,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     classes: Option<PathBuf>,
+    /// Points as read: checked to be `[x, y]` pairs on load (a fixed-size array would take
+    /// `[x, y, z]` silently, dropping the third number).
     #[serde(default)]
-    routes: BTreeMap<String, Vec<[f64; 2]>>,
+    routes: BTreeMap<String, Vec<Vec<f64>>>,
 }
 
 /// A raster read from a TIFF file, with the GeoTIFF georeferencing where present.
@@ -71,20 +73,71 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> WorldError {
 /// Writes `path` atomically: `write` fills a temporary file beside it, which is then renamed
 /// over `path`. On error the temporary file is removed and `path` is untouched.
 pub fn atomic_write(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<(), WorldError> {
+    let tmp = write_temp(path, write)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io_err(path, e)
+    })
+}
+
+/// The scratch file an atomic write of `path` fills: `.NAME.PID.tmp` beside it.
+pub fn temp_path(path: &Path) -> Result<PathBuf, WorldError> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let file_name = path.file_name().ok_or_else(|| io_err(path, "not a file path"))?;
+    Ok(dir.join(format!(".{}.{}.tmp", file_name.to_string_lossy(), std::process::id())))
+}
+
+/// Fills the scratch file of `path` ([`temp_path`]) with `write` and syncs it, creating the
+/// directory if need be. On error the scratch file is removed. The caller renames it.
+pub fn write_temp(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<PathBuf, WorldError> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-    let file_name = path.file_name().ok_or_else(|| io_err(path, "not a file path"))?;
-    let tmp = dir.join(format!(".{}.{}.tmp", file_name.to_string_lossy(), std::process::id()));
+    let tmp = temp_path(path)?;
     let result = (|| {
         let mut w = BufWriter::new(File::create(&tmp)?);
         write(&mut w)?;
         let f = w.into_inner().map_err(|e| e.into_error())?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
+        f.sync_all()
     })();
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
         return Err(io_err(path, e));
+    }
+    Ok(tmp)
+}
+
+/// Writes several files as a unit: every file goes to its scratch file first, and only when
+/// all are written are they renamed into place. A failure before the renames (a full disk, a
+/// directory in the way) removes every scratch file and leaves no target touched. Targets
+/// that exist as directories are refused before anything is written.
+pub fn write_all_or_none(files: Vec<(PathBuf, Box<dyn FnOnce(&mut BufWriter<File>) -> std::io::Result<()> + '_>)>) -> Result<(), WorldError> {
+    for (path, _) in &files {
+        if path.is_dir() {
+            return Err(io_err(path, "is a directory"));
+        }
+    }
+    let mut temps: Vec<(PathBuf, PathBuf)> = Vec::with_capacity(files.len());
+    let cleanup = |temps: &[(PathBuf, PathBuf)]| {
+        for (tmp, _) in temps {
+            let _ = std::fs::remove_file(tmp);
+        }
+    };
+    for (path, write) in files {
+        match write_temp(&path, write) {
+            Ok(tmp) => temps.push((tmp, path)),
+            Err(e) => {
+                cleanup(&temps);
+                return Err(e);
+            }
+        }
+    }
+    for (i, (tmp, path)) in temps.iter().enumerate() {
+        if let Err(e) = std::fs::rename(tmp, path) {
+            // Renames within one directory fail only for reasons checked above or a racing
+            // writer; the ones not yet renamed are removed, those already renamed stay.
+            cleanup(&temps[i..]);
+            return Err(io_err(path, e));
+        }
     }
     Ok(())
 }
@@ -164,20 +217,24 @@ pub fn save(world: &World, path: &Path) -> Result<(), WorldError> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let heights = PathBuf::from(format!("{stem}.height.tif"));
     let classes = PathBuf::from(format!("{stem}.class.tif"));
-    atomic_write(&dir.join(&heights), |w| write_geotiff(w, &world.map, false).map_err(std::io::Error::other))?;
-    atomic_write(&dir.join(&classes), |w| write_geotiff(w, &world.map, true).map_err(std::io::Error::other))?;
     let doc = WorldToml {
         name: world.name.clone(),
         description: world.description.clone(),
         cell_size: world.map.cell(),
         rows: world.map.rows(),
         cols: world.map.cols(),
-        heights,
-        classes: Some(classes),
-        routes: world.routes.iter().map(|(k, r)| (k.clone(), r.points.iter().map(|p| [p.x, p.y]).collect())).collect(),
+        heights: heights.clone(),
+        classes: Some(classes.clone()),
+        routes: world.routes.iter().map(|(k, r)| (k.clone(), r.points.iter().map(|p| vec![p.x, p.y]).collect())).collect(),
     };
     let text = toml::to_string(&doc).map_err(|e| io_err(path, e))?;
-    atomic_write(path, |w| w.write_all(text.as_bytes()))
+    // The rasters are renamed before the world file, so a reader never finds a world file
+    // whose rasters are missing.
+    write_all_or_none(vec![
+        (dir.join(&heights), Box::new(|w: &mut BufWriter<File>| write_geotiff(w, &world.map, false).map_err(std::io::Error::other))),
+        (dir.join(&classes), Box::new(|w: &mut BufWriter<File>| write_geotiff(w, &world.map, true).map_err(std::io::Error::other))),
+        (path.to_path_buf(), Box::new(|w: &mut BufWriter<File>| w.write_all(text.as_bytes()))),
+    ])
 }
 
 /// The `NAME` of `NAME.world.toml` (or the file stem of any other name).
@@ -311,6 +368,13 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
     })?;
     let mut routes = BTreeMap::new();
     for (name, pts) in doc.routes {
+        if let Some(i) = pts.iter().position(|p| p.len() != 2) {
+            return Err(WorldError::invalid(
+                path,
+                format!("routes.{name}[{i}]"),
+                format!("a point is [x, y] in metres, this one has {} numbers", pts[i].len()),
+            ));
+        }
         let route = Route { points: pts.iter().map(|p| DVec2::new(p[0], p[1])).collect() };
         check_route(&map, &name, &route).map_err(|e| match e {
             WorldError::Inconsistent { field, reason } => WorldError::invalid(path, field, reason),
@@ -343,6 +407,71 @@ mod tests {
         assert!(dir.path().join("small.height.tif").exists());
         let back = load(&p).unwrap();
         assert_eq!(back, w);
+    }
+
+    #[test]
+    fn a_directory_in_the_way_leaves_nothing_behind() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("small.world.toml");
+        std::fs::create_dir(&p).unwrap();
+        let e = save(&small_world(), &p).unwrap_err().to_string();
+        assert!(e.contains("is a directory"), "{e}");
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("small.world.toml")]);
+    }
+
+    #[test]
+    fn a_failed_write_removes_every_scratch_file() {
+        // A write error injected into the last file (as a full disk would give) must remove
+        // the scratch files of the ones already written and touch no target.
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.txt"), dir.path().join("b.txt"));
+        let e = write_all_or_none(vec![
+            (a.clone(), Box::new(|w: &mut BufWriter<File>| w.write_all(b"one"))),
+            (b.clone(), Box::new(|_: &mut BufWriter<File>| Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "No space left on device")))),
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("b.txt: No space left on device"), "{e}");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+        let e = atomic_write(&a, |_| Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "No space left on device"))).unwrap_err();
+        assert!(e.to_string().contains("No space"));
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn route_points_with_three_coordinates_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("small.world.toml");
+        save(&small_world(), &p).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap().replace("[5.0, 2.0]", "[5.0, 2.0, 7.0]");
+        std::fs::write(&p, text).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("small.world.toml: routes.walk[0]: a point is [x, y] in metres, this one has 3 numbers"), "{e}");
+    }
+
+    #[test]
+    fn tiny_and_too_high_world_files_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = small_world();
+        w.routes.clear();
+        w.map = HeightMap::flat(1, 1, 1.0);
+        let p = dir.path().join("tiny.world.toml");
+        save(&w, &p).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("tiny.world.toml: rows: the world is 1 cells"), "{e}");
+        // A height raster edited to hold a surface above the limit.
+        let mut w = small_world();
+        w.routes.clear();
+        let p = dir.path().join("high.world.toml");
+        save(&w, &p).unwrap();
+        let mut h = w.map.heights().to_vec();
+        h[0] = 3e38;
+        let tif = dir.path().join("high.height.tif");
+        let mut enc = TiffEncoder::new(File::create(&tif).unwrap()).unwrap();
+        enc.write_image::<colortype::Gray32Float>(20, 30, &h).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("high.world.toml: heights: cell (row 0, col 0)") && e.contains("[0, 1000] m"), "{e}");
     }
 
     #[test]

@@ -90,6 +90,11 @@ pub fn check_route(map: &HeightMap, name: &str, route: &Route) -> Result<(), Wor
     if route.points.len() < 2 {
         return Err(WorldError::inconsistent(format!("routes.{name}"), format!("needs at least 2 points, has {}", route.points.len())));
     }
+    // Finite points first: the length of a route with a NaN point is NaN.
+    let finite = route.points.iter().all(|p| p.is_finite());
+    if finite && route.length() < 1e-6 {
+        return Err(WorldError::inconsistent(format!("routes.{name}"), "is 0 m long (all its points coincide); the actor would not walk"));
+    }
     for (i, p) in route.points.iter().enumerate() {
         if !p.is_finite() || !map.contains(*p) {
             return Err(WorldError::inconsistent(
@@ -124,4 +129,18 @@ pub fn check_route(map: &HeightMap, name: &str, route: &Route) -> Result<(), Wor
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_length_routes_are_refused() {
+        let map = HeightMap::flat(20, 20, 1.0);
+        let p = DVec2::new(5.0, 5.0);
+        let e = check_route(&map, "stay", &Route { points: vec![p, p, p] }).unwrap_err().to_string();
+        assert_eq!(e, "routes.stay: is 0 m long (all its points coincide); the actor would not walk");
+        check_route(&map, "walk", &Route { points: vec![p, p, DVec2::new(6.0, 5.0)] }).unwrap();
+    }
 }
