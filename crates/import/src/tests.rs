@@ -517,3 +517,55 @@ fn heights_above_the_limit_are_refused() {
     let p = asc(dir.path(), "tower.asc", 40, 40, 1.0, |r, c| if (r, c) == (20, 20) { 1000.0 } else { 100.0 });
     import(&p, &ImportOptions::default()).unwrap();
 }
+
+/// A minimal little-endian baseline TIFF of 16-bit float samples (the `tiff` crate's encoder
+/// has no f16 colour type), all `bits` (an IEEE half).
+fn f16_tiff(path: &Path, w: u16, h: u16, bits: u16) {
+    let entries: [(u16, u16, u32); 10] = [
+        (256, 3, w as u32),
+        (257, 3, h as u32),
+        (258, 3, 16),
+        (259, 3, 1),
+        (262, 3, 1),
+        (273, 4, 8 + 2 + 10 * 12 + 4),
+        (277, 3, 1),
+        (278, 3, h as u32),
+        (279, 4, w as u32 * h as u32 * 2),
+        (339, 3, 3),
+    ];
+    let mut b: Vec<u8> = b"II".to_vec();
+    b.extend(42u16.to_le_bytes());
+    b.extend(8u32.to_le_bytes());
+    b.extend((entries.len() as u16).to_le_bytes());
+    for (tag, kind, value) in entries {
+        b.extend(tag.to_le_bytes());
+        b.extend(kind.to_le_bytes());
+        b.extend(1u32.to_le_bytes());
+        if kind == 3 {
+            b.extend((value as u16).to_le_bytes());
+            b.extend([0, 0]);
+        } else {
+            b.extend(value.to_le_bytes());
+        }
+    }
+    b.extend(0u32.to_le_bytes());
+    for _ in 0..w as usize * h as usize {
+        b.extend(bits.to_le_bytes());
+    }
+    std::fs::write(path, b).unwrap();
+}
+
+#[test]
+fn f16_and_u64_tiffs_import() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ImportOptions { units: Some(Units::Metre), ..Default::default() };
+    let p = dir.path().join("half.tif");
+    f16_tiff(&p, 20, 12, 0x5640); // 100.0
+    let w = import_geotiff(&p, &o).unwrap();
+    assert_eq!((w.map.rows(), w.map.cols()), (12, 20));
+    let p = dir.path().join("wide.tif");
+    let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+    enc.write_image::<colortype::Gray64>(20, 12, &[100u64; 240]).unwrap();
+    let w = import_geotiff(&p, &o).unwrap();
+    assert_eq!((w.map.rows(), w.map.cols()), (12, 20));
+}
