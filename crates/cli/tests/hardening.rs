@@ -17,12 +17,11 @@ fn cinedrone(args: &[&str]) -> Output {
     Command::new(BIN).args(args).output().expect("binary runs")
 }
 
-/// Runs the binary with every file it writes limited to `kib` KiB, as a nearly full disk.
-fn cinedrone_limited(kib: u64, args: &[&str]) -> Output {
-    // dash and bash count `ulimit -f` in different blocks; `-f` in 512-byte blocks is POSIX
-    // for sh, so pass blocks of 512 bytes.
+/// Runs the binary with every file it writes limited to `blocks` × 512 bytes, as a nearly
+/// full disk (`ulimit -f` counts 512-byte blocks in POSIX sh).
+fn cinedrone_limited(blocks: u64, args: &[&str]) -> Output {
     let quoted: Vec<String> = args.iter().map(|a| format!("'{}'", a.replace('\'', "'\\''"))).collect();
-    let script = format!("trap '' XFSZ; ulimit -f {}; exec '{BIN}' {}", kib * 2, quoted.join(" "));
+    let script = format!("trap '' XFSZ; ulimit -f {blocks}; exec '{BIN}' {}", quoted.join(" "));
     Command::new("sh").arg("-c").arg(script).output().expect("sh runs")
 }
 
@@ -145,24 +144,21 @@ fn a_full_disk_leaves_no_partial_import() {
     let p = asc(dir.path(), "big.asc", 60, 60, "1", None);
     let out = dir.path().join("w");
     // 60 × 60 float heights are 14 KiB: past a 4 KiB limit.
-    let o = cinedrone_limited(4, &["import", &s(&p), "--out", &s(&out.join("big.world.toml"))]);
+    let o = cinedrone_limited(8, &["import", &s(&p), "--out", &s(&out.join("big.world.toml"))]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("big.height.tif"), "{}", stderr(&o));
     assert!(!out.exists() || names(&out).is_empty(), "left behind: {:?}", names(&out));
-    // With room for the world but not for its map PNG: neither is kept.
-    let o = cinedrone_limited(16, &["import", &s(&p), "--out", &s(&out.join("big.world.toml"))]);
-    if o.status.success() {
-        eprintln!("note: the map PNG fit under 16 KiB; the map case is covered by map_on_a_full_disk_leaves_no_temp_png");
-    } else {
-        assert!(stderr(&o).contains("big.png"), "{}", stderr(&o));
-        assert!(names(&out).is_empty(), "left behind: {:?}", names(&out));
-    }
+    // The world written but its map PNG not (a folder in its way): neither is kept.
+    std::fs::create_dir_all(out.join("big.png")).unwrap();
+    let o = cinedrone(&["import", &s(&p), "--out", &s(&out.join("big.world.toml"))]);
+    fails_with(&o, &["drawing the map", "big.png"]);
+    assert_eq!(names(&out), ["big.png"]);
 }
 
 #[test]
 fn map_on_a_full_disk_leaves_no_temp_png() {
     let dir = tempfile::tempdir().unwrap();
-    let o = cinedrone_limited(2, &["map", "--world", "blockworld-train", "--out", &s(&dir.path().join("m.png"))]);
+    let o = cinedrone_limited(4, &["map", "--world", "blockworld-train", "--out", &s(&dir.path().join("m.png"))]);
     fails_with(&o, &["m.png"]);
     assert!(names(dir.path()).is_empty(), "left behind: {:?}", names(dir.path()));
 }
@@ -174,13 +170,13 @@ fn film_to_a_folder_on_a_full_disk_leaves_no_frames() {
     std::fs::write(&cfg, "[camera]\nwidth = 160\nheight = 90\n").unwrap();
     let frames = dir.path().join("frames");
     let args = ["film", "--world", "blockworld-train", "--route", "path", "--policy", "back", "--duration", "2", "--fps", "10", "--config", &s(&cfg), "--out", &format!("{}/", frames.display())];
-    let o = cinedrone_limited(2, &args);
+    let o = cinedrone_limited(4, &args);
     fails_with(&o, &["frame_00000.png"]);
     assert_eq!(names(dir.path()), ["small.toml"]);
     // Into an existing folder: its old content stays as it was.
     std::fs::create_dir(&frames).unwrap();
     std::fs::write(frames.join("frame_00000.png"), b"old").unwrap();
-    fails_with(&cinedrone_limited(2, &args), &["frame_00000.png"]);
+    fails_with(&cinedrone_limited(4, &args), &["frame_00000.png"]);
     assert_eq!(names(&frames), ["frame_00000.png"]);
     assert_eq!(std::fs::read(frames.join("frame_00000.png")).unwrap(), b"old");
     assert_eq!(names(dir.path()), ["frames", "small.toml"]);
@@ -200,10 +196,9 @@ fn eval_out_writes_both_files_or_neither() {
     std::fs::remove_file(dir.path().join("r.config.toml")).unwrap();
     // A limit between the two sizes: one of them fits, the other does not.
     let (small, large) = (json.min(toml), json.max(toml));
-    assert!(large - small > 1024, "the record ({json} B) and its config ({toml} B) are too alike in size for this test");
-    let kib = small.div_ceil(1024);
-    assert!(kib * 1024 < large);
-    let o = cinedrone_limited(kib, &args);
+    let blocks = small.div_ceil(512);
+    assert!(blocks * 512 < large, "the record ({json} B) and its config ({toml} B) are too alike in size for this test");
+    let o = cinedrone_limited(blocks, &args);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(names(dir.path()).is_empty(), "left behind: {:?}", names(dir.path()));
 }
