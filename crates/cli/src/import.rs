@@ -24,7 +24,7 @@ pub struct ImportArgs {
     /// Output world file, DIR/NAME.world.toml; its rasters and the map DIR/NAME.png go beside it.
     #[arg(long)]
     out: PathBuf,
-    /// Cell size of the world grid, metres (0 < cell <= 1000).
+    /// Cell size of the world grid, metres (0.01 <= cell <= 1000; see README "Limits").
     #[arg(long, default_value_t = 1.0)]
     cell: f64,
     /// Units of the input coordinates: m, ft (international foot) or us-ft (US survey foot).
