@@ -451,7 +451,7 @@ fn absurd_cell_sizes_are_errors() {
     assert!(e.contains("cell: must be in"), "{e}");
     // A whole world in one cell is too small to fly in (limits::MIN_SIDE_CELLS).
     let e = err(&asc, &ImportOptions { cell: 1000.0, ..Default::default() });
-    assert!(e.contains("cells.asc: rows: the world is 1 cells south–north, at least 4 are needed"), "{e}");
+    assert!(e.contains("cells.asc: rows: the world is 1 cell south–north, at least 4 are needed"), "{e}");
 }
 
 /// The Autzen sample of the shared data: its units (international feet) come from its

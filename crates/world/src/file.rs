@@ -459,7 +459,7 @@ mod tests {
         let p = dir.path().join("tiny.world.toml");
         save(&w, &p).unwrap();
         let e = load(&p).unwrap_err().to_string();
-        assert!(e.contains("tiny.world.toml: rows: the world is 1 cells"), "{e}");
+        assert!(e.contains("tiny.world.toml: rows: the world is 1 cell south–north"), "{e}");
         // A height raster edited to hold a surface above the limit.
         let mut w = small_world();
         w.routes.clear();

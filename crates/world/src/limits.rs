@@ -43,7 +43,8 @@ pub fn check(map: &HeightMap) -> Result<(), WorldError> {
     for (field, n, extent) in [("rows", map.rows(), map.depth_m()), ("cols", map.cols(), map.width_m())] {
         let side = if field == "rows" { "south–north" } else { "east–west" };
         if n < MIN_SIDE_CELLS {
-            return Err(WorldError::inconsistent(field, format!("the world is {n} cells {side}, at least {MIN_SIDE_CELLS} are needed")));
+            let cells = if n == 1 { "cell" } else { "cells" };
+            return Err(WorldError::inconsistent(field, format!("the world is {n} {cells} {side}, at least {MIN_SIDE_CELLS} are needed")));
         }
         if extent < MIN_EXTENT_M {
             return Err(WorldError::inconsistent(
