@@ -439,17 +439,19 @@ fn absurd_cell_sizes_are_errors() {
     let p = good_las(dir.path(), "cells.las");
     for cell in [0.0, -1.0, f64::NAN, f64::INFINITY, 1000.5] {
         let e = err(&p, &ImportOptions { cell, ..Default::default() });
-        assert!(e.contains("cell: must be in (0, 1000] metres"), "{e}");
+        assert!(e.contains("cell: must be in [0.01, 1000] metres"), "{e}");
     }
     let e = err(&p, &ImportOptions { cell: 0.001, ..Default::default() });
-    assert!(e.contains("more than the limit of 50000000"), "{e}");
+    assert!(e.contains("cell: must be in [0.01, 1000] metres"), "{e}");
+    let e = err(&p, &ImportOptions { cell: 1.0, max_cells: 100, ..Default::default() });
+    assert!(e.contains("more than the limit of 100"), "{e}");
     let asc = dir.path().join("cells.asc");
     std::fs::write(&asc, asc_scene()).unwrap();
     let e = err(&asc, &ImportOptions { cell: 0.005, ..Default::default() });
-    assert!(e.contains("more than the limit"), "{e}");
-    // A whole world in one cell is fine.
-    let w = import_ascii_grid(&asc, &ImportOptions { cell: 1000.0, ..Default::default() }).unwrap();
-    assert_eq!((w.map.rows(), w.map.cols()), (1, 1));
+    assert!(e.contains("cell: must be in"), "{e}");
+    // A whole world in one cell is too small to fly in (limits::MIN_SIDE_CELLS).
+    let e = err(&asc, &ImportOptions { cell: 1000.0, ..Default::default() });
+    assert!(e.contains("cells.asc: rows: the world is 1 cell south–north, at least 4 are needed"), "{e}");
 }
 
 /// The Autzen sample of the shared data: its units (international feet) come from its
@@ -471,4 +473,99 @@ fn autzen_sample_units_are_detected() {
     let off = imp.off_map_share();
     assert!(off > 0.05 && off < 0.8, "off-map share {off}");
     assert!(m.heights().iter().zip(m.classes()).any(|(h, c)| *c == ObjectClass::Tree && *h > 5.0));
+}
+
+// ---- limits (issue 14: tiny worlds, unbounded heights) ----
+
+fn asc(dir: &Path, name: &str, ncols: usize, nrows: usize, cellsize: f64, value: impl Fn(usize, usize) -> f64) -> PathBuf {
+    let mut t = format!("ncols {ncols}\nnrows {nrows}\nxllcorner 0\nyllcorner 0\ncellsize {cellsize}\nNODATA_value -9999\n");
+    for r in 0..nrows {
+        let row: Vec<String> = (0..ncols).map(|c| value(r, c).to_string()).collect();
+        t.push_str(&row.join(" "));
+        t.push('\n');
+    }
+    let p = dir.join(name);
+    std::fs::write(&p, t).unwrap();
+    p
+}
+
+#[test]
+fn tiny_rasters_and_clouds_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ImportOptions::default();
+    for (name, ncols, nrows, cellsize) in [("one.asc", 1, 1, 1.0), ("row.asc", 5000, 1, 1.0), ("col.asc", 1, 5000, 1.0), ("nano.asc", 20, 20, 1e-9)] {
+        let p = asc(dir.path(), name, ncols, nrows, cellsize, |_, _| 100.0);
+        let e = err(&p, &o);
+        assert!(e.contains("at least"), "{name}: {e}");
+    }
+    let tif = dir.path().join("pixel.tif");
+    let mut enc = TiffEncoder::new(std::fs::File::create(&tif).unwrap()).unwrap();
+    enc.write_image::<colortype::Gray32Float>(1, 1, &[5.0f32]).unwrap();
+    assert!(err(&tif, &o).contains("at least"));
+    let same = dir.path().join("same.las");
+    write_las(&same, &[(X0, Y0, 100.0, 2, 1, 1); 50], vec![units_vlr(9001)]);
+    assert!(err(&same, &o).contains("at least"));
+}
+
+#[test]
+fn heights_above_the_limit_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = asc(dir.path(), "spike.asc", 40, 40, 1.0, |r, c| if (r, c) == (20, 20) { 100_000.0 } else { 100.0 });
+    let e = err(&p, &ImportOptions::default());
+    assert!(e.contains("spike.asc: heights: cell (row 20, col 20)") && e.contains("limit is 1000 m"), "{e}");
+    // 900 m above the ground is allowed.
+    let p = asc(dir.path(), "tower.asc", 40, 40, 1.0, |r, c| if (r, c) == (20, 20) { 1000.0 } else { 100.0 });
+    import(&p, &ImportOptions::default()).unwrap();
+}
+
+/// A minimal little-endian baseline TIFF of 16-bit float samples (the `tiff` crate's encoder
+/// has no f16 colour type), all `bits` (an IEEE half).
+fn f16_tiff(path: &Path, w: u16, h: u16, bits: u16) {
+    let entries: [(u16, u16, u32); 10] = [
+        (256, 3, w as u32),
+        (257, 3, h as u32),
+        (258, 3, 16),
+        (259, 3, 1),
+        (262, 3, 1),
+        (273, 4, 8 + 2 + 10 * 12 + 4),
+        (277, 3, 1),
+        (278, 3, h as u32),
+        (279, 4, w as u32 * h as u32 * 2),
+        (339, 3, 3),
+    ];
+    let mut b: Vec<u8> = b"II".to_vec();
+    b.extend(42u16.to_le_bytes());
+    b.extend(8u32.to_le_bytes());
+    b.extend((entries.len() as u16).to_le_bytes());
+    for (tag, kind, value) in entries {
+        b.extend(tag.to_le_bytes());
+        b.extend(kind.to_le_bytes());
+        b.extend(1u32.to_le_bytes());
+        if kind == 3 {
+            b.extend((value as u16).to_le_bytes());
+            b.extend([0, 0]);
+        } else {
+            b.extend(value.to_le_bytes());
+        }
+    }
+    b.extend(0u32.to_le_bytes());
+    for _ in 0..w as usize * h as usize {
+        b.extend(bits.to_le_bytes());
+    }
+    std::fs::write(path, b).unwrap();
+}
+
+#[test]
+fn f16_and_u64_tiffs_import() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ImportOptions { units: Some(Units::Metre), ..Default::default() };
+    let p = dir.path().join("half.tif");
+    f16_tiff(&p, 20, 12, 0x5640); // 100.0
+    let w = import_geotiff(&p, &o).unwrap();
+    assert_eq!((w.map.rows(), w.map.cols()), (12, 20));
+    let p = dir.path().join("wide.tif");
+    let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+    enc.write_image::<colortype::Gray64>(20, 12, &[100u64; 240]).unwrap();
+    let w = import_geotiff(&p, &o).unwrap();
+    assert_eq!((w.map.rows(), w.map.cols()), (12, 20));
 }
