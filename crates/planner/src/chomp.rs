@@ -24,12 +24,16 @@
 //! than a trust radius and J decreases (Armijo backtracking): the obstacle costs are steep
 //! enough that a full step can diverge. Plans warm-start from the previous plan shifted in time,
 //! stop at an iteration cap or when the largest waypoint update is below a threshold, are
-//! kept inside the map, and finally pass through the drone's speed and acceleration limits,
-//! so what the controller receives is flyable.
+//! kept inside the map, and are finally re-timed along their geometric path within a
+//! fraction of the drone's speed and acceleration limits (`retime`), so what the controller
+//! receives is flyable with authority to spare. The obstacle clearance grows with the
+//! segment's speed (its braking distance), and the distance field is read with its
+//! measured error against the exact geometry subtracted.
 
 use std::sync::Arc;
 
 use cinedrone_world::DVec3;
+use cinedrone_world::distance::DF_OVERSTATEMENT;
 use serde::{Deserialize, Serialize};
 
 use crate::banded::{BandedCholesky, BandedSpd};
@@ -70,6 +74,20 @@ pub struct ChompConfig {
     /// Floor of the speed weighting the obstacle and occlusion integrals, in m/s (default 2.0):
     /// without it a slow drone would barely feel an obstacle or an occluder.
     pub min_speed: f64,
+    /// Speed-dependent clearance (default true): the obstacle clearance of a segment flown at
+    /// speed v is √(ε_obs² + (v²/2a)²), at least its braking distance v²/2a at the drone's
+    /// max acceleration a (beyond the body radius, which the clearance already excludes), so
+    /// the faster a segment the farther from obstacles it must stay. False: the fixed ε_obs
+    /// of the papers.
+    pub braking_clearance: bool,
+    /// Fraction of the drone's max speed and acceleration that plans are re-timed within,
+    /// in (0, 1] (default 0.8): the rest is the tracker's authority to correct errors.
+    pub limit_fraction: f64,
+    /// Re-time the optimised path within the limits (default true): the plan stays on
+    /// CHOMP's geometric path and keeps its schedule as closely as a speed profile within
+    /// the limits allows (see `retime`). False: the older greedy pursuit of the waypoints,
+    /// which cuts inside corners and overshoots outside them (for ablations).
+    pub retime: bool,
 }
 
 impl Default for ChompConfig {
@@ -90,6 +108,9 @@ impl Default for ChompConfig {
             occ_samples: 6,
             actor_gap_m: 0.5,
             min_speed: 2.0,
+            braking_clearance: true,
+            limit_fraction: 0.8,
+            retime: true,
         }
     }
 }
@@ -116,6 +137,9 @@ impl ChompConfig {
                 return Err((f, format!("must be a number > 0, got {v}")));
             }
         }
+        if !(self.limit_fraction.is_finite() && self.limit_fraction > 0.0 && self.limit_fraction <= 1.0) {
+            return Err(("limit_fraction", format!("must be in (0, 1], got {}", self.limit_fraction)));
+        }
         if self.max_iterations == 0 || self.max_iterations > 10_000 {
             return Err(("max_iterations", format!("must be 1-10000, got {}", self.max_iterations)));
         }
@@ -141,6 +165,20 @@ pub fn clearance_cost(d: f64, eps: f64) -> (f64, f64) {
         ((d - eps) * (d - eps) / (2.0 * eps), (d - eps) / eps)
     } else {
         (-d + eps / 2.0, -1.0)
+    }
+}
+
+/// ∂c/∂ε of [`clearance_cost`] at clearance `d`: how the cost grows as the clearance
+/// threshold grows (the speed-dependent clearance makes ε a function of the waypoints).
+#[inline]
+pub fn clearance_cost_deps(d: f64, eps: f64) -> f64 {
+    if d >= eps {
+        0.0
+    } else if d > 0.0 {
+        let u = d - eps;
+        -u / eps - u * u / (2.0 * eps * eps)
+    } else {
+        0.5
     }
 }
 
@@ -223,6 +261,9 @@ impl<'a> Problem<'a> {
     /// ground or the map edge, whichever is nearest, minus the body radius.
     fn body_clearance(&self, p: DVec3) -> (f64, DVec3) {
         let (mut d, mut g) = self.scene.df.distance_and_gradient(p);
+        // The field may overstate the exact clearance by up to DF_OVERSTATEMENT cells
+        // (tested on every built-in world): plan against the worst case.
+        d -= DF_OVERSTATEMENT * self.scene.map.cell();
         if p.z < d {
             d = p.z;
             g = DVec3::Z;
@@ -321,28 +362,38 @@ impl<'a> Problem<'a> {
         }
         // Obstacles, arc-length weighted, at sub-steps of every segment.
         let m = cfg.obs_substeps as usize;
+        // Speed-dependent clearance ε_k = √(ε_obs² + b²), b = ‖Δ‖²/(2·a·dt²) the braking
+        // distance at the segment's speed (a the drone's max acceleration): at least the
+        // braking distance and at least ε_obs, smooth, and barely more than ε_obs at a
+        // walking actor's speed (1.5 → 1.54 m at 1.4 m/s).
+        let brake = if cfg.braking_clearance { 1.0 / (2.0 * self.req.limits.max_accel * dt * dt) } else { 0.0 };
         for k in 1..=n as isize {
             let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
             let delta = p1 - p0;
             let (s, ds) = self.speed_weight(delta);
-            let (mut cmean, mut g0, mut g1) = (0.0, DVec3::ZERO, DVec3::ZERO);
+            let b = brake * delta.length_squared();
+            let eps = (cfg.epsilon_obs_m * cfg.epsilon_obs_m + b * b).sqrt();
+            let (mut cmean, mut dce, mut g0, mut g1) = (0.0, 0.0, DVec3::ZERO, DVec3::ZERO);
             // Early exit as in `sight`: a segment whose end is clear by more than ε plus its
             // length (times the field's Lipschitz bound) costs nothing.
             let (d_end, _) = self.body_clearance(p1);
-            let skip = d_end >= cfg.epsilon_obs_m + LIPSCHITZ * delta.length();
+            let skip = d_end >= eps + LIPSCHITZ * delta.length();
             for j in (1..=m).filter(|_| !skip) {
                 let f = j as f64 / m as f64;
                 let (d, gd) = self.body_clearance(p0 + delta * f);
-                let (c, dc) = clearance_cost(d, cfg.epsilon_obs_m);
+                let (c, dc) = clearance_cost(d, eps);
                 cmean += c / m as f64;
+                dce += clearance_cost_deps(d, eps) / m as f64;
                 if dc != 0.0 {
                     g1 += gd * (dc * f / m as f64);
                     g0 += gd * (dc * (1.0 - f) / m as f64);
                 }
             }
+            // ∂ε/∂Δ = (b/ε)·2·brake·Δ, and Δ = p1 − p0.
+            let ge = delta * (b / eps * 2.0 * brake * dce * s);
             costs.obs += s * cmean;
-            add(&mut grad, k, (g1 * s + ds * cmean) * cfg.lambda_obs);
-            add(&mut grad, k - 1, (g0 * s - ds * cmean) * cfg.lambda_obs);
+            add(&mut grad, k, (g1 * s + ds * cmean + ge) * cfg.lambda_obs);
+            add(&mut grad, k - 1, (g0 * s - ds * cmean - ge) * cfg.lambda_obs);
         }
         // Occlusion: line of sight from every waypoint to the forecast actor.
         if cfg.lambda_occ > 0.0 {
@@ -577,7 +628,17 @@ impl Planner for ChompPlanner {
 
     fn plan(&mut self, scene: &Scene, req: &PlanRequest) -> Plan {
         let x = self.optimize(scene, req);
-        let feasible = within_limits(req.pos, req.vel, &x, req.dt, req.limits.max_speed, req.limits.max_accel, plan_bounds(scene, req));
+        let bounds = plan_bounds(scene, req);
+        let feasible = if self.cfg.retime {
+            let f = self.cfg.limit_fraction;
+            // The path re-timed within the reduced limits, then passed through the full
+            // limits from the drone's actual state: on the path the second pass changes
+            // nothing, and it absorbs a start velocity the path's tangent does not match.
+            let reference = crate::retime::retime(req.pos, req.vel, &x, req.dt, req.limits.max_speed * f, req.limits.max_accel * f);
+            within_limits(req.pos, req.vel, &reference, req.dt, req.limits.max_speed, req.limits.max_accel, bounds)
+        } else {
+            within_limits(req.pos, req.vel, &x, req.dt, req.limits.max_speed, req.limits.max_accel, bounds)
+        };
         let mut points = Vec::with_capacity(feasible.len() + 1);
         points.push(req.pos);
         points.extend(feasible);
@@ -588,5 +649,9 @@ impl Planner for ChompPlanner {
 
     fn reset(&mut self) {
         self.last = None;
+    }
+
+    fn flown(&mut self, plan: &Plan) {
+        self.last = Some(plan.clone());
     }
 }

@@ -7,6 +7,7 @@
 mod banded;
 pub mod chomp;
 mod direct;
+pub mod retime;
 
 use cinedrone_world::{DVec3, DistanceField, HeightMap};
 use serde::{Deserialize, Serialize};
@@ -98,6 +99,9 @@ pub trait Planner {
     fn plan(&mut self, scene: &Scene, req: &PlanRequest) -> Plan;
     /// Forgets any warm-start state (a new episode).
     fn reset(&mut self);
+    /// The plan the drone actually flies, when it is not the one `plan` returned last (the
+    /// safety layer rejected it): the next plan warm-starts from this one instead.
+    fn flown(&mut self, _plan: &Plan) {}
 }
 
 /// Which planner to use.
@@ -144,6 +148,28 @@ pub struct PlannerConfig {
     pub waypoint_dt_s: f64,
     /// Replanning rate in Hz (default 2.0).
     pub replan_hz: f64,
+    /// The hard safety layer (default true): before the drone flies a plan, the simulator
+    /// flies its tracker along it at the tick rate, to rest, and checks every position with
+    /// the exact collision rule at the body radius plus `safety_margin_m`; a plan that fails
+    /// is replaced by the last plan that passed (which continues in time) or by a braking or
+    /// climbing plan checked clear. False: every plan is flown unchecked (for ablations).
+    pub safety: bool,
+    /// Tracking-error bound added to the body radius in the safety check, in m (default
+    /// 0.1, valid 0–2). The check simulates the simulator's own tracker, whose error it
+    /// therefore already contains; the bound is the margin left for anything else.
+    pub safety_margin_m: f64,
+    /// Shot targets are moved out of obstacles to the nearest place (at the shot's
+    /// distance, or above) where the body has at least this clearance, in m (default 1.0,
+    /// valid 0–10).
+    pub target_clearance_m: f64,
+    /// The shot's azimuth around the actor turns no faster than this fraction of the drone's
+    /// max speed allows at the shot distance, after the actor's own speed (default 1.0,
+    /// valid (0, 1]): 5 m/s − 1.4 m/s = 3.6 m/s around the actor at 8 m, 0.45 rad/s. (0.6
+    /// was measured too: the back shot then lags the actor's turns and loses 0.02 reward
+    /// per step on bigmap `block`.)
+    /// Without it every target of the horizon swings with the forecast heading at each turn,
+    /// faster than the drone can follow.
+    pub target_speed_fraction: f64,
     /// Settings of the direct planner.
     pub direct: DirectConfig,
     /// Settings of CHOMP.
@@ -157,6 +183,10 @@ impl Default for PlannerConfig {
             horizon_s: 8.0,
             waypoint_dt_s: 0.2,
             replan_hz: 2.0,
+            safety: true,
+            safety_margin_m: 0.1,
+            target_clearance_m: 1.0,
+            target_speed_fraction: 1.0,
             direct: DirectConfig::default(),
             chomp: ChompConfig::default(),
         }
@@ -193,6 +223,15 @@ impl PlannerConfig {
         }
         if !(self.replan_hz.is_finite() && self.replan_hz > 0.0) {
             return err("replan_hz", format!("must be > 0 Hz, got {}", self.replan_hz));
+        }
+        if !(self.safety_margin_m.is_finite() && (0.0..=2.0).contains(&self.safety_margin_m)) {
+            return err("safety_margin_m", format!("must be 0-2 m, got {}", self.safety_margin_m));
+        }
+        if !(self.target_clearance_m.is_finite() && (0.0..=10.0).contains(&self.target_clearance_m)) {
+            return err("target_clearance_m", format!("must be 0-10 m, got {}", self.target_clearance_m));
+        }
+        if !(self.target_speed_fraction.is_finite() && self.target_speed_fraction > 0.0 && self.target_speed_fraction <= 1.0) {
+            return err("target_speed_fraction", format!("must be in (0, 1], got {}", self.target_speed_fraction));
         }
         self.direct.validate().map_err(|(f, r)| PlannerConfigError { field: format!("direct.{f}"), reason: r })?;
         self.chomp.validate().map_err(|(f, r)| PlannerConfigError { field: format!("chomp.{f}"), reason: r })?;
@@ -236,6 +275,12 @@ impl Planner for AnyPlanner {
         match self {
             AnyPlanner::Direct(p) => p.reset(),
             AnyPlanner::Chomp(p) => p.reset(),
+        }
+    }
+    fn flown(&mut self, plan: &Plan) {
+        match self {
+            AnyPlanner::Direct(p) => p.flown(plan),
+            AnyPlanner::Chomp(p) => p.flown(plan),
         }
     }
 }

@@ -21,8 +21,9 @@ fn check_gradient(cfg: &ChompConfig, map: &HeightMap) {
     let actor: Vec<DVec3> = (0..=n).map(|k| DVec3::new(20.0 + 0.28 * k as f64, 20.0, 0.9)).collect();
     let req = request(DVec3::new(11.0, 19.3, 3.3), DVec3::new(1.0, 0.5, 0.0), &shot, &actor);
     let problem = Problem::new(&scene, &req, cfg);
-    // A wavy trajectory through the obstacle's clearance zone, off the voxel grid points.
-    let x: Vec<DVec3> = (1..=n).map(|k| DVec3::new(11.0 + 0.37 * k as f64, 19.3 + 0.9 * (k as f64 * 0.4).sin(), 3.3 + 0.03 * k as f64)).collect();
+    // A wavy trajectory through the obstacle's clearance zone, off the voxel grid points and
+    // off the kinks of the clearance (where the nearest of obstacle and ground changes).
+    let x: Vec<DVec3> = (1..=n).map(|k| DVec3::new(11.0 + 0.37 * k as f64, 19.3 + 0.9 * (k as f64 * 0.4).sin(), 3.3 + 0.0317 * k as f64)).collect();
     let mut grad = vec![DVec3::ZERO; n];
     problem.evaluate(&x, Some(&mut grad));
     let h = 1e-5;
@@ -38,7 +39,7 @@ fn check_gradient(cfg: &ChompConfig, map: &HeightMap) {
             worst = worst.max(err);
         }
     }
-    assert!(worst < 1e-4, "worst relative gradient error {worst}");
+    assert!(worst < 1e-4, "worst relative gradient error {worst} (obs {} occ {} shot {} braking {})", cfg.lambda_obs, cfg.lambda_occ, cfg.lambda_shot, cfg.braking_clearance);
 }
 
 fn pillar_map() -> HeightMap {
@@ -55,6 +56,7 @@ fn each_cost_gradient_matches_finite_differences() {
     let only = |obs: f64, occ: f64, shot: f64| ChompConfig { lambda_obs: obs, lambda_occ: occ, lambda_shot: shot, ..base.clone() };
     check_gradient(&only(0.0, 0.0, 1e-9), &map);
     check_gradient(&only(0.0, 0.0, 1.0), &map);
+    check_gradient(&ChompConfig { braking_clearance: false, ..only(1.0, 0.0, 1e-9) }, &map);
     check_gradient(&only(1.0, 0.0, 1e-9), &map);
     check_gradient(&only(0.0, 1.0, 1e-9), &map);
     check_gradient(&base, &map);

@@ -39,19 +39,16 @@ pub struct RewardConfig {
     pub out_of_bounds: f64,
     /// Reward of a step with a collision (default −1.0).
     pub collision: f64,
+    /// Clip a collision-free step's reward to [−1, 1] (default false: the paper's Eq. 4–5
+    /// as written). Off, a negative R_avg divided by a small α_c reaches −0.5/α_c (−6.25 at
+    /// c = 5 with c_opt = 2), far worse than the −1 of a collision, so a policy can gain by
+    /// crashing early; on, a crash is always the worst step. Valid: true or false.
+    pub clamp_step: bool,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig {
-            theta_opt_deg: 20.0,
-            theta_tol_deg: 15.0,
-            pr_min_percent: 0.25,
-            pr_max_percent: 2.0,
-            c_opt: 2.0,
-            out_of_bounds: -0.5,
-            collision: -1.0,
-        }
+        RewardConfig { theta_opt_deg: 20.0, theta_tol_deg: 15.0, pr_min_percent: 0.25, pr_max_percent: 2.0, c_opt: 2.0, out_of_bounds: -0.5, collision: -1.0, clamp_step: false }
     }
 }
 
@@ -154,7 +151,7 @@ pub struct RewardBreakdown {
     pub r_avg: f64,
     /// α_c for this step's repetition count.
     pub alpha: f64,
-    /// R_discounted.
+    /// R_discounted (clipped to [−1, 1] with `clamp_step`).
     pub r_discounted: f64,
     /// Whether the drone collided during the step.
     pub collided: bool,
@@ -170,6 +167,7 @@ pub fn step_reward(cfg: &RewardConfig, frames: &[FrameMetrics], c: u32) -> Rewar
     let r_avg = frames.iter().map(|f| frame_reward(cfg, f)).sum::<f64>() / n;
     let a = alpha(c.max(1), cfg.c_opt);
     let r_discounted = discounted(r_avg, a);
+    let r_discounted = if cfg.clamp_step { r_discounted.clamp(-1.0, 1.0) } else { r_discounted };
     let collided = frames.iter().any(|f| f.collision);
     RewardBreakdown { r_avg, alpha: a, r_discounted, collided, total: if collided { cfg.collision } else { r_discounted } }
 }
@@ -261,6 +259,23 @@ mod tests {
         assert!(r.collided);
         assert!(close(r.total, -1.0));
         assert!(close(r.r_discounted, 1.0));
+    }
+
+    #[test]
+    fn clamp_step_makes_a_crash_the_worst_step() {
+        let good = FrameMetrics { tilt: 20f64.to_radians(), presence: 0.007, occlusion: 0.0, collision: false };
+        let lost = FrameMetrics { presence: 0.0, ..good };
+        let mut cfg = RewardConfig::default();
+        // Off (the paper): −0.5 / α_4 = −4, four times worse than crashing.
+        assert!(close(step_reward(&cfg, &[lost; 60], 4).total, -4.0));
+        cfg.clamp_step = true;
+        assert!(close(step_reward(&cfg, &[lost; 60], 4).total, -1.0));
+        // Inside [−1, 1] nothing changes, and a collision is still the collision reward.
+        assert!(close(step_reward(&cfg, &[lost; 60], 2).total, -0.5));
+        assert!(close(step_reward(&cfg, &[good; 60], 2).total, 1.0));
+        let mut crash = [good; 60];
+        crash[3].collision = true;
+        assert!(close(step_reward(&cfg, &crash, 2).total, -1.0));
     }
 
     #[test]

@@ -1,9 +1,10 @@
 //! The drone as a point mass that tracks the planner's trajectory within its speed and
-//! acceleration limits, and the collision rule: the body sphere touching an obstacle or the
-//! ground, or leaving the map.
+//! acceleration limits. The collision rule (the body sphere touching an obstacle or the
+//! ground, or leaving the map) lives in `cinedrone_world::collision`, beside the exact
+//! clearance, and is re-exported here.
 
 use cinedrone_planner::Plan;
-use cinedrone_world::{DVec2, DVec3, HeightMap, ObjectClass};
+use cinedrone_world::DVec3;
 
 use crate::config::DroneConfig;
 
@@ -30,55 +31,11 @@ impl Drone {
     }
 }
 
-/// Whether a sphere of `radius` at `p` touches the ground, an obstacle column, an off-map
-/// cell, or has left the map. Exact for the 2.5D box geometry of the height map.
-pub fn collides(map: &HeightMap, p: DVec3, radius: f64) -> bool {
-    if !p.is_finite() || !map.contains(p.truncate()) || p.z < radius {
-        return true;
-    }
-    let s = map.cell();
-    let x0 = ((p.x - radius) / s).floor().max(0.0) as usize;
-    let x1 = (((p.x + radius) / s).floor() as usize).min(map.cols() - 1);
-    let y0 = ((p.y - radius) / s).floor().max(0.0) as usize;
-    let y1 = (((p.y + radius) / s).floor() as usize).min(map.rows() - 1);
-    for ys in y0..=y1 {
-        let r = map.rows() - 1 - ys;
-        for c in x0..=x1 {
-            let class = map.class(r, c);
-            let h = map.h(r, c);
-            if class != ObjectClass::OffMap && p.z - h >= radius {
-                continue;
-            }
-            // Horizontal distance from p to the cell's square.
-            let lo = DVec2::new(c as f64 * s, ys as f64 * s);
-            let hi = lo + DVec2::splat(s);
-            let q = p.truncate().clamp(lo, hi);
-            let dxy2 = (p.truncate() - q).length_squared();
-            let dz = if class == ObjectClass::OffMap { 0.0 } else { (p.z - h).max(0.0) };
-            if dxy2 + dz * dz < radius * radius {
-                return true;
-            }
-        }
-    }
-    false
-}
+pub use cinedrone_world::collides;
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn collision_rule() {
-        let mut map = HeightMap::flat(20, 20, 1.0);
-        map.fill_rect(10.0, 10.0, 12.0, 12.0, 5.0, ObjectClass::Building);
-        assert!(!collides(&map, DVec3::new(5.0, 5.0, 3.0), 0.5));
-        assert!(collides(&map, DVec3::new(5.0, 5.0, 0.4), 0.5), "ground");
-        assert!(collides(&map, DVec3::new(9.6, 11.0, 3.0), 0.5), "wall");
-        assert!(!collides(&map, DVec3::new(9.4, 11.0, 3.0), 0.5));
-        assert!(!collides(&map, DVec3::new(11.0, 11.0, 5.6), 0.5), "above the roof");
-        assert!(collides(&map, DVec3::new(11.0, 11.0, 5.4), 0.5));
-        assert!(collides(&map, DVec3::new(-0.1, 11.0, 5.0), 0.5), "off the map");
-    }
 
     #[test]
     fn tracking_respects_limits() {

@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use cinedrone_planner::{AnyPlanner, Limits, Plan, PlanRequest, Planner, Scene};
 use cinedrone_reward::{FrameMetrics, RewardBreakdown, step_reward};
-use cinedrone_world::{DVec2, DVec3, DistanceField, Route, StateCrop, World, state_crop};
+use cinedrone_world::{DVec2, DVec3, DistanceField, Route, StateCrop, World, obstacle_distance, state_crop};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -19,6 +19,7 @@ use crate::actor::{Actor, Walkable};
 use crate::camera::{Body, frame_metrics};
 use crate::config::Config;
 use crate::drone::{Drone, collides};
+use crate::safety::{brake_and_climb, plan_is_clear};
 
 /// A [`PlanRequest`] that owns its horizon, as [`Env::plan_request`] builds it.
 #[derive(Clone, Debug)]
@@ -150,6 +151,9 @@ pub struct FrameRecord {
     pub drone: DVec3,
     /// Camera metrics.
     pub metrics: FrameMetrics,
+    /// Exact clearance of the drone's body from obstacles (ground and map border excluded),
+    /// in m: distance to the nearest obstacle column minus the radius; negative in contact.
+    pub clearance_m: f64,
 }
 
 /// What happened in one decision step.
@@ -169,6 +173,8 @@ pub struct StepInfo {
     pub switch_180: bool,
     /// Reward and its parts.
     pub reward: RewardBreakdown,
+    /// Plans the safety layer rejected in this step (the drone flew a fallback instead).
+    pub safety_interventions: u32,
     /// Every frame of the step (up to the collision, if any).
     pub frames: Vec<FrameRecord>,
 }
@@ -198,6 +204,11 @@ struct State {
     shot: Shot,
     count: u32,
     done: bool,
+    /// Azimuth (rad, world frame) of the shot target around the actor, turned toward the
+    /// selected shot's azimuth no faster than `planner.target_speed_fraction` allows.
+    az: f64,
+    /// Plans rejected by the safety layer in the current step.
+    interventions: u32,
 }
 
 /// The environment. Clone it to branch a simulation.
@@ -207,6 +218,9 @@ pub struct Env {
     cfg: Arc<Config>,
     route_name: String,
     route: Option<Arc<Route>>,
+    /// Where a blocked shot target may move: (azimuth offset in rad, height offset in m),
+    /// nearest first.
+    moves: Arc<Vec<(f64, f64)>>,
     st: State,
 }
 
@@ -230,8 +244,11 @@ impl Env {
             shot: Shot::Back,
             count: 0,
             done: true,
+            az: 0.0,
+            interventions: 0,
         };
-        Ok(Env { geo, cfg, route_name: route_name.to_string(), route, st })
+        let moves = Arc::new(target_moves(cfg.shot.distance, geo.world.map.max_height() + cfg.drone.radius + cfg.planner.target_clearance_m + 1.0));
+        Ok(Env { geo, cfg, route_name: route_name.to_string(), route, moves, st })
     }
 
     /// The geometry.
@@ -289,10 +306,7 @@ impl Env {
             None => {
                 let label = self.geo.walk.largest();
                 let cells: Vec<(usize, usize)> = match label {
-                    Some(l) => (0..map.rows())
-                        .flat_map(|r| (0..map.cols()).map(move |c| (r, c)))
-                        .filter(|&(r, c)| self.geo.walk.label(r, c) == Some(l))
-                        .collect(),
+                    Some(l) => (0..map.rows()).flat_map(|r| (0..map.cols()).map(move |c| (r, c))).filter(|&(r, c)| self.geo.walk.label(r, c) == Some(l)).collect(),
                     None => vec![(map.rows() / 2, map.cols() / 2)],
                 };
                 let (r, c) = cells[rng.random_range(0..cells.len())];
@@ -321,19 +335,17 @@ impl Env {
             shot: Shot::Back,
             count: 0,
             done: false,
+            az: 0.0,
+            interventions: 0,
         };
+        self.st.az = self.st.actor.forecast_heading() + Shot::Back.azimuth_offset();
         self.observe()
     }
 
     /// The current observation.
     pub fn observe(&self) -> Observation {
         let crop = state_crop(&self.geo.world.map, self.st.actor.pos, self.st.actor.heading);
-        Observation {
-            crop,
-            shot: self.st.shot,
-            count: self.st.count,
-            count_norm: (self.st.count as f32 / self.cfg.time.steps_per_episode as f32).min(1.0),
-        }
+        Observation { crop, shot: self.st.shot, count: self.st.count, count_norm: (self.st.count as f32 / self.cfg.time.steps_per_episode as f32).min(1.0) }
     }
 
     /// The request the planner gets next: the drone's state and, over the horizon, the
@@ -344,11 +356,32 @@ impl Env {
         let n = cfg.planner.intervals();
         let wdt = cfg.planner.waypoint_dt_s;
         let heading = self.st.actor.forecast_heading();
-        let mut shot = Vec::with_capacity(n + 1);
+        let goal = heading + self.st.shot.azimuth_offset();
+        let rate = self.orbit_rate();
+        let clear_r = cfg.drone.radius + cfg.planner.target_clearance_m;
+        let v_target = cfg.planner.target_speed_fraction * cfg.drone.max_speed;
+        let mut shot: Vec<DVec3> = Vec::with_capacity(n + 1);
         let mut actor = Vec::with_capacity(n + 1);
         for k in 0..=n {
             let feet = self.st.actor.forecast(k as f64 * wdt);
-            shot.push(ideal_shot(cfg, map, feet, heading, self.st.shot));
+            // The target's azimuth keeps turning toward the shot's at the orbit rate, so
+            // the targets over the horizon never swing faster than the drone can follow.
+            let az = turn_toward(self.st.az, goal, rate * k as f64 * wdt);
+            let ideal = shot_at(cfg, map, feet, az);
+            let mut target = project_target(map, &self.moves, feet, ideal, az, cfg.shot.distance, clear_r);
+            // A target that the projection made jump is pulled back toward its predecessor
+            // to the target speed, where that is clear too.
+            if let Some(&prev) = shot.last() {
+                let step = target - prev;
+                let max = v_target * wdt;
+                if step.length() > max {
+                    let slower = prev + step * (max / step.length());
+                    if !collides(map, slower, clear_r) {
+                        target = slower;
+                    }
+                }
+            }
+            shot.push(target);
             actor.push(feet.extend(ground_under(map, feet) + cfg.actor.height * 0.5));
         }
         OwnedPlanRequest {
@@ -367,10 +400,49 @@ impl Env {
         &self.st.planner
     }
 
+    /// How fast (rad/s) the shot target may turn around the actor: what is left of
+    /// `target_speed_fraction` of the drone's speed after the actor's own speed, at the shot
+    /// distance (at least a tenth of the drone's speed, so every shot is reached).
+    fn orbit_rate(&self) -> f64 {
+        let cfg = &self.cfg;
+        let v = cfg.planner.target_speed_fraction * cfg.drone.max_speed;
+        (v - cfg.actor.speed).max(0.1 * cfg.drone.max_speed) / cfg.shot.distance
+    }
+
     fn replan(&mut self) {
         let req = self.plan_request();
         let scene = Scene { map: &self.geo.world.map, df: &self.geo.df };
-        self.st.plan = self.st.planner.plan(&scene, &req.as_request());
+        let plan = self.st.planner.plan(&scene, &req.as_request());
+        let cfg = &self.cfg;
+        if !cfg.planner.safety {
+            self.st.plan = plan;
+            return;
+        }
+        let map = &self.geo.world.map;
+        let (dt, margin) = (cfg.time.tick_s, cfg.planner.safety_margin_m);
+        if plan_is_clear(map, self.st.drone, &plan, self.st.t, dt, &cfg.drone, margin) {
+            self.st.plan = plan;
+            return;
+        }
+        // Rejected. The plan in flight passed this check when it was adopted, and the drone
+        // has flown exactly what the check flew, so it stays clear: keep it while it lasts.
+        self.st.interventions += 1;
+        let old = &self.st.plan;
+        let old_end = old.t0 + old.dt * old.points.len().saturating_sub(1) as f64;
+        if self.st.t >= old_end {
+            // It has ended and the drone hovers: try to climb out to open air, above every
+            // obstacle within a few metres, so that planning has room again.
+            let p = self.st.drone.pos;
+            let f = cfg.planner.chomp.limit_fraction;
+            let z_safe = local_top(map, p, 6.0) + cfg.drone.radius + margin + 2.0;
+            let bounds = cinedrone_planner::chomp::plan_bounds(&scene, &req.as_request());
+            let climb = brake_and_climb(p, self.st.drone.vel, z_safe, self.st.t, req.dt, req.shot.len() - 1, cfg.drone.max_speed * f, cfg.drone.max_accel * f, bounds);
+            if plan_is_clear(map, self.st.drone, &climb, self.st.t, dt, &cfg.drone, margin) {
+                self.st.plan = climb;
+            }
+        }
+        let flown = self.st.plan.clone();
+        self.st.planner.flown(&flown);
     }
 
     /// Flies `action` for one decision step.
@@ -380,7 +452,17 @@ impl Env {
         let switched = action != prev;
         let count = if action == prev { self.st.count + 1 } else { 1 };
         if self.st.done {
-            let info = StepInfo { step: self.st.step, shot: prev, prev_shot: prev, count: self.st.count, switched: false, switch_180: false, reward: RewardBreakdown::default(), frames: vec![] };
+            let info = StepInfo {
+                step: self.st.step,
+                shot: prev,
+                prev_shot: prev,
+                count: self.st.count,
+                switched: false,
+                switch_180: false,
+                reward: RewardBreakdown::default(),
+                safety_interventions: 0,
+                frames: vec![],
+            };
             return StepOutcome { obs: self.observe(), reward: 0.0, done: true, info };
         }
         self.st.shot = action;
@@ -390,6 +472,8 @@ impl Env {
         let replan_every = ((1.0 / (cfg.planner.replan_hz * dt)).round() as u64).max(1);
         let n = cfg.time.frames_per_step();
         let mut frames = Vec::with_capacity(n);
+        self.st.interventions = 0;
+        let rate = self.orbit_rate();
         for i in 0..n {
             // A new shot mode is planned at once; otherwise at the replanning rate.
             if i == 0 || self.st.tick % replan_every == 0 {
@@ -397,13 +481,15 @@ impl Env {
             }
             let map = &self.geo.world.map;
             self.st.actor.step(map, &self.geo.walk, &cfg.actor, self.st.t + dt, dt);
+            self.st.az = turn_toward(self.st.az, self.st.actor.forecast_heading() + action.azimuth_offset(), rate * dt);
             self.st.drone.track(&self.st.plan, self.st.t, dt, &cfg.drone);
             self.st.t += dt;
             self.st.tick += 1;
             let collision = collides(map, self.st.drone.pos, cfg.drone.radius);
             let body = Body { feet: self.st.actor.pos, base: ground_under(map, self.st.actor.pos) };
             let metrics = frame_metrics(map, self.st.drone.pos, &body, &cfg.actor, &cfg.camera, collision);
-            frames.push(FrameRecord { t: self.st.t, actor: body.feet.extend(body.base), heading: self.st.actor.heading, drone: self.st.drone.pos, metrics });
+            let clearance_m = frame_clearance(map, &self.geo.df, self.st.drone.pos, cfg.drone.radius);
+            frames.push(FrameRecord { t: self.st.t, actor: body.feet.extend(body.base), heading: self.st.actor.heading, drone: self.st.drone.pos, metrics, clearance_m });
             if collision {
                 break;
             }
@@ -412,7 +498,8 @@ impl Env {
         let reward = step_reward(&cfg.reward, &metrics, count);
         let done = reward.collided || self.st.step >= cfg.time.steps_per_episode;
         self.st.done = done;
-        let info = StepInfo { step: self.st.step, shot: action, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(action), reward, frames };
+        let info =
+            StepInfo { step: self.st.step, shot: action, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(action), reward, safety_interventions: self.st.interventions, frames };
         StepOutcome { obs: self.observe(), reward: reward.total, done, info }
     }
 }
@@ -422,7 +509,8 @@ impl Env {
 /// tree row), the nearest clear place on the way from there toward the actor, then the same
 /// for the other shots; the raised back shot if nothing is clear.
 fn start_position(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, heading: f64) -> DVec3 {
-    let r = cfg.drone.radius;
+    // With the safety layer the start must pass its check (radius plus margin) too.
+    let r = cfg.drone.radius + if cfg.planner.safety { cfg.planner.safety_margin_m } else { 0.0 };
     let ceiling = map.max_height() + 10.0;
     let raised = |mut p: DVec3| {
         p.x = p.x.clamp(r + 0.1, map.width_m() - r - 0.1);
@@ -453,6 +541,88 @@ fn start_position(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, h
 fn ground_under(map: &cinedrone_world::HeightMap, p: DVec2) -> f64 {
     let h = map.height_at(p);
     if h.is_finite() { h } else { 0.0 }
+}
+
+/// `from` turned toward `to` (radians) by at most `max`, the short way round.
+pub fn turn_toward(from: f64, to: f64, max: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let diff = (to - from + PI).rem_euclid(TAU) - PI;
+    let out = if diff.abs() <= max { from + diff } else { from + max * diff.signum() };
+    // Keep the angle bounded so long episodes do not lose precision.
+    (out + PI).rem_euclid(TAU) - PI
+}
+
+/// The camera position at azimuth `az` around an actor with feet at `feet`: at the shot
+/// distance horizontally, at elevation θ_opt above the actor's centre.
+fn shot_at(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, az: f64) -> DVec3 {
+    let d = cfg.shot.distance;
+    let centre_z = ground_under(map, feet) + cfg.actor.height * 0.5;
+    DVec3::new(feet.x + d * az.cos(), feet.y + d * az.sin(), centre_z + d * cfg.reward.theta_opt().tan())
+}
+
+/// Moves of a blocked target, nearest first: azimuth offsets every 7.5° round the actor at
+/// the shot distance `d`, and height offsets every 0.5 m up to `max_up`, ordered by how far
+/// they move the target.
+fn target_moves(d: f64, max_up: f64) -> Vec<(f64, f64)> {
+    let mut v = vec![];
+    let steps_up = (max_up / 0.5).ceil().max(0.0) as usize;
+    for j in -24i32..24 {
+        let daz = j as f64 * 7.5f64.to_radians();
+        for i in 0..=steps_up {
+            let dz = i as f64 * 0.5;
+            let chord = 2.0 * d * (daz.abs() * 0.5).sin();
+            v.push((chord * chord + dz * dz, daz, dz));
+        }
+    }
+    // A total order (ties broken by the offsets) keeps the choice deterministic.
+    v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
+    v.into_iter().map(|(_, a, z)| (a, z)).collect()
+}
+
+/// The shot target `ideal` (at azimuth `az`, distance `d` from the actor's feet) if the body
+/// has `clear_r` of room there, else the nearest such place at the same distance or above,
+/// on the map; `ideal` itself if there is none.
+fn project_target(map: &cinedrone_world::HeightMap, moves: &[(f64, f64)], feet: DVec2, ideal: DVec3, az: f64, d: f64, clear_r: f64) -> DVec3 {
+    let inside = |p: DVec3| p.x >= clear_r && p.y >= clear_r && p.x <= map.width_m() - clear_r && p.y <= map.depth_m() - clear_r;
+    if inside(ideal) && !collides(map, ideal, clear_r) {
+        return ideal;
+    }
+    for &(daz, dz) in moves {
+        let a = az + daz;
+        let p = DVec3::new(feet.x + d * a.cos(), feet.y + d * a.sin(), ideal.z + dz);
+        if inside(p) && !collides(map, p, clear_r) {
+            return p;
+        }
+    }
+    ideal
+}
+
+/// The highest obstacle top within `radius` (m) of `p` horizontally (0 over bare ground).
+fn local_top(map: &cinedrone_world::HeightMap, p: DVec3, radius: f64) -> f64 {
+    let s = map.cell();
+    let (c0, c1) = (((p.x - radius) / s).floor().max(0.0) as usize, (((p.x + radius) / s).floor().max(0.0) as usize).min(map.cols() - 1));
+    let (y0, y1) = (((p.y - radius) / s).floor().max(0.0) as usize, (((p.y + radius) / s).floor().max(0.0) as usize).min(map.rows() - 1));
+    let mut top = 0.0f64;
+    for ys in y0..=y1 {
+        for c in c0..=c1 {
+            top = top.max(map.h(map.rows() - 1 - ys, c));
+        }
+    }
+    top
+}
+
+/// The exact clearance of the body at `p` from obstacles (ground and border excluded), in
+/// m. The search for the nearest column is bounded by the distance field (it understates the
+/// exact distance by less than two cells, a test in `distance.rs` holds it) and by 30 m;
+/// farther frames read the field's value.
+pub fn frame_clearance(map: &cinedrone_world::HeightMap, df: &DistanceField, p: DVec3, radius: f64) -> f64 {
+    const FAR_M: f64 = 30.0;
+    let approx = df.distance(p);
+    if approx > FAR_M {
+        return approx - radius;
+    }
+    let bound = (approx + 2.0 * map.cell()).clamp(map.cell(), FAR_M + 2.0 * map.cell());
+    obstacle_distance(map, p, bound) - radius
 }
 
 /// The ideal camera position of `shot` for an actor with feet at `feet` and heading

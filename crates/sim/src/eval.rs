@@ -87,19 +87,26 @@ pub struct EvalRecord {
     pub frames: usize,
     /// How often each shot was chosen, in [back, front, left, right] order, over decisions.
     pub shot_shares: [f64; 4],
+    /// Minimum over all frames of the drone body's exact clearance from obstacles (ground
+    /// and map border excluded), in m; negative if the body touched one.
+    pub min_clearance_m: f64,
+    /// Plans the safety layer rejected, over episodes (0 with `planner.safety` off).
+    pub safety_interventions_per_episode: f64,
+    /// Frames by the body's clearance from obstacles, in the bins of
+    /// [`CLEARANCE_BIN_EDGES_M`]: below 0 m, 0–0.25, 0.25–0.5, 0.5–1, 1–2, 2–4, 4–8, 8 m and more.
+    pub clearance_histogram: [usize; 8],
+}
+
+/// Upper edges (m) of the clearance histogram's bins but the last (which is open).
+pub const CLEARANCE_BIN_EDGES_M: [f64; 7] = [0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0];
+
+fn clearance_bin(c: f64) -> usize {
+    CLEARANCE_BIN_EDGES_M.iter().position(|&e| c < e).unwrap_or(CLEARANCE_BIN_EDGES_M.len())
 }
 
 /// Evaluates the policies `make_policy` builds (one per episode, so episodes can run in
 /// parallel) over `episodes` episodes. `on_episode` is called as each one finishes.
-pub fn evaluate(
-    template: &Env,
-    world: &str,
-    policy_name: &str,
-    make_policy: &(dyn Fn() -> Box<dyn Policy> + Sync),
-    episodes: usize,
-    seed: u64,
-    on_episode: &(dyn Fn() + Sync),
-) -> EvalRecord {
+pub fn evaluate(template: &Env, world: &str, policy_name: &str, make_policy: &(dyn Fn() -> Box<dyn Policy> + Sync), episodes: usize, seed: u64, on_episode: &(dyn Fn() + Sync)) -> EvalRecord {
     let runs: Vec<Vec<StepInfo>> = (0..episodes as u64)
         .into_par_iter()
         .map(|i| {
@@ -137,6 +144,9 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
     let (mut switches, mut switches_180) = (0, 0);
     let mut run_lengths = vec![];
     let mut shares = [0usize; 4];
+    let mut min_clearance = f64::INFINITY;
+    let mut interventions = 0u64;
+    let mut histogram = [0usize; 8];
     for steps in runs {
         let r: Vec<f64> = steps.iter().map(|s| s.reward.total).collect();
         returns.push(r.iter().sum::<f64>());
@@ -148,6 +158,7 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
         let mut run: Option<(Shot, usize)> = None;
         for s in steps {
             shares[s.shot.index()] += 1;
+            interventions += s.safety_interventions as u64;
             switches += s.switched as usize;
             switches_180 += s.switch_180 as usize;
             run = match run {
@@ -163,6 +174,8 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
                 occluded += (f.metrics.occlusion >= cfg.camera.occluded_threshold) as usize;
                 tilt_ok += cfg.reward.tilt_in_bounds(f.metrics.tilt) as usize;
                 pr_ok += cfg.reward.presence_in_bounds(f.metrics.presence) as usize;
+                min_clearance = min_clearance.min(f.clearance_m);
+                histogram[clearance_bin(f.clearance_m)] += 1;
             }
         }
         if let Some((_, n)) = run {
@@ -192,5 +205,8 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
         decisions,
         frames,
         shot_shares: shares.map(|n| ratio(n, decisions)),
+        min_clearance_m: if min_clearance.is_finite() { min_clearance } else { 0.0 },
+        safety_interventions_per_episode: if runs.is_empty() { 0.0 } else { interventions as f64 / runs.len() as f64 },
+        clearance_histogram: histogram,
     }
 }

@@ -9,6 +9,7 @@ pub mod drone;
 pub mod env;
 pub mod eval;
 pub mod policy;
+pub mod safety;
 
 pub use config::{Config, ConfigError};
 pub use env::{Env, FrameRecord, Geometry, Observation, OwnedPlanRequest, Shot, StepInfo, StepOutcome};

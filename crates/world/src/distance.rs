@@ -1,8 +1,9 @@
 //! An exact Euclidean signed distance field of the obstacles of a height map, sampled on a 3D
 //! voxel grid and read back by trilinear interpolation (value and analytic gradient).
 //!
-//! Voxels are cubes of the map's cell size. A voxel is occupied when its centre lies below the
-//! surface of its column and the column is not bare ground, so the flat ground the actor walks
+//! Voxels are cubes of the map's cell size. A voxel is occupied when any of it lies below the
+//! surface of its column and the column is not bare ground (conservative: roofs read up to a
+//! voxel higher than they are, never lower), so the flat ground the actor walks
 //! on is *not* an obstacle here: the planner adds the ground and the map border itself where it
 //! wants them (obstacle cost) and leaves them out where it does not (line-of-sight cost).
 //! Off-map cells are occupied at every height. The squared distances are computed exactly by
@@ -26,6 +27,13 @@ pub struct DistanceField {
 
 const INF: f32 = 1e20;
 
+/// How far, in cells, the field may overstate the exact clearance of
+/// `collision::obstacle_distance` (a test measures it on every built-in world): the voxel
+/// occupancy is conservative, so what is left is the trilinear interpolation rounding edges
+/// and corners: measured at most 0.41 cells (0.76 before occupancy was made conservative,
+/// and 2.3 m on bigmap's hills, whose low cells the field did not see at all).
+pub const DF_OVERSTATEMENT: f64 = 0.5;
+
 impl DistanceField {
     /// Builds the field for `map`, with voxel levels up to `headroom` metres above the tallest
     /// obstacle. Above that the field grows linearly with height, which is exact enough for a
@@ -44,8 +52,11 @@ impl DistanceField {
                     continue;
                 }
                 for k in 0..levels {
-                    let zc = (k as f64 + 0.5) * s;
-                    if off || zc < h {
+                    // A voxel that the column fills even partly is occupied, so the field
+                    // never sees through a column lower than half a voxel (gentle hills)
+                    // and never puts a roof lower than it is.
+                    let z_bottom = k as f64 * s;
+                    if off || z_bottom < h {
                         occupied[(k * rows + ys) * cols + c] = true;
                     }
                 }
@@ -133,11 +144,7 @@ impl DistanceField {
             lerp(a, b, fw)
         };
         let dw = y1 - y0;
-        let mut g = DVec3::new(
-            if inside_u && c1 != c0 { du / s } else { 0.0 },
-            if inside_v && r1 != r0 { dv / s } else { 0.0 },
-            if inside_w && k1 != k0 { dw / s } else { 0.0 },
-        );
+        let mut g = DVec3::new(if inside_u && c1 != c0 { du / s } else { 0.0 }, if inside_v && r1 != r0 { dv / s } else { 0.0 }, if inside_w && k1 != k0 { dw / s } else { 0.0 });
         if wz > wmax {
             d += (wz - wmax) * s;
             g.z = 1.0;
@@ -291,5 +298,38 @@ mod tests {
         assert!(g.x > 0.8 && g.y.abs() < 0.2, "{g}");
         let (_, g) = df.distance_and_gradient(DVec3::new(15.2, 23.7, 4.1));
         assert!(g.y > 0.8 && g.x.abs() < 0.2, "{g}");
+    }
+
+    /// The field against the exact box geometry on every built-in world: it may overstate
+    /// the clearance by at most [`DF_OVERSTATEMENT`] cells (corners and roofs that are not on
+    /// a voxel boundary), which is what the planner subtracts.
+    #[test]
+    fn field_agrees_with_the_exact_geometry_on_every_builtin_world() {
+        use rand::{Rng, SeedableRng};
+        for name in crate::generate::builtin_names() {
+            let world = crate::generate::builtin(name).unwrap();
+            let map = &world.map;
+            let df = DistanceField::new(map, 10.0);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let (mut over, mut under) = (0.0f64, 0.0f64);
+            let top = map.max_height() + 4.0;
+            let mut n = 0;
+            while n < 4000 {
+                let p = DVec3::new(rng.random_range(0.0..map.width_m()), rng.random_range(0.0..map.depth_m()), rng.random_range(0.0..top));
+                let exact = crate::collision::obstacle_distance(map, p, 6.0);
+                // Near obstacles is where it matters (the planner's costs vanish beyond).
+                if exact <= 0.0 || exact >= 5.0 {
+                    continue;
+                }
+                n += 1;
+                let d = df.distance(p);
+                over = over.max(d - exact);
+                under = under.max(exact - d);
+            }
+            eprintln!("{name}: field overstates by at most {over:.3} m, understates by at most {under:.3} m (cell {} m)", map.cell());
+            assert!(over <= DF_OVERSTATEMENT * map.cell(), "{name}: the field overstates clearance by {over} m");
+            // The simulator bounds its exact clearance search by the field plus two cells.
+            assert!(under < 2.0 * map.cell(), "{name}: the field understates clearance by {under} m");
+        }
     }
 }

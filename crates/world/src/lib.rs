@@ -7,6 +7,7 @@
 //! the north edge as rasters do.
 
 pub mod class;
+pub mod collision;
 pub mod crop;
 pub mod distance;
 pub mod error;
@@ -17,6 +18,7 @@ pub mod raycast;
 pub mod world;
 
 pub use class::ObjectClass;
+pub use collision::{body_clearance, collides, obstacle_distance};
 pub use crop::{CROP_CELLS, CROP_SIZE, StateCrop, state_crop};
 pub use distance::DistanceField;
 pub use error::WorldError;
