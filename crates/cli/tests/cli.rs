@@ -55,7 +55,7 @@ fn worlds_json_lists_every_spec_world_and_route() {
     }
 }
 
-const REQUIRED: [&str; 15] = [
+const REQUIRED: [&str; 17] = [
     "world",
     "route",
     "policy",
@@ -70,6 +70,8 @@ const REQUIRED: [&str; 15] = [
     "switch_rate",
     "switch_180_rate",
     "mean_shot_length_steps",
+    "min_clearance_m",
+    "safety_interventions_per_episode",
     "planner",
 ];
 
@@ -87,6 +89,10 @@ fn check_record(r: &serde_json::Value, world: &str, route: &str, policy: &str, e
         let x = r[k].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&x), "{k} = {x}");
     }
+    // With the safety layer on (the default) no episode collides.
+    assert_eq!(r["collision_rate"].as_f64().unwrap(), 0.0, "{world}/{route}/{policy}");
+    assert!(r["min_clearance_m"].as_f64().unwrap() >= 0.0, "{world}/{route}/{policy}: {}", r["min_clearance_m"]);
+    assert!(r["safety_interventions_per_episode"].as_f64().unwrap() >= 0.0);
 }
 
 #[test]

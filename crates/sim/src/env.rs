@@ -283,6 +283,14 @@ impl Env {
     pub fn plan(&self) -> &Plan {
         &self.st.plan
     }
+    /// The drone's state (position and velocity).
+    pub fn drone(&self) -> Drone {
+        self.st.drone
+    }
+    /// Simulated time since the episode began (s).
+    pub fn time(&self) -> f64 {
+        self.st.t
+    }
 
     /// Starts a new episode from `seed`: the actor at a seeded random place on its route (or
     /// a random walkable cell when roaming), walked for one forecast window so its heading
