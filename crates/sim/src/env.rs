@@ -247,7 +247,7 @@ impl Env {
             az: 0.0,
             interventions: 0,
         };
-        let moves = Arc::new(target_moves(cfg.shot.distance, geo.world.map.max_height() + cfg.drone.radius + cfg.planner.target_clearance_m + 1.0));
+        let moves = Arc::new(target_moves(geo.world.map.max_height() + cfg.drone.radius + cfg.planner.target_clearance_m + 1.0));
         Ok(Env { geo, cfg, route_name: route_name.to_string(), route, moves, st })
     }
 
@@ -569,22 +569,25 @@ fn shot_at(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, az: f64)
 }
 
 /// Moves of a blocked target, nearest first: azimuth offsets every 7.5° round the actor at
-/// the shot distance `d`, and height offsets every 0.5 m up to `max_up`, ordered by how far
-/// they move the target.
-fn target_moves(d: f64, max_up: f64) -> Vec<(f64, f64)> {
+/// the shot distance, and height offsets every 0.5 m up to `max_up`: the smallest climb
+/// first, and at each height the smallest turn.
+fn target_moves(max_up: f64) -> Vec<(f64, f64)> {
     let mut v = vec![];
     let steps_up = (max_up / 0.5).ceil().max(0.0) as usize;
     for j in -24i32..24 {
         let daz = j as f64 * 7.5f64.to_radians();
         for i in 0..=steps_up {
             let dz = i as f64 * 0.5;
-            let chord = 2.0 * d * (daz.abs() * 0.5).sin();
-            v.push((chord * chord + dz * dz, daz, dz));
+            v.push((dz, daz.abs(), daz));
         }
     }
-    // A total order (ties broken by the offsets) keeps the choice deterministic.
+    // Height first, then the turn: the reward scores only the tilt and the actor's size in
+    // the image, which a turn round the actor at the shot distance leaves as they are and a
+    // climb does not (a first version ordered by plain displacement, which preferred
+    // climbing over a block to turning past it and cost the side shots a third of their
+    // in-bounds tilt on the block worlds). A total order keeps the choice deterministic.
     v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
-    v.into_iter().map(|(_, a, z)| (a, z)).collect()
+    v.into_iter().map(|(z, _, a)| (a, z)).collect()
 }
 
 /// The shot target `ideal` (at azimuth `az`, distance `d` from the actor's feet) if the body
