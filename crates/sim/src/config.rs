@@ -276,4 +276,23 @@ mod tests {
         let e = Config::from_toml("[reward]\ntheta_tol_deg = -3\n", None).unwrap_err();
         assert!(e.to_string().contains("reward.theta_tol_deg"), "{e}");
     }
+
+    #[test]
+    fn safety_fields_are_validated_by_name() {
+        let c = Config::default();
+        assert!(c.planner.safety && !c.reward.clamp_step, "safety on, clamp_step off by default");
+        for (toml, field) in [
+            ("[planner]\nsafety_margin_m = -0.1\n", "planner.safety_margin_m"),
+            ("[planner]\ntarget_clearance_m = 11.0\n", "planner.target_clearance_m"),
+            ("[planner]\ntarget_speed_fraction = 0.0\n", "planner.target_speed_fraction"),
+            ("[planner.chomp]\nlimit_fraction = 1.5\n", "planner.chomp.limit_fraction"),
+            ("[planner]\nsafety = 1\n", "planner.safety"),
+            ("[reward]\nclamp_step = \"yes\"\n", "reward.clamp_step"),
+        ] {
+            let e = Config::from_toml(toml, None).unwrap_err();
+            assert!(e.to_string().contains(field), "{toml}: {e}");
+        }
+        let c = Config::from_toml("[planner]\nsafety = false\n[reward]\nclamp_step = true\n", None).unwrap();
+        assert!(!c.planner.safety && c.reward.clamp_step);
+    }
 }
