@@ -278,6 +278,22 @@ impl<'a> Problem<'a> {
         (d - self.req.limits.radius, g)
     }
 
+    /// The value of [`Problem::body_clearance`] alone (the same bits, a cheaper lookup),
+    /// for the early-exit tests.
+    fn body_clearance_value(&self, p: DVec3) -> f64 {
+        let mut d = self.scene.df.distance(p) - DF_OVERSTATEMENT * self.scene.map.cell();
+        if p.z < d {
+            d = p.z;
+        }
+        let map = self.scene.map;
+        for dist in [p.x, map.width_m() - p.x, p.y, map.depth_m() - p.y] {
+            if dist < d {
+                d = dist;
+            }
+        }
+        d - self.req.limits.radius
+    }
+
     /// The floored speed weight S_k = sqrt(‖Δ‖² + (v_min·dt)²) of segment k and ∂S/∂Δ.
     #[inline]
     fn speed_weight(&self, delta: DVec3) -> (f64, DVec3) {
@@ -376,7 +392,7 @@ impl<'a> Problem<'a> {
             let (mut cmean, mut dce, mut g0, mut g1) = (0.0, 0.0, DVec3::ZERO, DVec3::ZERO);
             // Early exit as in `sight`: a segment whose end is clear by more than ε plus its
             // length (times the field's Lipschitz bound) costs nothing.
-            let (d_end, _) = self.body_clearance(p1);
+            let d_end = self.body_clearance_value(p1);
             let skip = d_end >= eps + LIPSCHITZ * delta.length();
             for j in (1..=m).filter(|_| !skip) {
                 let f = j as f64 / m as f64;

@@ -94,7 +94,32 @@ impl DistanceField {
     /// Signed distance (m) from `p` to the nearest obstacle: positive in free space.
     #[inline]
     pub fn distance(&self, p: DVec3) -> f64 {
-        self.distance_and_gradient(p).0
+        // The value of `distance_and_gradient` without the gradient, with the same
+        // arithmetic in the same order, so the two agree bit for bit (a test holds them).
+        let s = self.cell;
+        let u = (p.x / s - 0.5).clamp(0.0, (self.cols - 1) as f64);
+        let v = (p.y / s - 0.5).clamp(0.0, (self.rows - 1) as f64);
+        let wz = p.z / s - 0.5;
+        let wmax = (self.levels - 1) as f64;
+        let w = wz.clamp(0.0, wmax);
+        let (c0, fu) = split(u, self.cols);
+        let (r0, fv) = split(v, self.rows);
+        let (k0, fw) = split(w, self.levels);
+        let c1 = (c0 + 1).min(self.cols - 1);
+        let r1 = (r0 + 1).min(self.rows - 1);
+        let k1 = (k0 + 1).min(self.levels - 1);
+        let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+        let x00 = lerp(self.at(c0, r0, k0), self.at(c1, r0, k0), fu);
+        let x10 = lerp(self.at(c0, r1, k0), self.at(c1, r1, k0), fu);
+        let x01 = lerp(self.at(c0, r0, k1), self.at(c1, r0, k1), fu);
+        let x11 = lerp(self.at(c0, r1, k1), self.at(c1, r1, k1), fu);
+        let y0 = lerp(x00, x10, fv);
+        let y1 = lerp(x01, x11, fv);
+        let mut d = lerp(y0, y1, fw);
+        if wz > wmax {
+            d += (wz - wmax) * s;
+        }
+        d
     }
 
     /// Signed distance and its gradient (∂d/∂x, ∂d/∂y, ∂d/∂z) at `p`, from the trilinear
@@ -287,6 +312,19 @@ mod tests {
         // The ground is not an obstacle.
         let d = df.distance(DVec3::new(35.0, 35.0, 0.2));
         assert!(d > 10.0, "{d}");
+    }
+
+    #[test]
+    fn distance_is_the_value_of_distance_and_gradient_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut m = HeightMap::flat(30, 40, 0.5);
+        m.fill_rect(5.0, 5.0, 9.0, 8.0, 3.3, ObjectClass::Building);
+        let df = DistanceField::new(&m, 4.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..20_000 {
+            let p = DVec3::new(rng.random_range(-2.0..22.0), rng.random_range(-2.0..17.0), rng.random_range(-1.0..12.0));
+            assert_eq!(df.distance(p).to_bits(), df.distance_and_gradient(p).0.to_bits(), "{p:?}");
+        }
     }
 
     #[test]
