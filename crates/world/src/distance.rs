@@ -180,7 +180,10 @@ impl DistanceField {
 
 #[inline]
 fn split(x: f64, n: usize) -> (usize, f64) {
-    let i = (x.floor() as usize).min(n.saturating_sub(2));
+    // x is clamped to [0, n − 1] by the callers, where truncation is the floor: the cast
+    // avoids a libm call (5 % of a CHOMP-heavy run) and gives the same index.
+    debug_assert!(x >= 0.0 || x.is_nan());
+    let i = (x as usize).min(n.saturating_sub(2));
     (i, x - i as f64)
 }
 
