@@ -1,8 +1,9 @@
 //! An exact Euclidean signed distance field of the obstacles of a height map, sampled on a 3D
 //! voxel grid and read back by trilinear interpolation (value and analytic gradient).
 //!
-//! Voxels are cubes of the map's cell size. A voxel is occupied when its centre lies below the
-//! surface of its column and the column is not bare ground, so the flat ground the actor walks
+//! Voxels are cubes of the map's cell size. A voxel is occupied when any of it lies below the
+//! surface of its column and the column is not bare ground (conservative: roofs read up to a
+//! voxel higher than they are, never lower), so the flat ground the actor walks
 //! on is *not* an obstacle here: the planner adds the ground and the map border itself where it
 //! wants them (obstacle cost) and leaves them out where it does not (line-of-sight cost).
 //! Off-map cells are occupied at every height. The squared distances are computed exactly by
@@ -26,6 +27,13 @@ pub struct DistanceField {
 
 const INF: f32 = 1e20;
 
+/// How far, in cells, the field may overstate the exact clearance of
+/// `collision::obstacle_distance` (a test measures it on every built-in world): the voxel
+/// occupancy is conservative, so what is left is the trilinear interpolation rounding edges
+/// and corners: measured at most 0.41 cells (0.76 before occupancy was made conservative,
+/// and 2.3 m on bigmap's hills, whose low cells the field did not see at all).
+pub const DF_OVERSTATEMENT: f64 = 0.5;
+
 impl DistanceField {
     /// Builds the field for `map`, with voxel levels up to `headroom` metres above the tallest
     /// obstacle. Above that the field grows linearly with height, which is exact enough for a
@@ -44,8 +52,11 @@ impl DistanceField {
                     continue;
                 }
                 for k in 0..levels {
-                    let zc = (k as f64 + 0.5) * s;
-                    if off || zc < h {
+                    // A voxel that the column fills even partly is occupied, so the field
+                    // never sees through a column lower than half a voxel (gentle hills)
+                    // and never puts a roof lower than it is.
+                    let z_bottom = k as f64 * s;
+                    if off || z_bottom < h {
                         occupied[(k * rows + ys) * cols + c] = true;
                     }
                 }
@@ -83,7 +94,32 @@ impl DistanceField {
     /// Signed distance (m) from `p` to the nearest obstacle: positive in free space.
     #[inline]
     pub fn distance(&self, p: DVec3) -> f64 {
-        self.distance_and_gradient(p).0
+        // The value of `distance_and_gradient` without the gradient, with the same
+        // arithmetic in the same order, so the two agree bit for bit (a test holds them).
+        let s = self.cell;
+        let u = (p.x / s - 0.5).clamp(0.0, (self.cols - 1) as f64);
+        let v = (p.y / s - 0.5).clamp(0.0, (self.rows - 1) as f64);
+        let wz = p.z / s - 0.5;
+        let wmax = (self.levels - 1) as f64;
+        let w = wz.clamp(0.0, wmax);
+        let (c0, fu) = split(u, self.cols);
+        let (r0, fv) = split(v, self.rows);
+        let (k0, fw) = split(w, self.levels);
+        let c1 = (c0 + 1).min(self.cols - 1);
+        let r1 = (r0 + 1).min(self.rows - 1);
+        let k1 = (k0 + 1).min(self.levels - 1);
+        let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+        let x00 = lerp(self.at(c0, r0, k0), self.at(c1, r0, k0), fu);
+        let x10 = lerp(self.at(c0, r1, k0), self.at(c1, r1, k0), fu);
+        let x01 = lerp(self.at(c0, r0, k1), self.at(c1, r0, k1), fu);
+        let x11 = lerp(self.at(c0, r1, k1), self.at(c1, r1, k1), fu);
+        let y0 = lerp(x00, x10, fv);
+        let y1 = lerp(x01, x11, fv);
+        let mut d = lerp(y0, y1, fw);
+        if wz > wmax {
+            d += (wz - wmax) * s;
+        }
+        d
     }
 
     /// Signed distance and its gradient (∂d/∂x, ∂d/∂y, ∂d/∂z) at `p`, from the trilinear
@@ -133,11 +169,7 @@ impl DistanceField {
             lerp(a, b, fw)
         };
         let dw = y1 - y0;
-        let mut g = DVec3::new(
-            if inside_u && c1 != c0 { du / s } else { 0.0 },
-            if inside_v && r1 != r0 { dv / s } else { 0.0 },
-            if inside_w && k1 != k0 { dw / s } else { 0.0 },
-        );
+        let mut g = DVec3::new(if inside_u && c1 != c0 { du / s } else { 0.0 }, if inside_v && r1 != r0 { dv / s } else { 0.0 }, if inside_w && k1 != k0 { dw / s } else { 0.0 });
         if wz > wmax {
             d += (wz - wmax) * s;
             g.z = 1.0;
@@ -148,7 +180,10 @@ impl DistanceField {
 
 #[inline]
 fn split(x: f64, n: usize) -> (usize, f64) {
-    let i = (x.floor() as usize).min(n.saturating_sub(2));
+    // x is clamped to [0, n − 1] by the callers, where truncation is the floor: the cast
+    // avoids a libm call (5 % of a CHOMP-heavy run) and gives the same index.
+    debug_assert!(x >= 0.0 || x.is_nan());
+    let i = (x as usize).min(n.saturating_sub(2));
     (i, x - i as f64)
 }
 
@@ -283,6 +318,19 @@ mod tests {
     }
 
     #[test]
+    fn distance_is_the_value_of_distance_and_gradient_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut m = HeightMap::flat(30, 40, 0.5);
+        m.fill_rect(5.0, 5.0, 9.0, 8.0, 3.3, ObjectClass::Building);
+        let df = DistanceField::new(&m, 4.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..20_000 {
+            let p = DVec3::new(rng.random_range(-2.0..22.0), rng.random_range(-2.0..17.0), rng.random_range(-1.0..12.0));
+            assert_eq!(df.distance(p).to_bits(), df.distance_and_gradient(p).0.to_bits(), "{p:?}");
+        }
+    }
+
+    #[test]
     fn gradient_points_away_from_obstacle() {
         let mut m = HeightMap::flat(40, 40, 1.0);
         m.fill_rect(10.0, 10.0, 20.0, 20.0, 10.0, ObjectClass::Building);
@@ -291,5 +339,38 @@ mod tests {
         assert!(g.x > 0.8 && g.y.abs() < 0.2, "{g}");
         let (_, g) = df.distance_and_gradient(DVec3::new(15.2, 23.7, 4.1));
         assert!(g.y > 0.8 && g.x.abs() < 0.2, "{g}");
+    }
+
+    /// The field against the exact box geometry on every built-in world: it may overstate
+    /// the clearance by at most [`DF_OVERSTATEMENT`] cells (corners and roofs that are not on
+    /// a voxel boundary), which is what the planner subtracts.
+    #[test]
+    fn field_agrees_with_the_exact_geometry_on_every_builtin_world() {
+        use rand::{Rng, SeedableRng};
+        for name in crate::generate::builtin_names() {
+            let world = crate::generate::builtin(name).unwrap();
+            let map = &world.map;
+            let df = DistanceField::new(map, 10.0);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let (mut over, mut under) = (0.0f64, 0.0f64);
+            let top = map.max_height() + 4.0;
+            let mut n = 0;
+            while n < 4000 {
+                let p = DVec3::new(rng.random_range(0.0..map.width_m()), rng.random_range(0.0..map.depth_m()), rng.random_range(0.0..top));
+                let exact = crate::collision::obstacle_distance(map, p, 6.0);
+                // Near obstacles is where it matters (the planner's costs vanish beyond).
+                if exact <= 0.0 || exact >= 5.0 {
+                    continue;
+                }
+                n += 1;
+                let d = df.distance(p);
+                over = over.max(d - exact);
+                under = under.max(exact - d);
+            }
+            eprintln!("{name}: field overstates by at most {over:.3} m, understates by at most {under:.3} m (cell {} m)", map.cell());
+            assert!(over <= DF_OVERSTATEMENT * map.cell(), "{name}: the field overstates clearance by {over} m");
+            // The simulator bounds its exact clearance search by the field plus two cells.
+            assert!(under < 2.0 * map.cell(), "{name}: the field understates clearance by {under} m");
+        }
     }
 }
