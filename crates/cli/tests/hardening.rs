@@ -322,3 +322,34 @@ fn a_bad_route_point_is_not_called_a_geojson_file() {
     fails_with(&o, &["--route 'a=x,y;1,1'", "point 1 ('x,y') is not x,y in metres"]);
     assert!(!stderr(&o).contains("GeoJSON"), "{}", stderr(&o));
 }
+
+/// Issue 14: physically absurd config values (the audit found 34) are refused by name with
+/// exit 2 instead of being simulated into a panic or a memory bomb.
+#[test]
+fn absurd_config_values_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for (table, key, value) in [
+        ("drone", "radius", "40.0"),
+        ("actor", "forecast_window_s", "1e12"),
+        ("actor", "speed", "1e12"),
+        ("shot", "distance", "1e12"),
+        ("reward", "collision", "5.0"),
+        ("reward", "out_of_bounds", "3.0"),
+        ("reward", "c_opt", "1e9"),
+        ("drone", "max_speed", "1e6"),
+        ("planner", "replan_hz", "1e6"),
+        ("planner", "horizon_s", "1e5"),
+        ("time", "step_s", "1e9"),
+    ] {
+        let cfg = dir.path().join(format!("{table}-{key}.toml"));
+        std::fs::write(&cfg, format!("[{table}]\n{key} = {value}\n")).unwrap();
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_cinedrone"))
+            .args(["eval", "--world", "blockworld-train", "--route", "path", "--episodes", "1", "--config", cfg.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{table}.{key} = {value}: {err}");
+        assert!(err.lines().any(|l| l.starts_with("error:") && l.contains(&format!("{table}.{key}"))), "{table}.{key} = {value}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

@@ -142,11 +142,11 @@ impl PlannerKind {
 pub struct PlannerConfig {
     /// Which planner flies the drone (default "chomp").
     pub kind: PlannerKind,
-    /// Planning horizon in s (default 8.0).
+    /// Planning horizon in s (default 8.0; valid [waypoint_dt_s, 120], at most 1000 waypoints).
     pub horizon_s: f64,
-    /// Waypoint spacing in s (default 0.2).
+    /// Waypoint spacing in s (default 0.2; valid (0, 10]).
     pub waypoint_dt_s: f64,
-    /// Replanning rate in Hz (default 2.0).
+    /// Replanning rate in Hz (default 2.0; valid (0, 100]).
     pub replan_hz: f64,
     /// The hard safety layer (default true): before the drone flies a plan, the simulator
     /// flies its tracker along it at the tick rate, to rest, and checks every position with
@@ -221,8 +221,14 @@ impl PlannerConfig {
         if self.horizon_s / self.waypoint_dt_s > 1000.0 {
             return err("horizon_s", format!("gives {} waypoints, at most 1000 are allowed", self.horizon_s / self.waypoint_dt_s));
         }
-        if !(self.replan_hz.is_finite() && self.replan_hz > 0.0) {
-            return err("replan_hz", format!("must be > 0 Hz, got {}", self.replan_hz));
+        if !(self.replan_hz.is_finite() && self.replan_hz > 0.0 && self.replan_hz <= 100.0) {
+            return err("replan_hz", format!("must be in (0, 100] Hz, got {}", self.replan_hz));
+        }
+        if self.waypoint_dt_s > 10.0 {
+            return err("waypoint_dt_s", format!("must be at most 10 s, got {}", self.waypoint_dt_s));
+        }
+        if self.horizon_s > 120.0 {
+            return err("horizon_s", format!("must be at most 120 s, got {}", self.horizon_s));
         }
         if !(self.safety_margin_m.is_finite() && (0.0..=2.0).contains(&self.safety_margin_m)) {
             return err("safety_margin_m", format!("must be 0-2 m, got {}", self.safety_margin_m));

@@ -27,19 +27,19 @@ pub struct FrameMetrics {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
-    /// Optimal tilt angle θ_opt in degrees (default 20).
+    /// Optimal tilt angle θ_opt in degrees (default 20; valid [−90, 90]).
     pub theta_opt_deg: f64,
-    /// Tilt tolerance θ_tol in degrees either side of θ_opt (default 15).
+    /// Tilt tolerance θ_tol in degrees either side of θ_opt (default 15; valid (0, 90]).
     pub theta_tol_deg: f64,
     /// Lower bound of a good presence ratio, in percent of the image (default 0.25).
     pub pr_min_percent: f64,
     /// Upper bound of a good presence ratio, in percent of the image (default 2.0).
     pub pr_max_percent: f64,
-    /// Ideal shot length c_opt in decision steps (default 2).
+    /// Ideal shot length c_opt in decision steps (default 2; valid [1, 12]).
     pub c_opt: f64,
-    /// Reward of a frame outside the tilt or presence bounds (default −0.5).
+    /// Reward of a frame outside the tilt or presence bounds (default −0.5; valid [−10, 1]).
     pub out_of_bounds: f64,
-    /// Reward of a step with a collision (default −1.0).
+    /// Reward of a step with a collision (default −1.0; valid [−10, 0]).
     pub collision: f64,
     /// Clip a collision-free step's reward to [−1, 1] (default false: the paper's Eq. 4–5
     /// as written). Off, a negative R_avg divided by a small α_c reaches −0.5/α_c (−6.25 at
@@ -93,8 +93,19 @@ impl RewardConfig {
         if self.pr_max_percent <= self.pr_min_percent || self.pr_max_percent > 100.0 {
             return err("pr_max_percent", format!("must be in (pr_min_percent, 100], got {}", self.pr_max_percent));
         }
-        if self.c_opt < 1.0 {
-            return err("c_opt", format!("must be >= 1 step, got {}", self.c_opt));
+        if !(1.0..=12.0).contains(&self.c_opt) {
+            return err("c_opt", format!("must be 1-12 steps, got {}", self.c_opt));
+        }
+        if self.theta_tol_deg > 90.0 {
+            return err("theta_tol_deg", format!("must be at most 90 degrees, got {}", self.theta_tol_deg));
+        }
+        // A frame out of bounds must not score better than a perfect one, and a crash must be
+        // a punishment.
+        if !(-10.0..=1.0).contains(&self.out_of_bounds) {
+            return err("out_of_bounds", format!("must be within [-10, 1], got {}", self.out_of_bounds));
+        }
+        if !(-10.0..=0.0).contains(&self.collision) {
+            return err("collision", format!("must be within [-10, 0], got {}", self.collision));
         }
         Ok(())
     }

@@ -13,11 +13,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TimeConfig {
-    /// Simulation tick (one camera frame) in s (default 0.1).
+    /// Simulation tick (one camera frame) in s (default 0.1; valid (0, 1]).
     pub tick_s: f64,
-    /// Decision step in s (default 6.0).
+    /// Decision step in s (default 6.0; valid [tick_s, 600]).
     pub step_s: f64,
-    /// Decision steps per episode (default 5).
+    /// Decision steps per episode (default 5; valid 1–12).
     pub steps_per_episode: u32,
 }
 
@@ -38,22 +38,23 @@ impl TimeConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
-    /// Walking speed in m/s (default 1.4).
+    /// Walking speed in m/s (default 1.4; valid (0, 10]).
     pub speed: f64,
-    /// Body height in m (default 1.8).
+    /// Body height in m (default 1.8; valid (0, 10]).
     pub height: f64,
-    /// Body radius in m (default 0.3).
+    /// Body radius in m (default 0.3; valid (0, 5]).
     pub radius: f64,
     /// How far ahead on its path the actor aims, in m; larger gives wider, smoother turns
-    /// (default 2.0).
+    /// (default 2.0; valid (0, 50]).
     pub lookahead_m: f64,
-    /// Time constant of the heading smoothing in s (default 0.5).
+    /// Time constant of the heading smoothing in s (default 0.5; valid (0, 30]).
     pub heading_tau_s: f64,
-    /// Window of observed positions the constant-velocity forecast uses, in s (default 1.0).
+    /// Window of observed positions the constant-velocity forecast uses, in s (default 1.0;
+    /// valid (0, 30]).
     pub forecast_window_s: f64,
-    /// Cells lower than this are walkable, in m (default 0.3).
+    /// Cells lower than this are walkable, in m (default 0.3; valid (0, 10]).
     pub walkable_max_height: f64,
-    /// A roaming goal lies at most this far from the actor, in m (default 80).
+    /// A roaming goal lies at most this far from the actor, in m (default 80; valid (0, 10000]).
     pub roam_max_goal_m: f64,
 }
 
@@ -76,15 +77,15 @@ impl Default for ActorConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DroneConfig {
-    /// Max speed in m/s (default 5.0).
+    /// Max speed in m/s (default 5.0; valid (0, 50]).
     pub max_speed: f64,
-    /// Max acceleration in m/s² (default 3.0).
+    /// Max acceleration in m/s² (default 3.0; valid (0, 50]).
     pub max_accel: f64,
-    /// Body radius in m (default 0.5).
+    /// Body radius in m (default 0.5; valid (0, 5]).
     pub radius: f64,
-    /// Position gain of the trajectory tracker in 1/s² (default 4.0).
+    /// Position gain of the trajectory tracker in 1/s² (default 4.0; valid (0, 1000]).
     pub track_kp: f64,
-    /// Velocity gain of the trajectory tracker in 1/s (default 3.0).
+    /// Velocity gain of the trajectory tracker in 1/s (default 3.0; valid (0, 1000]).
     pub track_kd: f64,
 }
 
@@ -98,18 +99,19 @@ impl Default for DroneConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
-    /// Image width in pixels (default 640).
+    /// Image width in pixels (default 640; valid 16–8192).
     pub width: u32,
-    /// Image height in pixels (default 360).
+    /// Image height in pixels (default 360; valid 16–8192).
     pub height: u32,
-    /// Horizontal field of view in degrees (default 90).
+    /// Horizontal field of view in degrees (default 90; valid (1, 179)).
     pub hfov_deg: f64,
-    /// Visibility samples across the actor's silhouette (default 4).
+    /// Visibility samples across the actor's silhouette (default 4; valid ≥ 1, at most 4096
+    /// samples in all).
     pub samples_across: u32,
     /// Visibility samples up the actor's body (default 8; 4 × 8 = 32 in all).
     pub samples_up: u32,
     /// A frame counts as occluded in evaluations when at least this fraction of the actor
-    /// is hidden (default 0.5).
+    /// is hidden (default 0.5; valid [0, 1]).
     pub occluded_threshold: f64,
 }
 
@@ -130,7 +132,8 @@ impl CameraConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShotConfig {
-    /// Horizontal distance of the ideal camera position from the actor in m (default 8.0).
+    /// Horizontal distance of the ideal camera position from the actor in m (default 8.0;
+    /// valid (0, 100]).
     pub distance: f64,
 }
 
@@ -200,27 +203,29 @@ impl Config {
     /// Checks every value; the error names the field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let err = |field: &str, reason: String| Err(ConfigError { path: None, field: field.to_string(), reason });
-        let positive = [
-            ("time.tick_s", self.time.tick_s),
-            ("time.step_s", self.time.step_s),
-            ("actor.speed", self.actor.speed),
-            ("actor.height", self.actor.height),
-            ("actor.radius", self.actor.radius),
-            ("actor.lookahead_m", self.actor.lookahead_m),
-            ("actor.heading_tau_s", self.actor.heading_tau_s),
-            ("actor.forecast_window_s", self.actor.forecast_window_s),
-            ("actor.walkable_max_height", self.actor.walkable_max_height),
-            ("actor.roam_max_goal_m", self.actor.roam_max_goal_m),
-            ("drone.max_speed", self.drone.max_speed),
-            ("drone.max_accel", self.drone.max_accel),
-            ("drone.radius", self.drone.radius),
-            ("drone.track_kp", self.drone.track_kp),
-            ("drone.track_kd", self.drone.track_kd),
-            ("shot.distance", self.shot.distance),
+        // Every number has a range a filming drone and a walking person can have; values
+        // outside it are refused rather than simulated into panics or memory bombs.
+        let ranges = [
+            ("time.tick_s", self.time.tick_s, 1.0),
+            ("time.step_s", self.time.step_s, 600.0),
+            ("actor.speed", self.actor.speed, 10.0),
+            ("actor.height", self.actor.height, 10.0),
+            ("actor.radius", self.actor.radius, 5.0),
+            ("actor.lookahead_m", self.actor.lookahead_m, 50.0),
+            ("actor.heading_tau_s", self.actor.heading_tau_s, 30.0),
+            ("actor.forecast_window_s", self.actor.forecast_window_s, 30.0),
+            ("actor.walkable_max_height", self.actor.walkable_max_height, 10.0),
+            ("actor.roam_max_goal_m", self.actor.roam_max_goal_m, 10_000.0),
+            ("drone.max_speed", self.drone.max_speed, 50.0),
+            ("drone.max_accel", self.drone.max_accel, 50.0),
+            ("drone.radius", self.drone.radius, 5.0),
+            ("drone.track_kp", self.drone.track_kp, 1000.0),
+            ("drone.track_kd", self.drone.track_kd, 1000.0),
+            ("shot.distance", self.shot.distance, 100.0),
         ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return err(field, format!("must be a number > 0, got {v}"));
+        for (field, v, max) in ranges {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return err(field, format!("must be in (0, {max}], got {v}"));
             }
         }
         if self.time.step_s < self.time.tick_s {

@@ -521,8 +521,11 @@ fn start_position(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, h
     let r = cfg.drone.radius + if cfg.planner.safety { cfg.planner.safety_margin_m } else { 0.0 };
     let ceiling = map.max_height() + 10.0;
     let raised = |mut p: DVec3| {
-        p.x = p.x.clamp(r + 0.1, map.width_m() - r - 0.1);
-        p.y = p.y.clamp(r + 0.1, map.depth_m() - r - 0.1);
+        // Inside the map by the body's radius where the map is wide enough; its middle
+        // where it is not (the collision rule then ends the episode at once).
+        let inside = |v: f64, size: f64| if size > 2.0 * (r + 0.1) { v.clamp(r + 0.1, size - r - 0.1) } else { size * 0.5 };
+        p.x = inside(p.x, map.width_m());
+        p.y = inside(p.y, map.depth_m());
         while collides(map, p, r) && p.z < ceiling {
             p.z += 0.5;
         }
