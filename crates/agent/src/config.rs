@@ -351,11 +351,7 @@ fn take_table<T: serde::de::DeserializeOwned + Default>(table: &mut toml::Table,
                     let line_start = text[..start].rfind('\n').map(|i| i + 1).unwrap_or(0);
                     Some(text[line_start..].lines().next()?.split('=').next()?.trim().to_string())
                 });
-                ConfigError {
-                    path: path.map(Path::to_path_buf),
-                    field: key.filter(|k| !k.is_empty()).map(|k| format!("{name}.{k}")).unwrap_or_else(|| name.into()),
-                    reason: e.message().replace('\n', " "),
-                }
+                ConfigError { path: path.map(Path::to_path_buf), field: key.filter(|k| !k.is_empty()).map(|k| format!("{name}.{k}")).unwrap_or_else(|| name.into()), reason: e.message().replace('\n', " ") }
             })
         }
         Some(_) => Err(ConfigError { path: path.map(Path::to_path_buf), field: name.into(), reason: "must be a table".into() }),

@@ -35,9 +35,9 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::{AgentConfig, TrainConfig};
 use crate::error::AgentError;
-use crate::reward_source::{Handcrafted, Rated, RewardSource};
 use crate::net::{ACTIONS, FastNet, NetShape, QNet, State, greedy};
 use crate::replay::{Replay, Transition};
+use crate::reward_source::{Handcrafted, Rated, RewardSource};
 
 /// Seed of the initial weights, derived from the run's seed.
 pub fn init_seed(seed: u64) -> u64 {

@@ -305,11 +305,7 @@ pub fn encode(states: &[&State], device: &Device) -> (Tensor<2>, Tensor<2>, Tens
         shot[k * ACTIONS + (s.shot as usize % ACTIONS)] = 1.0;
         count.push(s.count_norm);
     }
-    (
-        Tensor::from_data(TensorData::new(map, [b, CROP_CELLS]), device),
-        Tensor::from_data(TensorData::new(shot, [b, ACTIONS]), device),
-        Tensor::from_data(TensorData::new(count, [b, 1]), device),
-    )
+    (Tensor::from_data(TensorData::new(map, [b, CROP_CELLS]), device), Tensor::from_data(TensorData::new(shot, [b, ACTIONS]), device), Tensor::from_data(TensorData::new(count, [b, 1]), device))
 }
 
 /// The greedy action of a row of Q-values: the highest, ties to the lowest index (a NaN

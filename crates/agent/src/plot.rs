@@ -33,13 +33,7 @@ where
         (y_lo, y_hi) = (-1.0, 1.0);
     }
     let pad = ((y_hi - y_lo) * 0.1).max(0.05);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 16))
-        .margin(10)
-        .x_label_area_size(36)
-        .y_label_area_size(52)
-        .build_cartesian_2d(0.0..x_max * 1.02, (y_lo - pad)..(y_hi + pad))
-        .map_err(|e| e.to_string())?;
+    let mut chart = ChartBuilder::on(&root).caption(title, ("sans-serif", 16)).margin(10).x_label_area_size(36).y_label_area_size(52).build_cartesian_2d(0.0..x_max * 1.02, (y_lo - pad)..(y_hi + pad)).map_err(|e| e.to_string())?;
     chart
         .configure_mesh()
         .x_desc("episode")

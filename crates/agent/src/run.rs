@@ -19,10 +19,10 @@ use cinedrone_world::World;
 
 use crate::checkpoint;
 use crate::config::{RewardSourceKind, TrainConfig, files};
-use crate::reward_source::{Handcrafted, RewardSource, SyntheticRaters};
 use crate::dqn::{Dqn, EpisodeLog};
 use crate::error::AgentError;
 use crate::plot;
+use crate::reward_source::{Handcrafted, RewardSource, SyntheticRaters};
 use crate::weights;
 
 /// What to train.
@@ -75,20 +75,7 @@ pub fn metrics_csv(log: &[EpisodeLog]) -> String {
     let mut s = String::from("episode,steps,mean_reward_per_step,return,epsilon,loss,updates,collided,rated_steps,mean_handcrafted_reward_per_step\n");
     for e in log {
         let loss = e.loss.map(|l| l.to_string()).unwrap_or_default();
-        let _ = writeln!(
-            s,
-            "{},{},{},{},{},{},{},{},{},{}",
-            e.episode + 1,
-            e.steps,
-            e.mean_reward_per_step(),
-            e.total_reward,
-            e.epsilon,
-            loss,
-            e.updates,
-            e.collided as u8,
-            e.rated_steps,
-            e.mean_handcrafted_per_step()
-        );
+        let _ = writeln!(s, "{},{},{},{},{},{},{},{},{},{}", e.episode + 1, e.steps, e.mean_reward_per_step(), e.total_reward, e.epsilon, loss, e.updates, e.collided as u8, e.rated_steps, e.mean_handcrafted_per_step());
     }
     s
 }
@@ -135,11 +122,7 @@ pub fn builtin_source(ctx: &SourceContext) -> Result<Box<dyn RewardSource>, Agen
     match ctx.config.agent.reward_source {
         RewardSourceKind::Handcrafted => Ok(Box::new(Handcrafted)),
         RewardSourceKind::Raters => Ok(Box::new(SyntheticRaters::new(&ctx.config.raters, &ctx.config.sim.reward))),
-        RewardSourceKind::Human => Err(AgentError::Config(cinedrone_sim::ConfigError {
-            path: None,
-            field: "agent.reward_source".into(),
-            reason: "\"human\" needs people rating live: run `cinedrone rate` (train takes handcrafted or raters)".into(),
-        })),
+        RewardSourceKind::Human => Err(AgentError::Config(cinedrone_sim::ConfigError { path: None, field: "agent.reward_source".into(), reason: "\"human\" needs people rating live: run `cinedrone rate` (train takes handcrafted or raters)".into() })),
     }
 }
 
@@ -166,13 +149,7 @@ pub fn lock_run_dir(out: &Path) -> Result<std::fs::File, AgentError> {
     let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&path).map_err(|e| AgentError::io(&path, e))?;
     match file.try_lock() {
         Ok(()) => Ok(file),
-        Err(std::fs::TryLockError::WouldBlock) => Err(AgentError::io(
-            out,
-            std::io::Error::new(
-                std::io::ErrorKind::ResourceBusy,
-                "another training run is using this directory (it holds DIR/.lock); wait for it to finish or choose another --out",
-            ),
-        )),
+        Err(std::fs::TryLockError::WouldBlock) => Err(AgentError::io(out, std::io::Error::new(std::io::ErrorKind::ResourceBusy, "another training run is using this directory (it holds DIR/.lock); wait for it to finish or choose another --out"))),
         Err(std::fs::TryLockError::Error(e)) => Err(AgentError::io(&path, e)),
     }
 }
@@ -185,13 +162,8 @@ pub fn remove_stale_scratch(out: &Path) -> usize {
     let mut removed = 0;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        let ours = files::WRITTEN.iter().any(|f| {
-            name.strip_prefix('.')
-                .and_then(|n| n.strip_prefix(*f))
-                .and_then(|n| n.strip_prefix('.'))
-                .and_then(|n| n.strip_suffix(".tmp"))
-                .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
-        });
+        let ours =
+            files::WRITTEN.iter().any(|f| name.strip_prefix('.').and_then(|n| n.strip_prefix(*f)).and_then(|n| n.strip_prefix('.')).and_then(|n| n.strip_suffix(".tmp")).is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())));
         if ours && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
             removed += 1;
         }

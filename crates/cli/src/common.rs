@@ -5,10 +5,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
 use cinedrone_planner::PlannerKind;
 use cinedrone_sim::{BUILTIN_POLICIES, Config, Env, Geometry, Policy, builtin_policy};
 use cinedrone_world::{World, generate};
+use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// The flags that pick the world, route and simulator config of a command that flies

@@ -57,10 +57,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         use std::io::Write;
         let record = format!("{json}\n");
         type Fill<'a> = Box<dyn FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()> + 'a>;
-        let files: Vec<(std::path::PathBuf, Fill)> = vec![
-            (out.clone(), Box::new(|w| w.write_all(record.as_bytes()))),
-            (out.with_extension("config.toml"), Box::new(|w| w.write_all(config_toml.as_bytes()))),
-        ];
+        let files: Vec<(std::path::PathBuf, Fill)> = vec![(out.clone(), Box::new(|w| w.write_all(record.as_bytes()))), (out.with_extension("config.toml"), Box::new(|w| w.write_all(config_toml.as_bytes())))];
         cinedrone_world::file::write_all_or_none(files)?;
     }
     if a.json {
@@ -74,10 +71,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
 fn print_table(records: &[EvalRecord], secs: &[f64]) {
     let r0 = &records[0];
     println!("{} / {}, planner {}, {} episodes, seed {}", r0.world, r0.route, r0.planner, r0.episodes, r0.seed);
-    println!(
-        "{:<10} {:>11} {:>6} {:>9} {:>9} {:>8} {:>8} {:>7} {:>6} {:>9} {:>7}",
-        "policy", "reward/step", "std", "collision", "occluded", "tilt ok", "pres ok", "switch", "180°", "shot len", "wall s"
-    );
+    println!("{:<10} {:>11} {:>6} {:>9} {:>9} {:>8} {:>8} {:>7} {:>6} {:>9} {:>7}", "policy", "reward/step", "std", "collision", "occluded", "tilt ok", "pres ok", "switch", "180°", "shot len", "wall s");
     for (r, s) in records.iter().zip(secs) {
         println!(
             "{:<10} {:>11.4} {:>6.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>7.3} {:>6} {:>9.2} {:>7.1}",

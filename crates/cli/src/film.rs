@@ -155,14 +155,7 @@ pub fn run(a: FilmArgs) -> Result<()> {
     pb.finish_and_clear();
     let shots: Vec<&str> = steps.iter().map(|s| s.shot.name()).collect();
     let total: f64 = steps.iter().map(|s| s.reward.total).sum();
-    eprintln!(
-        "wrote {} ({n} frames, {:.1} s at {} fps, {w}x{h}); shots {} -> {:.3} per step",
-        a.out.display(),
-        n as f64 / a.fps,
-        a.fps,
-        shots.join(" "),
-        total / steps.len().max(1) as f64
-    );
+    eprintln!("wrote {} ({n} frames, {:.1} s at {} fps, {w}x{h}); shots {} -> {:.3} per step", a.out.display(), n as f64 / a.fps, a.fps, shots.join(" "), total / steps.len().max(1) as f64);
     if timeline.end() + 1e-9 < a.duration {
         eprintln!("note: the episode lasts {:.1} s, shorter than --duration {}", timeline.end(), a.duration);
     }

@@ -151,9 +151,7 @@ pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
     let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: token.clone(), speed: 1000.0 };
     println!("bench rate: {raters} concurrent raters × {per_rater} ratings, blockworld-train / path, speed 1000×, SQLite WAL synchronous=FULL");
     let (tx, rx) = std::sync::mpsc::channel::<(SocketAddr, Arc<cinedrone_web::rate::Hub>)>();
-    let trainer = std::thread::spawn(move || {
-        cinedrone_web::rate::run(job, &opts, &mut |s, hub| tx.send((s.addr, hub.clone())).unwrap(), &mut |_, _| {})
-    });
+    let trainer = std::thread::spawn(move || cinedrone_web::rate::run(job, &opts, &mut |s, hub| tx.send((s.addr, hub.clone())).unwrap(), &mut |_, _| {}));
     let (addr, hub) = rx.recv().context("the rating server did not start")?;
     let finished = Arc::new(AtomicBool::new(false));
     let pb = crate::common::progress((raters * per_rater) as u64, "ratings");

@@ -101,11 +101,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         eprintln!("warning: {w}");
     }
     let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
-    let source = if report.config.agent.reward_source == RewardSourceKind::Handcrafted {
-        String::new()
-    } else {
-        format!(" from {}; hand-crafted reward/step {:.4}", report.source, report.final_handcrafted_per_step)
-    };
+    let source = if report.config.agent.reward_source == RewardSourceKind::Handcrafted { String::new() } else { format!(" from {}; hand-crafted reward/step {:.4}", report.source, report.final_handcrafted_per_step) };
     println!(
         "trained {} / {}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}{source}",
         a.world,

@@ -43,15 +43,7 @@ pub fn run(a: WorldsArgs) -> Result<()> {
                 RouteEntry { name: r, length_m }
             })
             .collect();
-        worlds.push(WorldEntry {
-            name: w.name.clone(),
-            description: w.description.clone(),
-            width_m: w.map.width_m(),
-            depth_m: w.map.depth_m(),
-            cell_m: w.map.cell(),
-            max_height_m: (w.map.max_height() * 10.0).round() / 10.0,
-            routes,
-        });
+        worlds.push(WorldEntry { name: w.name.clone(), description: w.description.clone(), width_m: w.map.width_m(), depth_m: w.map.depth_m(), cell_m: w.map.cell(), max_height_m: (w.map.max_height() * 10.0).round() / 10.0, routes });
     }
     if a.json {
         println!("{}", serde_json::to_string(&serde_json::json!({ "worlds": worlds }))?);
@@ -59,10 +51,14 @@ pub fn run(a: WorldsArgs) -> Result<()> {
     }
     println!("{:<18} {:>11} {:>6}  routes", "world", "size (m)", "cell");
     for w in &worlds {
-        let routes: Vec<String> = w.routes.iter().map(|r| match r.length_m {
-            Some(l) => format!("{} ({l:.0} m)", r.name),
-            None => r.name.clone(),
-        }).collect();
+        let routes: Vec<String> = w
+            .routes
+            .iter()
+            .map(|r| match r.length_m {
+                Some(l) => format!("{} ({l:.0} m)", r.name),
+                None => r.name.clone(),
+            })
+            .collect();
         println!("{:<18} {:>11} {:>6}  {}", w.name, format!("{:.0}x{:.0}", w.width_m, w.depth_m), w.cell_m, routes.join(", "));
         println!("{:<18} {}", "", w.description);
     }

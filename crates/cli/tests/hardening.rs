@@ -343,10 +343,7 @@ fn absurd_config_values_are_refused_by_name() {
     ] {
         let cfg = dir.path().join(format!("{table}-{key}.toml"));
         std::fs::write(&cfg, format!("[{table}]\n{key} = {value}\n")).unwrap();
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_cinedrone"))
-            .args(["eval", "--world", "blockworld-train", "--route", "path", "--episodes", "1", "--config", cfg.to_str().unwrap()])
-            .output()
-            .unwrap();
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(["eval", "--world", "blockworld-train", "--route", "path", "--episodes", "1", "--config", cfg.to_str().unwrap()]).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{table}.{key} = {value}: {err}");
         assert!(err.lines().any(|l| l.starts_with("error:") && l.contains(&format!("{table}.{key}"))), "{table}.{key} = {value}: {err}");

@@ -279,10 +279,7 @@ fn fill_holes(heights: &mut [f64], classes: &mut [ObjectClass], rows: usize, col
     accepted.sort_by_key(|&i| step[i]);
     for &i in &accepted {
         let h = filled[i];
-        let best = neighbours(i, rows, cols)
-            .filter(|&j| step[j] < step[i])
-            .min_by(|&a, &b| (filled[a] - h).abs().total_cmp(&(filled[b] - h).abs()))
-            .expect("a filled cell has a neighbour filled before it");
+        let best = neighbours(i, rows, cols).filter(|&j| step[j] < step[i]).min_by(|&a, &b| (filled[a] - h).abs().total_cmp(&(filled[b] - h).abs())).expect("a filled cell has a neighbour filled before it");
         heights[i] = h;
         classes[i] = classes[best];
     }
@@ -317,9 +314,7 @@ fn fit_plane(pts: &[(f64, f64, f64)], keep: &[bool]) -> (f64, f64, f64) {
     let ridge = 1e-6 * (n + sxx + syy);
     let m = [[n, sx, sy], [sx, sxx + ridge, sxy], [sy, sxy, syy + ridge]];
     let rhs = [sz, sxz, syz];
-    let det = |m: &[[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
+    let det = |m: &[[f64; 3]; 3]| m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
     let d = det(&m);
     if n == 0.0 || d.abs() < 1e-12 {
         return (if n > 0.0 { sz / n } else { f64::NAN }, 0.0, 0.0);

@@ -73,15 +73,7 @@ pub struct ImportOptions {
 
 impl Default for ImportOptions {
     fn default() -> Self {
-        ImportOptions {
-            cell: 1.0,
-            units: None,
-            routes: vec![],
-            ground_window_m: 15.0,
-            max_fill_cells: 3,
-            max_cells: cinedrone_world::limits::MAX_CELLS,
-            name: None,
-        }
+        ImportOptions { cell: 1.0, units: None, routes: vec![], ground_window_m: 15.0, max_fill_cells: 3, max_cells: cinedrone_world::limits::MAX_CELLS, name: None }
     }
 }
 
@@ -263,10 +255,7 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
         FinishError::TooHigh { row, col, height } => ImportError::OutOfLimits {
             path: path.to_path_buf(),
             field: "heights".into(),
-            reason: format!(
-                "cell (row {row}, col {col}) is {height:.1} m above the ground, the limit is {} m (a spike or an unmarked no-data value?)",
-                cinedrone_world::limits::MAX_HEIGHT_M
-            ),
+            reason: format!("cell (row {row}, col {col}) is {height:.1} m above the ground, the limit is {} m (a spike or an unmarked no-data value?)", cinedrone_world::limits::MAX_HEIGHT_M),
         },
         FinishError::Inconsistent(e) => ImportError::corrupt(path, format!("the imported grid is inconsistent: {e}")),
     })?;
@@ -284,26 +273,9 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
     let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let name = opts.name.clone().unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "imported".into()));
     let (hu, vu, units_from) = units;
-    let description = format!(
-        "imported from {file_name} ({source}{}), {hu} ({units_from}), {}; south-west corner at ({:.3}, {:.3}) in the source coordinates",
-        points.map(|p| format!(", {p} points")).unwrap_or_default(),
-        done.ground,
-        origin.x,
-        origin.y
-    );
+    let description =
+        format!("imported from {file_name} ({source}{}), {hu} ({units_from}), {}; south-west corner at ({:.3}, {:.3}) in the source coordinates", points.map(|p| format!(", {p} points")).unwrap_or_default(), done.ground, origin.x, origin.y);
     let world = World { name, description, map, routes };
-    let report = ImportReport {
-        format,
-        source,
-        units: hu,
-        vertical_units: vu,
-        units_from,
-        origin,
-        points,
-        ground: done.ground,
-        filled_cells: done.filled_cells,
-        off_map_cells: done.off_map_cells,
-        warnings,
-    };
+    let report = ImportReport { format, source, units: hu, vertical_units: vu, units_from, origin, points, ground: done.ground, filled_cells: done.filled_cells, off_map_cells: done.off_map_cells, warnings };
     Ok(Imported { world, report })
 }

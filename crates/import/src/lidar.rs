@@ -110,10 +110,7 @@ fn precheck(path: &Path, file: &mut File, file_len: u64) -> Result<RawHeader, Im
         return Err(ImportError::corrupt(path, format!("truncated LAS {}.{} header: {} bytes, expected {min_header}", version.0, version.1, header_size.min(head.len() as u64))));
     }
     if offset < header_size || offset > file_len {
-        return Err(ImportError::corrupt(
-            path,
-            format!("corrupt LAS header: the point data is said to start at byte {offset}, but the header has {header_size} bytes and the file {file_len}"),
-        ));
+        return Err(ImportError::corrupt(path, format!("corrupt LAS header: the point data is said to start at byte {offset}, but the header has {header_size} bytes and the file {file_len}")));
     }
     if n_vlrs.saturating_mul(54) > offset - header_size {
         return Err(ImportError::corrupt(path, format!("corrupt LAS header: {n_vlrs} variable-length records do not fit in the {} bytes before the points", offset - header_size)));
@@ -146,12 +143,7 @@ fn precheck(path: &Path, file: &mut File, file_len: u64) -> Result<RawHeader, Im
     if !compressed {
         let need = offset + points * record_len;
         if need > file_len {
-            return Err(ImportError::corrupt(
-                path,
-                format!(
-                    "truncated: the header promises {points} points of {record_len} bytes from byte {offset} ({need} bytes in all), the file has {file_len}"
-                ),
-            ));
+            return Err(ImportError::corrupt(path, format!("truncated: the header promises {points} points of {record_len} bytes from byte {offset} ({need} bytes in all), the file has {file_len}")));
         }
     }
     if compressed {
@@ -163,10 +155,7 @@ fn precheck(path: &Path, file: &mut File, file_len: u64) -> Result<RawHeader, Im
         let count = le_u32(&head, 243);
         if count > 0 && start > 0 {
             let mut evlr = [0u8; 60];
-            let ok = start.checked_add(60).is_some_and(|e| e <= file_len)
-                && file.seek(SeekFrom::Start(start)).is_ok()
-                && file.read_exact(&mut evlr).is_ok()
-                && le_u64(&evlr, 20).checked_add(start + 60).is_some_and(|e| e <= file_len);
+            let ok = start.checked_add(60).is_some_and(|e| e <= file_len) && file.seek(SeekFrom::Start(start)).is_ok() && file.read_exact(&mut evlr).is_ok() && le_u64(&evlr, 20).checked_add(start + 60).is_some_and(|e| e <= file_len);
             if !ok {
                 return Err(ImportError::corrupt(path, format!("truncated or corrupt: the extended VLRs at byte {start} do not fit in the {file_len}-byte file")));
             }
@@ -285,8 +274,7 @@ fn read_points(path: &Path, file: File, raw: &RawHeader, progress: &mut dyn FnMu
             // Flag and class bytes: legacy formats pack the class in the low 5 bits of byte 15
             // with "withheld" as bit 7; extended formats (6-10) have flags in byte 15 (withheld
             // is bit 2) and the class in byte 16. Byte 14 holds the return counts.
-            let (class, withheld, returns) =
-                if extended { (rec[16], rec[15] & 0x04 != 0, rec[14] >> 4) } else { (rec[15] & 0x1f, rec[15] & 0x80 != 0, (rec[14] >> 3) & 7) };
+            let (class, withheld, returns) = if extended { (rec[16], rec[15] & 0x04 != 0, rec[14] >> 4) } else { (rec[15] & 0x1f, rec[15] & 0x80 != 0, (rec[14] >> 3) & 7) };
             if withheld || NOISE.contains(&class) || !(x.is_finite() && y.is_finite() && z.is_finite()) {
                 dropped += 1;
                 continue;
@@ -338,18 +326,11 @@ impl Cloud {
         // Corrupt scale factors or offsets show as absurd extents (or overflow f32 to
         // infinity); no terrain spans 100 km in height, nor a grid a billion metres.
         if !(h.is_finite() && h <= MAX_EXTENT_M / 10.0 && w.is_finite() && d.is_finite() && w.max(d) <= MAX_EXTENT_M) {
-            return Err(ImportError::corrupt(
-                path,
-                format!("the points span {w:.1} × {d:.1} m and {h:.1} m in height: corrupt scale factors or offsets, or wrong units"),
-            ));
+            return Err(ImportError::corrupt(path, format!("the points span {w:.1} × {d:.1} m and {h:.1} m in height: corrupt scale factors or offsets, or wrong units")));
         }
         let (cols, rows) = (((w / cell).ceil()).max(1.0), ((d / cell).ceil()).max(1.0));
         if cols * rows > max_cells as f64 {
-            return Err(ImportError::option(
-                path,
-                "cell",
-                format!("{cell} m cells over the {w:.1} × {d:.1} m cloud make {cols} × {rows} = {} cells, more than the limit of {max_cells}; use a larger cell", cols * rows),
-            ));
+            return Err(ImportError::option(path, "cell", format!("{cell} m cells over the {w:.1} × {d:.1} m cloud make {cols} × {rows} = {} cells, more than the limit of {max_cells}; use a larger cell", cols * rows)));
         }
         let (cols, rows) = (cols as usize, rows as usize);
         let n = rows * cols;

@@ -79,8 +79,7 @@ fn geo_tags(path: &Path) -> Option<GeoTags> {
 pub(crate) fn read_geotiff(path: &Path) -> Result<SourceRaster, ImportError> {
     // The TIFF decoder is meant not to panic on bad input; the guard costs nothing and keeps
     // the promise of an error, not a crash, should it ever do so.
-    let read = catch_unwind(AssertUnwindSafe(|| cinedrone_world::file::read_raster(path)))
-        .map_err(|_| ImportError::corrupt(path, "corrupt TIFF: the decoder failed on malformed data"))?;
+    let read = catch_unwind(AssertUnwindSafe(|| cinedrone_world::file::read_raster(path))).map_err(|_| ImportError::corrupt(path, "corrupt TIFF: the decoder failed on malformed data"))?;
     let r = read.map_err(|e| match e {
         WorldError::Io { reason, .. } => ImportError::Io { path: path.to_path_buf(), reason },
         WorldError::Invalid { reason, .. } => ImportError::corrupt(path, reason),
@@ -118,18 +117,7 @@ pub(crate) fn read_geotiff(path: &Path) -> Result<SourceRaster, ImportError> {
     };
     let mut values = r.values;
     mark_nodata(&mut values, r.nodata);
-    let raster = SourceRaster {
-        rows: r.rows,
-        cols: r.cols,
-        values,
-        west,
-        south: north - r.rows as f64 * py,
-        px,
-        py,
-        units,
-        what: format!("GeoTIFF, {} × {} pixels", r.cols, r.rows),
-        warnings,
-    };
+    let raster = SourceRaster { rows: r.rows, cols: r.cols, values, west, south: north - r.rows as f64 * py, px, py, units, what: format!("GeoTIFF, {} × {} pixels", r.cols, r.rows), warnings };
     if raster.valid() == 0 {
         let nd = r.nodata.map(|v| format!(" (GDAL_NODATA {v})")).unwrap_or_default();
         return Err(ImportError::empty(path, format!("every one of the {} pixels is no data{nd}", r.rows * r.cols)));
@@ -185,9 +173,7 @@ pub(crate) fn read_ascii_grid(path: &Path) -> Result<SourceRaster, ImportError> 
     if !(px.is_finite() && py.is_finite() && px > 0.0 && py > 0.0) {
         return Err(bad(format!("header 'cellsize': {px} × {py} must be positive and finite")));
     }
-    let n = ncols.checked_mul(nrows).filter(|&n| n <= MAX_SOURCE_VALUES).ok_or_else(|| {
-        ImportError::unsupported(path, format!("{ncols} × {nrows} cells is more than the importer handles ({MAX_SOURCE_VALUES})"))
-    })?;
+    let n = ncols.checked_mul(nrows).filter(|&n| n <= MAX_SOURCE_VALUES).ok_or_else(|| ImportError::unsupported(path, format!("{ncols} × {nrows} cells is more than the importer handles ({MAX_SOURCE_VALUES})")))?;
     let mut values = Vec::with_capacity(n);
     for t in tokens {
         if values.len() == n {
@@ -228,11 +214,7 @@ impl SourceRaster {
         let tcols = ((w / cell) - 1e-9).ceil().max(1.0);
         let trows = ((d / cell) - 1e-9).ceil().max(1.0);
         if tcols * trows > max_cells as f64 {
-            return Err(ImportError::option(
-                path,
-                "cell",
-                format!("{cell} m cells over the {w:.1} × {d:.1} m raster make {tcols} × {trows} = {} cells, more than the limit of {max_cells}; use a larger cell", tcols * trows),
-            ));
+            return Err(ImportError::option(path, "cell", format!("{cell} m cells over the {w:.1} × {d:.1} m raster make {tcols} × {trows} = {} cells, more than the limit of {max_cells}; use a larger cell", tcols * trows)));
         }
         let (tc, tr) = (tcols as usize, trows as usize);
         let n = tr * tc;
@@ -296,11 +278,7 @@ impl SourceRaster {
                     let (lo, hi) = q.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
                     // Next to no data, or across a step steeper than about 27° (a wall, a
                     // cliff): the pixel the cell centre falls in, so edges stay sharp.
-                    let v = if q.iter().any(|v| v.is_nan()) || (hi - lo) * kv > 0.5 * pxm.max(pym) {
-                        own
-                    } else {
-                        (q[0] * (1.0 - tj) + q[1] * tj) * (1.0 - ti) + (q[2] * (1.0 - tj) + q[3] * tj) * ti
-                    };
+                    let v = if q.iter().any(|v| v.is_nan()) || (hi - lo) * kv > 0.5 * pxm.max(pym) { own } else { (q[0] * (1.0 - tj) + q[1] * tj) * (1.0 - ti) + (q[2] * (1.0 - tj) + q[3] * tj) * ti };
                     top[r * tc + c] = v * kv;
                     low[r * tc + c] = v * kv;
                 }

@@ -27,17 +27,7 @@ fn write_las(path: &Path, points: &[P], vlrs: Vec<Vlr>) {
     b.vlrs = vlrs;
     let mut w = Writer::from_path(path, b.into_header().unwrap()).unwrap();
     for &(x, y, z, class, ret, nret) in points {
-        w.write_point(Point {
-            x,
-            y,
-            z,
-            classification: Classification::new(class).unwrap(),
-            return_number: ret,
-            number_of_returns: nret,
-            gps_time: Some(0.0),
-            ..Default::default()
-        })
-        .unwrap();
+        w.write_point(Point { x, y, z, classification: Classification::new(class).unwrap(), return_number: ret, number_of_returns: nret, gps_time: Some(0.0), ..Default::default() }).unwrap();
     }
     w.close().unwrap();
 }
@@ -178,10 +168,7 @@ fn routes_in_world_metres_and_geojson() {
     write_las(&p, &scene(true), vec![units_vlr(9001)]);
     let gj = dir.path().join("walk.geojson");
     std::fs::write(&gj, format!(r#"{{"type":"Feature","geometry":{{"type":"LineString","coordinates":[[{},{}],[{},{}]]}}}}"#, X0 + 1.0, Y0 + 1.0, X0 + 1.0, Y0 + 18.0)).unwrap();
-    let opts = ImportOptions {
-        routes: vec![parse_route_arg("street=1,1;22,1").unwrap(), ("walk".into(), RouteSpec::GeoJson(gj.clone()))],
-        ..Default::default()
-    };
+    let opts = ImportOptions { routes: vec![parse_route_arg("street=1,1;22,1").unwrap(), ("walk".into(), RouteSpec::GeoJson(gj.clone()))], ..Default::default() };
     let w = import_las(&p, &opts).unwrap();
     assert_eq!(w.route_names(), ["street", "walk", "roam"]);
     assert_eq!(w.routes["walk"].points, vec![DVec2::new(1.0, 1.0), DVec2::new(1.0, 18.0)]);
@@ -521,18 +508,7 @@ fn heights_above_the_limit_are_refused() {
 /// A minimal little-endian baseline TIFF of 16-bit float samples (the `tiff` crate's encoder
 /// has no f16 colour type), all `bits` (an IEEE half).
 fn f16_tiff(path: &Path, w: u16, h: u16, bits: u16) {
-    let entries: [(u16, u16, u32); 10] = [
-        (256, 3, w as u32),
-        (257, 3, h as u32),
-        (258, 3, 16),
-        (259, 3, 1),
-        (262, 3, 1),
-        (273, 4, 8 + 2 + 10 * 12 + 4),
-        (277, 3, 1),
-        (278, 3, h as u32),
-        (279, 4, w as u32 * h as u32 * 2),
-        (339, 3, 3),
-    ];
+    let entries: [(u16, u16, u32); 10] = [(256, 3, w as u32), (257, 3, h as u32), (258, 3, 16), (259, 3, 1), (262, 3, 1), (273, 4, 8 + 2 + 10 * 12 + 4), (277, 3, 1), (278, 3, h as u32), (279, 4, w as u32 * h as u32 * 2), (339, 3, 3)];
     let mut b: Vec<u8> = b"II".to_vec();
     b.extend(42u16.to_le_bytes());
     b.extend(8u32.to_le_bytes());

@@ -13,15 +13,7 @@ fn plan(c: &mut Criterion) {
     // The actor walks north along the path at x = 32; the left shot is 8 m west of it.
     let actor: Vec<DVec3> = (0..=40).map(|k| DVec3::new(32.0, 60.0 + 0.28 * k as f64, 0.9)).collect();
     let shot: Vec<DVec3> = actor.iter().map(|a| DVec3::new(a.x - 8.0, a.y, a.z + 2.91)).collect();
-    let req = PlanRequest {
-        t0: 0.0,
-        dt: 0.2,
-        pos: DVec3::new(30.0, 57.0, 3.8),
-        vel: DVec3::new(0.0, 1.4, 0.0),
-        shot: &shot,
-        actor: &actor,
-        limits: Limits { max_speed: 5.0, max_accel: 3.0, radius: 0.5 },
-    };
+    let req = PlanRequest { t0: 0.0, dt: 0.2, pos: DVec3::new(30.0, 57.0, 3.8), vel: DVec3::new(0.0, 1.4, 0.0), shot: &shot, actor: &actor, limits: Limits { max_speed: 5.0, max_accel: 3.0, radius: 0.5 } };
     c.bench_function("plan/chomp_cold", |b| {
         b.iter(|| ChompPlanner::new(ChompConfig::default()).plan(&scene, &req));
     });

@@ -37,10 +37,10 @@ impl BandedSpd {
     /// y = self · x.
     #[cfg(test)]
     pub fn mul(&self, x: &[f64], y: &mut [f64]) {
-        for i in 0..self.n {
+        for (i, yi) in y.iter_mut().enumerate().take(self.n) {
             let lo = i.saturating_sub(self.bw);
             let hi = (i + self.bw).min(self.n - 1);
-            y[i] = (lo..=hi).map(|j| self.get(i, j) * x[j]).sum();
+            *yi = (lo..=hi).map(|j| self.get(i, j) * x[j]).sum();
         }
     }
 
@@ -79,6 +79,9 @@ pub struct BandedCholesky {
 
 impl BandedCholesky {
     /// Solves (L·Lᵀ) x = b in place.
+    // The band's index arithmetic reads as the textbook forward and back substitution;
+    // iterator chains over `b` would hide it.
+    #[allow(clippy::needless_range_loop)]
     pub fn solve(&self, b: &mut [f64]) {
         let (n, bw) = (self.l.n, self.l.bw);
         let at = |i: usize, j: usize| self.l.band[i * (bw + 1) + (i - j)];

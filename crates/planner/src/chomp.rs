@@ -123,15 +123,7 @@ impl ChompConfig {
                 return Err((f, format!("must be a number >= 0, got {v}")));
             }
         }
-        let pos = [
-            ("lambda_shot", self.lambda_shot),
-            ("w_acc", self.w_acc),
-            ("epsilon_obs_m", self.epsilon_obs_m),
-            ("epsilon_occ_m", self.epsilon_occ_m),
-            ("eta", self.eta),
-            ("max_step_m", self.max_step_m),
-            ("tolerance_m", self.tolerance_m),
-        ];
+        let pos = [("lambda_shot", self.lambda_shot), ("w_acc", self.w_acc), ("epsilon_obs_m", self.epsilon_obs_m), ("epsilon_occ_m", self.epsilon_occ_m), ("eta", self.eta), ("max_step_m", self.max_step_m), ("tolerance_m", self.tolerance_m)];
         for (f, v) in pos {
             if !(v.is_finite() && v > 0.0) {
                 return Err((f, format!("must be a number > 0, got {v}")));
@@ -347,10 +339,10 @@ impl<'a> Problem<'a> {
             g.iter_mut().for_each(|v| *v = DVec3::ZERO);
         }
         let add = |grad: &mut Option<&mut [DVec3]>, k: isize, v: DVec3| {
-            if k >= 1 {
-                if let Some(g) = grad.as_deref_mut() {
-                    g[k as usize - 1] += v;
-                }
+            if k >= 1
+                && let Some(g) = grad.as_deref_mut()
+            {
+                g[k as usize - 1] += v;
             }
         };
         let mut costs = Costs::default();
@@ -440,10 +432,11 @@ impl ChompPlanner {
 
     /// The Hessian A of J_smooth over n free waypoints spaced dt, and M = A + λ_shot·I factored.
     fn metric(&mut self, n: usize, dt: f64) -> Arc<Metric> {
-        if let Some(m) = &self.metric {
-            if m.n == n && m.dt == dt {
-                return m.clone();
-            }
+        if let Some(m) = &self.metric
+            && m.n == n
+            && m.dt == dt
+        {
+            return m.clone();
         }
         let wv = self.cfg.w_vel / dt;
         let wa = self.cfg.w_acc / (dt * dt * dt);

@@ -20,9 +20,7 @@ fn env_for(kind: PlannerKind) -> Env {
 fn decision_step(c: &mut Criterion) {
     for name in cinedrone_planner::PlannerKind::NAMES {
         let env = env_for(PlannerKind::parse(name).unwrap());
-        c.bench_function(&format!("decision_step/{name}"), |b| {
-            b.iter_batched(|| env.clone(), |mut e| e.step(Shot::Left), criterion::BatchSize::SmallInput)
-        });
+        c.bench_function(&format!("decision_step/{name}"), |b| b.iter_batched(|| env.clone(), |mut e| e.step(Shot::Left), criterion::BatchSize::SmallInput));
     }
 }
 

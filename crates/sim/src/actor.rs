@@ -97,16 +97,14 @@ pub fn shortest_path(map: &HeightMap, a: (usize, usize), b: (usize, usize), max_
         let (lo, hi) = (dr.min(dc), dr.max(dc));
         lo * diagonal + (hi - lo) * straight
     };
-    let (cells, _) = astar(
-        &a,
-        |&(r, c)| neighbours(map, r, c, max_h).map(move |(nr, nc)| ((nr, nc), if nr != r && nc != c { diagonal } else { straight })),
-        heuristic,
-        |p| *p == b,
-    )?;
+    let (cells, _) = astar(&a, |&(r, c)| neighbours(map, r, c, max_h).map(move |(nr, nc)| ((nr, nc), if nr != r && nc != c { diagonal } else { straight })), heuristic, |p| *p == b)?;
     Some(cells.into_iter().map(|(r, c)| map.cell_center(r, c)).collect())
 }
 
 /// How the actor chooses where to walk.
+// The roaming variant carries its generator inline: an actor is cloned at every branch of
+// the oracle's search, and a boxed generator would cost an allocation per clone.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 enum Mode {
     /// Follows a named route, turning back at either end.
@@ -145,13 +143,7 @@ impl Actor {
         let length = path.length();
         let ahead = path.point_at(cfg.lookahead_m) - pos;
         let heading = if ahead.length() > 1e-9 { ahead.y.atan2(ahead.x) } else { 0.0 };
-        Actor {
-            pos,
-            vel: DVec2::ZERO,
-            heading,
-            mode: Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m, rng, label },
-            history: VecDeque::new(),
-        }
+        Actor { pos, vel: DVec2::ZERO, heading, mode: Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m, rng, label }, history: VecDeque::new() }
     }
 
     /// Walks one tick of `dt` seconds at time `t` (the time after the tick).

@@ -60,16 +60,7 @@ pub struct ActorConfig {
 
 impl Default for ActorConfig {
     fn default() -> Self {
-        ActorConfig {
-            speed: 1.4,
-            height: 1.8,
-            radius: 0.3,
-            lookahead_m: 2.0,
-            heading_tau_s: 0.5,
-            forecast_window_s: 1.0,
-            walkable_max_height: cinedrone_world::world::WALKABLE_MAX_HEIGHT,
-            roam_max_goal_m: 80.0,
-        }
+        ActorConfig { speed: 1.4, height: 1.8, radius: 0.3, lookahead_m: 2.0, heading_tau_s: 0.5, forecast_window_s: 1.0, walkable_max_height: cinedrone_world::world::WALKABLE_MAX_HEIGHT, roam_max_goal_m: 80.0 }
     }
 }
 

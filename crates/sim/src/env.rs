@@ -332,20 +332,8 @@ impl Env {
         let pos = start_position(&cfg, map, actor.pos, actor.heading);
         let mut planner = AnyPlanner::from_config(&cfg.planner);
         planner.reset();
-        self.st = State {
-            t: 0.0,
-            tick: 0,
-            step: 0,
-            actor,
-            drone: Drone { pos, vel: DVec3::ZERO },
-            planner,
-            plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![pos, pos] },
-            shot: Shot::Back,
-            count: 0,
-            done: false,
-            az: 0.0,
-            interventions: 0,
-        };
+        self.st =
+            State { t: 0.0, tick: 0, step: 0, actor, drone: Drone { pos, vel: DVec3::ZERO }, planner, plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![pos, pos] }, shot: Shot::Back, count: 0, done: false, az: 0.0, interventions: 0 };
         self.st.az = self.st.actor.forecast_heading() + Shot::Back.azimuth_offset();
         self.observe()
     }
@@ -392,15 +380,7 @@ impl Env {
             shot.push(target);
             actor.push(feet.extend(ground_under(map, feet) + cfg.actor.height * 0.5));
         }
-        OwnedPlanRequest {
-            t0: self.st.t,
-            dt: wdt,
-            pos: self.st.drone.pos,
-            vel: self.st.drone.vel,
-            shot,
-            actor,
-            limits: Limits { max_speed: cfg.drone.max_speed, max_accel: cfg.drone.max_accel, radius: cfg.drone.radius },
-        }
+        OwnedPlanRequest { t0: self.st.t, dt: wdt, pos: self.st.drone.pos, vel: self.st.drone.vel, shot, actor, limits: Limits { max_speed: cfg.drone.max_speed, max_accel: cfg.drone.max_accel, radius: cfg.drone.radius } }
     }
 
     /// The planner in its current (warm-started) state.
@@ -460,17 +440,7 @@ impl Env {
         let switched = action != prev;
         let count = if action == prev { self.st.count + 1 } else { 1 };
         if self.st.done {
-            let info = StepInfo {
-                step: self.st.step,
-                shot: prev,
-                prev_shot: prev,
-                count: self.st.count,
-                switched: false,
-                switch_180: false,
-                reward: RewardBreakdown::default(),
-                safety_interventions: 0,
-                frames: vec![],
-            };
+            let info = StepInfo { step: self.st.step, shot: prev, prev_shot: prev, count: self.st.count, switched: false, switch_180: false, reward: RewardBreakdown::default(), safety_interventions: 0, frames: vec![] };
             return StepOutcome { obs: self.observe(), reward: 0.0, done: true, info };
         }
         self.st.shot = action;
@@ -484,7 +454,7 @@ impl Env {
         let rate = self.orbit_rate();
         for i in 0..n {
             // A new shot mode is planned at once; otherwise at the replanning rate.
-            if i == 0 || self.st.tick % replan_every == 0 {
+            if i == 0 || self.st.tick.is_multiple_of(replan_every) {
                 self.replan();
             }
             let map = &self.geo.world.map;
@@ -506,8 +476,7 @@ impl Env {
         let reward = step_reward(&cfg.reward, &metrics, count);
         let done = reward.collided || self.st.step >= cfg.time.steps_per_episode;
         self.st.done = done;
-        let info =
-            StepInfo { step: self.st.step, shot: action, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(action), reward, safety_interventions: self.st.interventions, frames };
+        let info = StepInfo { step: self.st.step, shot: action, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(action), reward, safety_interventions: self.st.interventions, frames };
         StepOutcome { obs: self.observe(), reward: reward.total, done, info }
     }
 }

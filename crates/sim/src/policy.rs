@@ -100,8 +100,7 @@ fn search(env: &Env, depth: usize) -> (f64, Vec<Shot>) {
     };
     // The top two levels fan out to 16 parallel subtrees; below that it is cheaper to stay
     // on one thread.
-    let results: Vec<(f64, Vec<Shot>)> =
-        if depth < 2 { Shot::ALL.par_iter().map(|s| branch(*s)).collect() } else { Shot::ALL.iter().map(|s| branch(*s)).collect() };
+    let results: Vec<(f64, Vec<Shot>)> = if depth < 2 { Shot::ALL.par_iter().map(|s| branch(*s)).collect() } else { Shot::ALL.iter().map(|s| branch(*s)).collect() };
     let mut best = results[0].clone();
     for r in results.into_iter().skip(1) {
         if r.0 > best.0 {

@@ -40,11 +40,7 @@ fn every_flown_plan_passes_the_collision_rule_and_targets_are_free() {
                     let out = env.step(Shot::from_index(rng.random_range(0..4)));
                     assert!(!out.info.reward.collided, "{name}/{route} seed {seed}: collided in step {}", out.info.step);
                     // The plan in flight, flown on from here, stays clear until the drone rests.
-                    assert!(
-                        plan_is_clear(map, env.drone(), env.plan(), env.time(), dt, &cfg.drone, margin),
-                        "{name}/{route} seed {seed}: the plan in flight after step {} fails the check",
-                        out.info.step
-                    );
+                    assert!(plan_is_clear(map, env.drone(), env.plan(), env.time(), dt, &cfg.drone, margin), "{name}/{route} seed {seed}: the plan in flight after step {} fails the check", out.info.step);
                     plans += 1;
                     if out.done {
                         break;

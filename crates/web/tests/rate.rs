@@ -101,8 +101,7 @@ fn conflicts_commit_before_ack_and_the_closing_rules() {
     assert_eq!(run.rate(id, 4, "carol").0, 409, "a closed step takes no ratings");
     // Carol has been seen now: the open steps wait for her too.
     assert!(run.status()["raters_present"].as_array().unwrap().iter().any(|r| r == "carol"));
-    let (status, reward, n, reason): (String, f64, i64, String) =
-        conn.query_row("SELECT status, reward, n_ratings, close_reason FROM steps WHERE id = ?1", [id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))).unwrap();
+    let (status, reward, n, reason): (String, f64, i64, String) = conn.query_row("SELECT status, reward, n_ratings, close_reason FROM steps WHERE id = ?1", [id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))).unwrap();
     assert_eq!((status.as_str(), n, reason.as_str()), ("closed", 2, "all_raters"));
     assert!((reward - 0.25).abs() < 1e-12, "{reward}");
     // Every rating so far, as CSV, with its step's hand-crafted reward beside it.

@@ -31,18 +31,7 @@ pub enum ObjectClass {
 
 impl ObjectClass {
     /// All classes, in code order.
-    pub const ALL: [ObjectClass; 10] = [
-        ObjectClass::Ground,
-        ObjectClass::Road,
-        ObjectClass::Building,
-        ObjectClass::Roof,
-        ObjectClass::Tree,
-        ObjectClass::Bush,
-        ObjectClass::Rock,
-        ObjectClass::Car,
-        ObjectClass::Pillar,
-        ObjectClass::OffMap,
-    ];
+    pub const ALL: [ObjectClass; 10] = [ObjectClass::Ground, ObjectClass::Road, ObjectClass::Building, ObjectClass::Roof, ObjectClass::Tree, ObjectClass::Bush, ObjectClass::Rock, ObjectClass::Car, ObjectClass::Pillar, ObjectClass::OffMap];
 
     /// The class of a stored byte, if it is a known code.
     pub fn from_code(code: u8) -> Option<ObjectClass> {

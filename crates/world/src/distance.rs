@@ -280,13 +280,13 @@ fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
         return;
     }
     let mut j = 0usize;
-    for q in 0..n {
+    for (q, o) in out.iter_mut().enumerate().take(n) {
         while z[j + 1] < q as f32 {
             j += 1;
         }
         let p = v[j];
         let dq = q as f32 - p as f32;
-        out[q] = dq * dq + f[p];
+        *o = dq * dq + f[p];
     }
 }
 

@@ -106,11 +106,14 @@ pub fn write_temp(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::
     Ok(tmp)
 }
 
+/// What writes one file's contents for [`write_all_or_none`].
+pub type FileWriter<'a> = Box<dyn FnOnce(&mut BufWriter<File>) -> std::io::Result<()> + 'a>;
+
 /// Writes several files as a unit: every file goes to its scratch file first, and only when
 /// all are written are they renamed into place. A failure before the renames (a full disk, a
 /// directory in the way) removes every scratch file and leaves no target touched. Targets
 /// that exist as directories are refused before anything is written.
-pub fn write_all_or_none(files: Vec<(PathBuf, Box<dyn FnOnce(&mut BufWriter<File>) -> std::io::Result<()> + '_>)>) -> Result<(), WorldError> {
+pub fn write_all_or_none(files: Vec<(PathBuf, FileWriter<'_>)>) -> Result<(), WorldError> {
     for (path, _) in &files {
         if path.is_dir() {
             return Err(io_err(path, "is a directory"));
@@ -172,9 +175,7 @@ pub fn read_raster(path: &Path) -> Result<Raster, WorldError> {
     let bad = |e: tiff::TiffError| WorldError::invalid(path, "raster", format!("not a readable TIFF: {e}"));
     let mut dec = Decoder::new(BufReader::new(file)).map_err(bad)?.with_limits(Limits::default());
     let (cols, rows) = dec.dimensions().map_err(bad)?;
-    let get_f64s = |dec: &mut Decoder<BufReader<File>>, tag| -> Option<Vec<f64>> {
-        dec.get_tag(tag).ok().and_then(|v| v.into_f64_vec().ok())
-    };
+    let get_f64s = |dec: &mut Decoder<BufReader<File>>, tag| -> Option<Vec<f64>> { dec.get_tag(tag).ok().and_then(|v| v.into_f64_vec().ok()) };
     let pixel_scale = get_f64s(&mut dec, Tag::ModelPixelScaleTag).filter(|v| v.len() >= 2).map(|v| (v[0], v[1]));
     // The tie point maps raster pixel (I, J) to model (X, Y); the top-left corner is
     // (X − I·sx, Y + J·sy).
@@ -201,11 +202,7 @@ pub fn read_raster(path: &Path) -> Result<Raster, WorldError> {
     };
     let (cols, rows) = (cols as usize, rows as usize);
     if values.len() != cols * rows {
-        return Err(WorldError::invalid(
-            path,
-            "raster",
-            format!("has {} samples for {cols} × {rows} pixels (only single-band rasters are supported)", values.len()),
-        ));
+        return Err(WorldError::invalid(path, "raster", format!("has {} samples for {cols} × {rows} pixels (only single-band rasters are supported)", values.len())));
     }
     Ok(Raster { cols, rows, values, pixel_scale, origin, nodata })
 }
@@ -293,11 +290,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         return Err(WorldError::invalid(path, "rows/cols", format!("must be positive, got {} × {}", doc.rows, doc.cols)));
     }
     if doc.rows.saturating_mul(doc.cols) > limits::MAX_CELLS {
-        return Err(WorldError::invalid(
-            path,
-            "rows",
-            format!("{} × {} cells is more than the limit of {} cells", doc.rows, doc.cols, limits::MAX_CELLS),
-        ));
+        return Err(WorldError::invalid(path, "rows", format!("{} × {} cells is more than the limit of {} cells", doc.rows, doc.cols, limits::MAX_CELLS)));
     }
     let dir = path.parent().unwrap_or(Path::new("."));
     let hpath = dir.join(&doc.heights);
@@ -306,11 +299,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         other => other,
     })?;
     if h.rows != doc.rows || h.cols != doc.cols {
-        return Err(WorldError::invalid(
-            path,
-            "heights",
-            format!("raster {} is {} rows × {} cols, the file says rows = {}, cols = {}", hpath.display(), h.rows, h.cols, doc.rows, doc.cols),
-        ));
+        return Err(WorldError::invalid(path, "heights", format!("raster {} is {} rows × {} cols, the file says rows = {}, cols = {}", hpath.display(), h.rows, h.cols, doc.rows, doc.cols)));
     }
     let classes: Vec<ObjectClass> = match &doc.classes {
         None => vec![ObjectClass::Ground; doc.rows * doc.cols],
@@ -321,11 +310,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
                 other => other,
             })?;
             if c.rows != doc.rows || c.cols != doc.cols {
-                return Err(WorldError::invalid(
-                    path,
-                    "classes",
-                    format!("raster {} is {} rows × {} cols, the file says rows = {}, cols = {}", cpath.display(), c.rows, c.cols, doc.rows, doc.cols),
-                ));
+                return Err(WorldError::invalid(path, "classes", format!("raster {} is {} rows × {} cols, the file says rows = {}, cols = {}", cpath.display(), c.rows, c.cols, doc.rows, doc.cols)));
             }
             let mut out = Vec::with_capacity(c.values.len());
             for (i, v) in c.values.iter().enumerate() {
@@ -333,11 +318,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
                 match code {
                     Some(k) => out.push(k),
                     None => {
-                        return Err(WorldError::invalid(
-                            path,
-                            "classes",
-                            format!("cell (row {}, col {}) of {} has unknown class code {v}", i / doc.cols, i % doc.cols, cpath.display()),
-                        ));
+                        return Err(WorldError::invalid(path, "classes", format!("cell (row {}, col {}) of {} has unknown class code {v}", i / doc.cols, i % doc.cols, cpath.display())));
                     }
                 }
             }
@@ -346,22 +327,11 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
     };
     for (i, v) in h.values.iter().enumerate() {
         if !v.is_finite() || *v < 0.0 || *v > limits::MAX_HEIGHT_M {
-            return Err(WorldError::invalid(
-                path,
-                "heights",
-                format!(
-                    "cell (row {}, col {}) of {} has height {v}; heights must be finite and in [0, {}] m",
-                    i / doc.cols,
-                    i % doc.cols,
-                    hpath.display(),
-                    limits::MAX_HEIGHT_M
-                ),
-            ));
+            return Err(WorldError::invalid(path, "heights", format!("cell (row {}, col {}) of {} has height {v}; heights must be finite and in [0, {}] m", i / doc.cols, i % doc.cols, hpath.display(), limits::MAX_HEIGHT_M)));
         }
     }
     let heights: Vec<f32> = h.values.iter().map(|v| *v as f32).collect();
-    let map = HeightMap::from_rasters(doc.rows, doc.cols, doc.cell_size, heights, classes)
-        .map_err(|e| WorldError::invalid(path, "heights", e.to_string()))?;
+    let map = HeightMap::from_rasters(doc.rows, doc.cols, doc.cell_size, heights, classes).map_err(|e| WorldError::invalid(path, "heights", e.to_string()))?;
     limits::check(&map).map_err(|e| match e {
         WorldError::Inconsistent { field, reason } => WorldError::invalid(path, field, reason),
         other => other,
@@ -369,11 +339,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
     let mut routes = BTreeMap::new();
     for (name, pts) in doc.routes {
         if let Some(i) = pts.iter().position(|p| p.len() != 2) {
-            return Err(WorldError::invalid(
-                path,
-                format!("routes.{name}[{i}]"),
-                format!("a point is [x, y] in metres, this one has {} numbers", pts[i].len()),
-            ));
+            return Err(WorldError::invalid(path, format!("routes.{name}[{i}]"), format!("a point is [x, y] in metres, this one has {} numbers", pts[i].len())));
         }
         let route = Route { points: pts.iter().map(|p| DVec2::new(p[0], p[1])).collect() };
         check_route(&map, &name, &route).map_err(|e| match e {
@@ -426,12 +392,9 @@ mod tests {
         // the scratch files of the ones already written and touch no target.
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a.txt"), dir.path().join("b.txt"));
-        let e = write_all_or_none(vec![
-            (a.clone(), Box::new(|w: &mut BufWriter<File>| w.write_all(b"one"))),
-            (b.clone(), Box::new(|_: &mut BufWriter<File>| Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "No space left on device")))),
-        ])
-        .unwrap_err()
-        .to_string();
+        let e = write_all_or_none(vec![(a.clone(), Box::new(|w: &mut BufWriter<File>| w.write_all(b"one"))), (b.clone(), Box::new(|_: &mut BufWriter<File>| Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "No space left on device"))))])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("b.txt: No space left on device"), "{e}");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
         let e = atomic_write(&a, |_| Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "No space left on device"))).unwrap_err();

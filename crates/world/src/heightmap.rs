@@ -22,23 +22,11 @@ pub struct HeightMap {
 impl HeightMap {
     /// A flat map of `rows × cols` cells of `cell` metres, all ground at height 0.
     pub fn flat(rows: usize, cols: usize, cell: f64) -> HeightMap {
-        HeightMap {
-            rows,
-            cols,
-            cell,
-            heights: vec![0.0; rows * cols],
-            classes: vec![ObjectClass::Ground; rows * cols],
-        }
+        HeightMap { rows, cols, cell, heights: vec![0.0; rows * cols], classes: vec![ObjectClass::Ground; rows * cols] }
     }
 
     /// A map from raw rasters, checking the invariant.
-    pub fn from_rasters(
-        rows: usize,
-        cols: usize,
-        cell: f64,
-        heights: Vec<f32>,
-        classes: Vec<ObjectClass>,
-    ) -> Result<HeightMap, WorldError> {
+    pub fn from_rasters(rows: usize, cols: usize, cell: f64, heights: Vec<f32>, classes: Vec<ObjectClass>) -> Result<HeightMap, WorldError> {
         if !(cell.is_finite() && cell > 0.0) {
             return Err(WorldError::inconsistent("cell_size", format!("must be a positive number of metres, got {cell}")));
         }
@@ -46,22 +34,13 @@ impl HeightMap {
             return Err(WorldError::inconsistent("raster", format!("is empty ({rows} × {cols} cells)")));
         }
         if heights.len() != rows * cols {
-            return Err(WorldError::inconsistent(
-                "heights",
-                format!("has {} values, expected {rows} × {cols} = {}", heights.len(), rows * cols),
-            ));
+            return Err(WorldError::inconsistent("heights", format!("has {} values, expected {rows} × {cols} = {}", heights.len(), rows * cols)));
         }
         if classes.len() != rows * cols {
-            return Err(WorldError::inconsistent(
-                "classes",
-                format!("has {} values, expected {rows} × {cols} = {}", classes.len(), rows * cols),
-            ));
+            return Err(WorldError::inconsistent("classes", format!("has {} values, expected {rows} × {cols} = {}", classes.len(), rows * cols)));
         }
         if let Some(i) = heights.iter().position(|h| !h.is_finite() || *h < 0.0 || f64::from(*h) > MAX_HEIGHT_M) {
-            return Err(WorldError::inconsistent(
-                "heights",
-                format!("cell (row {}, col {}) has height {}, heights must be finite and in [0, {MAX_HEIGHT_M}] m", i / cols, i % cols, heights[i]),
-            ));
+            return Err(WorldError::inconsistent("heights", format!("cell (row {}, col {}) has height {}, heights must be finite and in [0, {MAX_HEIGHT_M}] m", i / cols, i % cols, heights[i])));
         }
         Ok(HeightMap { rows, cols, cell, heights, classes })
     }

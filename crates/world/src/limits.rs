@@ -47,36 +47,22 @@ pub fn check(map: &HeightMap) -> Result<(), WorldError> {
             return Err(WorldError::inconsistent(field, format!("the world is {n} {cells} {side}, at least {MIN_SIDE_CELLS} are needed")));
         }
         if extent < MIN_EXTENT_M {
-            return Err(WorldError::inconsistent(
-                field,
-                format!("the world is {extent} m {side} ({n} cells of {cell} m), at least {MIN_EXTENT_M} m are needed"),
-            ));
+            return Err(WorldError::inconsistent(field, format!("the world is {extent} m {side} ({n} cells of {cell} m), at least {MIN_EXTENT_M} m are needed")));
         }
     }
     let cells = map.rows() as u64 * map.cols() as u64;
     if cells > MAX_CELLS as u64 {
-        return Err(WorldError::inconsistent(
-            "rows",
-            format!("{} × {} = {cells} cells is more than the limit of {MAX_CELLS}; use a larger cell", map.rows(), map.cols()),
-        ));
+        return Err(WorldError::inconsistent("rows", format!("{} × {} = {cells} cells is more than the limit of {MAX_CELLS}; use a larger cell", map.rows(), map.cols())));
     }
     if let Some(i) = map.heights().iter().position(|h| f64::from(*h) > MAX_HEIGHT_M) {
         let cols = map.cols();
-        return Err(WorldError::inconsistent(
-            "heights",
-            format!("cell (row {}, col {}) is {} m high, the limit is {MAX_HEIGHT_M} m", i / cols, i % cols, map.heights()[i]),
-        ));
+        return Err(WorldError::inconsistent("heights", format!("cell (row {}, col {}) is {} m high, the limit is {MAX_HEIGHT_M} m", i / cols, i % cols, map.heights()[i])));
     }
     let v = voxels(map);
     if v > MAX_VOXELS {
         return Err(WorldError::inconsistent(
             "heights",
-            format!(
-                "{} × {} cells of {cell} m up to {:.1} m high make a distance field of {v} voxels, more than the limit of {MAX_VOXELS}; use a larger cell or a smaller area",
-                map.rows(),
-                map.cols(),
-                map.max_height()
-            ),
+            format!("{} × {} cells of {cell} m up to {:.1} m high make a distance field of {v} voxels, more than the limit of {MAX_VOXELS}; use a larger cell or a smaller area", map.rows(), map.cols(), map.max_height()),
         ));
     }
     Ok(())

@@ -78,11 +78,7 @@ pub fn line_of_sight(map: &HeightMap, a: DVec3, b: DVec3) -> bool {
     let dz = b.z - a.z;
     traverse(map, a.truncate(), b.truncate(), |r, c, t0, t1| {
         let zmin = a.z + dz * if dz > 0.0 { t0 } else { t1 };
-        if map.class(r, c) == ObjectClass::OffMap || zmin < map.h(r, c) {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
+        if map.class(r, c) == ObjectClass::OffMap || zmin < map.h(r, c) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     })
 }
 

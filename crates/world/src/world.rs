@@ -65,11 +65,7 @@ impl World {
         if name == ROAM {
             return Ok(None);
         }
-        self.routes.get(name).map(Some).ok_or_else(|| WorldError::UnknownRoute {
-            world: self.name.clone(),
-            route: name.to_string(),
-            valid: self.route_names().join(", "),
-        })
+        self.routes.get(name).map(Some).ok_or_else(|| WorldError::UnknownRoute { world: self.name.clone(), route: name.to_string(), valid: self.route_names().join(", ") })
     }
 
     /// Checks every route: at least two points, all on the map, and every segment over
@@ -97,16 +93,7 @@ pub fn check_route(map: &HeightMap, name: &str, route: &Route) -> Result<(), Wor
     }
     for (i, p) in route.points.iter().enumerate() {
         if !p.is_finite() || !map.contains(*p) {
-            return Err(WorldError::inconsistent(
-                format!("routes.{name}[{i}]"),
-                format!(
-                    "point ({:.2}, {:.2}) is off the map (x in [0, {:.1}), y in [0, {:.1}) m)",
-                    p.x,
-                    p.y,
-                    map.width_m(),
-                    map.depth_m()
-                ),
-            ));
+            return Err(WorldError::inconsistent(format!("routes.{name}[{i}]"), format!("point ({:.2}, {:.2}) is off the map (x in [0, {:.1}), y in [0, {:.1}) m)", p.x, p.y, map.width_m(), map.depth_m())));
         }
     }
     let step = map.cell() * 0.25;
@@ -116,15 +103,7 @@ pub fn check_route(map: &HeightMap, name: &str, route: &Route) -> Result<(), Wor
         for k in 0..=n {
             let p = w[0] + (w[1] - w[0]) * (k as f64 / n as f64);
             if !map.walkable_at(p, WALKABLE_MAX_HEIGHT) {
-                return Err(WorldError::inconsistent(
-                    format!("routes.{name}[{i}..{}]", i + 1),
-                    format!(
-                        "segment passes through an obstacle at ({:.2}, {:.2}): surface {:.2} m, walkable is below {WALKABLE_MAX_HEIGHT} m",
-                        p.x,
-                        p.y,
-                        map.height_at(p)
-                    ),
-                ));
+                return Err(WorldError::inconsistent(format!("routes.{name}[{i}..{}]", i + 1), format!("segment passes through an obstacle at ({:.2}, {:.2}): surface {:.2} m, walkable is below {WALKABLE_MAX_HEIGHT} m", p.x, p.y, map.height_at(p))));
             }
         }
     }

@@ -30,16 +30,7 @@ pub struct RenderConfig {
 
 impl Default for RenderConfig {
     fn default() -> Self {
-        RenderConfig {
-            sun_azimuth_deg: 225.0,
-            sun_elevation_deg: 50.0,
-            shadows: true,
-            sun_light: 0.85,
-            sky_light: 0.42,
-            haze_m: 800.0,
-            texture: 0.05,
-            actor_color: [255, 110, 20],
-        }
+        RenderConfig { sun_azimuth_deg: 225.0, sun_elevation_deg: 50.0, shadows: true, sun_light: 0.85, sky_light: 0.42, haze_m: 800.0, texture: 0.05, actor_color: [255, 110, 20] }
     }
 }
 

@@ -89,12 +89,7 @@ pub(super) fn figure_bbox(view: &View, f: &Figure) -> (usize, usize, usize, usiz
     let (w, h) = (view.width as usize, view.height as usize);
     let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
     for k in 0..8 {
-        let p = f.feet
-            + DVec3::new(
-                if k & 1 == 0 { -f.radius } else { f.radius },
-                if k & 2 == 0 { -f.radius } else { f.radius },
-                if k & 4 == 0 { 0.0 } else { f.height },
-            );
+        let p = f.feet + DVec3::new(if k & 1 == 0 { -f.radius } else { f.radius }, if k & 2 == 0 { -f.radius } else { f.radius }, if k & 4 == 0 { 0.0 } else { f.height });
         match view.project(p) {
             Some((x, y, _)) => {
                 x0 = x0.min(x);

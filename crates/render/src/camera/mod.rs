@@ -148,22 +148,7 @@ impl<'a> Scene<'a> {
         // where a viewer expects it and the edge of the data is still visible.
         let outside_albedo = lin3([128, 138, 112]);
         let to_srgb = (0..SRGB_LUT).map(|i| linear_to_srgb(i as f64 / (SRGB_LUT - 1) as f64)).collect();
-        Ok(Scene {
-            map,
-            cfg: cfg.clone(),
-            sun,
-            tan_el,
-            hmax,
-            grid,
-            shadow,
-            top_light,
-            top_albedo,
-            wall_albedo,
-            outside_albedo,
-            zenith: lin3([78, 132, 204]),
-            horizon: lin3([196, 216, 234]),
-            to_srgb,
-        })
+        Ok(Scene { map, cfg: cfg.clone(), sun, tan_el, hmax, grid, shadow, top_light, top_albedo, wall_albedo, outside_albedo, zenith: lin3([78, 132, 204]), horizon: lin3([196, 216, 234]), to_srgb })
     }
 
     /// The height map.
@@ -315,9 +300,7 @@ impl<'a> Scene<'a> {
                 if top - floor <= 1.5 * map.cell() { (None, front) } else { (Some((wn, floor)), front) }
             }
         };
-        let lit_by_sun = |p: DVec3, cell: Option<(usize, usize)>| {
-            !self.cfg.shadows || !(cell.is_some_and(|cell| self.in_terrain_shadow(p, Some(cell))) || caster.is_some_and(|f| f.shades(p, self.sun, self.tan_el)))
-        };
+        let lit_by_sun = |p: DVec3, cell: Option<(usize, usize)>| !self.cfg.shadows || !(cell.is_some_and(|cell| self.in_terrain_shadow(p, Some(cell))) || caster.is_some_and(|f| f.shades(p, self.sun, self.tan_el)));
         match wall {
             None => {
                 let [sun, sky] = self.top_light[i];
@@ -388,18 +371,7 @@ impl<'a> Scene<'a> {
         if t0 >= t1 {
             return None;
         }
-        let ray = Ray {
-            oz: o.z,
-            dz: d.z,
-            ox,
-            oy,
-            dx,
-            dy,
-            sx: if dx > 0.0 { 1 } else { -1 },
-            sy: if dy > 0.0 { 1 } else { -1 },
-            idx: if dx != 0.0 { 1.0 / dx } else { f64::INFINITY },
-            idy: if dy != 0.0 { 1.0 / dy } else { f64::INFINITY },
-        };
+        let ray = Ray { oz: o.z, dz: d.z, ox, oy, dx, dy, sx: if dx > 0.0 { 1 } else { -1 }, sy: if dy > 0.0 { 1 } else { -1 }, idx: if dx != 0.0 { 1.0 / dx } else { f64::INFINITY }, idy: if dy != 0.0 { 1.0 / dy } else { f64::INFINITY } };
         let top = g.levels.len() - 1;
         let (w, h) = (g.levels[top].cols as i64, g.levels[top].rows as i64);
         let (t, cx, cy, wall) = g.walk(&ray, top, t0, t1, axis, (0, w - 1, 0, h - 1))?;

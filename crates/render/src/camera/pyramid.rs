@@ -169,16 +169,7 @@ impl DdaState {
         let cx = (((ray.ox + ray.dx * t) * inv) as i64).clamp(x_lo, x_hi);
         let cy = (((ray.oy + ray.dy * t) * inv) as i64).clamp(y_lo, y_hi);
         let next = |c: i64, s: i64, o: f64, id: f64| if id.is_finite() { ((c + (s > 0) as i64) as f64 * size - o) * id } else { f64::INFINITY };
-        DdaState {
-            cx,
-            cy,
-            t,
-            axis,
-            tmx: next(cx, ray.sx, ray.ox, ray.idx),
-            tmy: next(cy, ray.sy, ray.oy, ray.idy),
-            tdx: size * ray.idx.abs(),
-            tdy: size * ray.idy.abs(),
-        }
+        DdaState { cx, cy, t, axis, tmx: next(cx, ray.sx, ray.ox, ray.idx), tmy: next(cy, ray.sy, ray.oy, ray.idy), tdx: size * ray.idx.abs(), tdy: size * ray.idy.abs() }
     }
 
     /// Steps into the next cell; `false` when that leaves the range.

@@ -231,10 +231,7 @@ fn episode_presence_agreement() {
             v.sort_by(f64::total_cmp);
         }
         let q = |v: &[f64], p: f64| v.get(((v.len().max(1) - 1) as f64 * p) as usize).map(|x| x * 100.0).unwrap_or(f64::NAN);
-        eprintln!(
-            "{world:<18} unoccluded n={:<4} median {:.1} % p95 {:.1} % max {:.1} %   partly hidden n={:<3} max {:.1} %",
-            open.len(), q(&open, 0.5), q(&open, 0.95), q(&open, 1.0), part.len(), q(&part, 1.0)
-        );
+        eprintln!("{world:<18} unoccluded n={:<4} median {:.1} % p95 {:.1} % max {:.1} %   partly hidden n={:<3} max {:.1} %", open.len(), q(&open, 0.5), q(&open, 0.95), q(&open, 1.0), part.len(), q(&part, 1.0));
         // Beyond 4 m the silhouette model holds: within the 20 % the test of poses allows.
         assert!(q(&far_open, 1.0) <= 20.0, "{world}: {far_open:?}");
     }

@@ -52,10 +52,23 @@ impl Default for ClipOptions {
 }
 
 pub(super) enum Sink {
-    Mp4 { child: Child, stdin: Option<ChildStdin>, stderr: Option<JoinHandle<String>>, tmp: PathBuf },
-    Gif { enc: Option<gif::Encoder<BufWriter<File>>>, tmp: PathBuf, fps: f64, speed: i32 },
+    Mp4 {
+        child: Child,
+        stdin: Option<ChildStdin>,
+        stderr: Option<JoinHandle<String>>,
+        tmp: PathBuf,
+    },
+    Gif {
+        enc: Option<gif::Encoder<BufWriter<File>>>,
+        tmp: PathBuf,
+        fps: f64,
+        speed: i32,
+    },
     /// Frames go to `tmp` (a scratch folder beside `dir`) and into `dir` only at the end.
-    Pngs { dir: PathBuf, tmp: PathBuf },
+    Pngs {
+        dir: PathBuf,
+        tmp: PathBuf,
+    },
     Done,
 }
 
@@ -287,8 +300,6 @@ pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(),
     if rgb.len() != expected {
         return Err(FilmError::FrameSize { width, height, expected, got: rgb.len() });
     }
-    cinedrone_world::file::atomic_write(path, |w| {
-        image::codecs::png::PngEncoder::new(w).write_image(rgb, width, height, image::ExtendedColorType::Rgb8).map_err(std::io::Error::other)
-    })
-    .map_err(|e| FilmError::Io { path: path.display().to_string(), reason: e.to_string() })
+    cinedrone_world::file::atomic_write(path, |w| image::codecs::png::PngEncoder::new(w).write_image(rgb, width, height, image::ExtendedColorType::Rgb8).map_err(std::io::Error::other))
+        .map_err(|e| FilmError::Io { path: path.display().to_string(), reason: e.to_string() })
 }

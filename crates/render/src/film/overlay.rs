@@ -55,10 +55,14 @@ pub fn draw_strip(rgb: &mut [u8], width: u32, height: u32, strip: &Strip) -> Res
         }
     }
     // The episode bar: each step from the previous step's last frame to its own.
-    let ends: Vec<f64> = strip.steps.iter().scan(0.0, |last, s| {
-        *last = s.frames.last().map(|f| f.t).unwrap_or(*last);
-        Some(*last)
-    }).collect();
+    let ends: Vec<f64> = strip
+        .steps
+        .iter()
+        .scan(0.0, |last, s| {
+            *last = s.frames.last().map(|f| f.t).unwrap_or(*last);
+            Some(*last)
+        })
+        .collect();
     let total = ends.last().copied().unwrap_or(0.0).max(1e-9);
     let (bx0, bx1) = (pad, w - pad);
     let (by0, by1) = (y0 + sh as i32 / 2 + 1, height as i32 - pad / 2 - 1);

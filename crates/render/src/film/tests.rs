@@ -5,13 +5,7 @@ use cinedrone_reward::{FrameMetrics, RewardBreakdown};
 use cinedrone_sim::Shot;
 
 fn record(t: f64, x: f64, heading: f64) -> FrameRecord {
-    FrameRecord {
-        t,
-        actor: DVec3::new(x, 0.0, 0.0),
-        heading,
-        drone: DVec3::new(x - 8.0, 0.0, 4.0),
-        metrics: FrameMetrics { tilt: 0.0, presence: 0.0, occlusion: 0.0, collision: false },
-    }
+    FrameRecord { t, actor: DVec3::new(x, 0.0, 0.0), heading, drone: DVec3::new(x - 8.0, 0.0, 4.0), metrics: FrameMetrics { tilt: 0.0, presence: 0.0, occlusion: 0.0, collision: false }, clearance_m: 5.0 }
 }
 
 fn steps() -> Vec<StepInfo> {
@@ -23,12 +17,10 @@ fn steps() -> Vec<StepInfo> {
         switched: false,
         switch_180: false,
         reward: RewardBreakdown { total: 0.5 * k as f64, ..RewardBreakdown::default() },
+        safety_interventions: 0,
         frames,
     };
-    vec![
-        step(1, Shot::Back, (1..=10).map(|i| record(i as f64 * 0.1, i as f64, 3.0)).collect()),
-        step(2, Shot::Left, (11..=20).map(|i| record(i as f64 * 0.1, i as f64, -3.0)).collect()),
-    ]
+    vec![step(1, Shot::Back, (1..=10).map(|i| record(i as f64 * 0.1, i as f64, 3.0)).collect()), step(2, Shot::Left, (11..=20).map(|i| record(i as f64 * 0.1, i as f64, -3.0)).collect())]
 }
 
 #[test]

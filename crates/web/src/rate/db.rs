@@ -136,28 +136,18 @@ impl Db {
 
     /// Whether the database holds a run.
     pub fn has_run(&self) -> Result<Option<(String, String, u64)>, RateError> {
-        self.conn
-            .query_row("SELECT world, route, seed FROM run WHERE id = 1", [], |r| Ok((r.get(0)?, r.get(1)?, r.get::<_, i64>(2)? as u64)))
-            .optional()
-            .map_err(|e| self.err(e))
+        self.conn.query_row("SELECT world, route, seed FROM run WHERE id = 1", [], |r| Ok((r.get(0)?, r.get(1)?, r.get::<_, i64>(2)? as u64))).optional().map_err(|e| self.err(e))
     }
 
     /// Records the run (once).
     pub fn set_run(&self, world: &str, route: &str, seed: u64, config: &str) -> Result<(), RateError> {
-        self.conn
-            .execute("INSERT OR IGNORE INTO run (id, world, route, seed, config, started_at) VALUES (1, ?1, ?2, ?3, ?4, ?5)", params![world, route, seed as i64, config, now()])
-            .map_err(|e| self.err(e))?;
+        self.conn.execute("INSERT OR IGNORE INTO run (id, world, route, seed, config, started_at) VALUES (1, ?1, ?2, ?3, ?4, ?5)", params![world, route, seed as i64, config, now()]).map_err(|e| self.err(e))?;
         Ok(())
     }
 
     /// Records the start of an episode (again, when a resumed run re-flies it).
     pub fn start_episode(&self, episode: u64, seed: u64) -> Result<(), RateError> {
-        self.conn
-            .execute(
-                "INSERT INTO episodes (episode, seed, started_at) VALUES (?1, ?2, ?3) ON CONFLICT (episode) DO UPDATE SET started_at = excluded.started_at",
-                params![episode as i64, seed.to_string(), now()],
-            )
-            .map_err(|e| self.err(e))?;
+        self.conn.execute("INSERT INTO episodes (episode, seed, started_at) VALUES (?1, ?2, ?3) ON CONFLICT (episode) DO UPDATE SET started_at = excluded.started_at", params![episode as i64, seed.to_string(), now()]).map_err(|e| self.err(e))?;
         Ok(())
     }
 
@@ -196,20 +186,7 @@ impl Db {
             .execute(
                 "INSERT INTO steps (episode, step, shot, prev_shot, count, handcrafted, r_avg, alpha, r_discounted, collided, frame_start, frame_end, status)
                  VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, 'playing')",
-                params![
-                    s.episode as i64,
-                    s.step,
-                    s.shot,
-                    s.prev_shot,
-                    s.count,
-                    s.reward.total,
-                    s.reward.r_avg,
-                    s.reward.alpha,
-                    s.reward.r_discounted,
-                    s.reward.collided as i64,
-                    s.frames.0 as i64,
-                    s.frames.1 as i64
-                ],
+                params![s.episode as i64, s.step, s.shot, s.prev_shot, s.count, s.reward.total, s.reward.r_avg, s.reward.alpha, s.reward.r_discounted, s.reward.collided as i64, s.frames.0 as i64, s.frames.1 as i64],
             )
             .map_err(|e| self.err(e))?;
         Ok(self.conn.last_insert_rowid())
@@ -224,10 +201,7 @@ impl Db {
     /// Closes a step with `status` (`closed`, `skipped`, `fallback`), its reward and why.
     pub fn close_step(&self, id: i64, status: &str, reward: Option<f64>, reason: &str) -> Result<(), RateError> {
         self.conn
-            .execute(
-                "UPDATE steps SET status = ?2, reward = ?3, closed_at = ?4, close_reason = ?5, n_ratings = (SELECT COUNT(*) FROM ratings WHERE step_id = ?1) WHERE id = ?1",
-                params![id, status, reward, now(), reason],
-            )
+            .execute("UPDATE steps SET status = ?2, reward = ?3, closed_at = ?4, close_reason = ?5, n_ratings = (SELECT COUNT(*) FROM ratings WHERE step_id = ?1) WHERE id = ?1", params![id, status, reward, now(), reason])
             .map_err(|e| self.err(e))?;
         Ok(())
     }
@@ -241,9 +215,7 @@ impl Db {
 
     /// Inserts a rating (one transaction: committed when this returns `Ok`).
     pub fn insert_rating(&self, step_id: i64, rater: &str, stars: u8, reward: f64) -> Result<i64, RateError> {
-        self.conn
-            .execute("INSERT INTO ratings (step_id, rater, stars, reward, rated_at) VALUES (?1, ?2, ?3, ?4, ?5)", params![step_id, rater, stars, reward, now()])
-            .map_err(|e| self.err(e))?;
+        self.conn.execute("INSERT INTO ratings (step_id, rater, stars, reward, rated_at) VALUES (?1, ?2, ?3, ?4, ?5)", params![step_id, rater, stars, reward, now()]).map_err(|e| self.err(e))?;
         Ok(self.conn.last_insert_rowid())
     }
 
@@ -256,10 +228,7 @@ impl Db {
     pub fn ratings_csv(&self) -> Result<String, RateError> {
         use std::fmt::Write as _;
         let mut out = String::from("rating_id,step_id,episode,step,shot,rater,stars,reward,rated_at,handcrafted_reward\n");
-        let mut st = self
-            .conn
-            .prepare("SELECT r.id, r.step_id, s.episode, s.step, s.shot, r.rater, r.stars, r.reward, r.rated_at, s.handcrafted FROM ratings r JOIN steps s ON s.id = r.step_id ORDER BY r.id")
-            .map_err(|e| self.err(e))?;
+        let mut st = self.conn.prepare("SELECT r.id, r.step_id, s.episode, s.step, s.shot, r.rater, r.stars, r.reward, r.rated_at, s.handcrafted FROM ratings r JOIN steps s ON s.id = r.step_id ORDER BY r.id").map_err(|e| self.err(e))?;
         let mut rows = st.query([]).map_err(|e| self.err(e))?;
         while let Some(r) = rows.next().map_err(|e| self.err(e))? {
             let get = |i| r.get_ref(i).map(|v| v.as_i64().map(|x| x.to_string()).or_else(|_| v.as_f64().map(|x| x.to_string())).unwrap_or_default()).unwrap_or_default();

@@ -26,8 +26,8 @@ use std::time::{Duration, Instant};
 use cinedrone_agent::config::{RateConfig, RateFallback, RewardSourceKind};
 use cinedrone_agent::reward_source::mean_rating_reward;
 use cinedrone_agent::{AgentError, EpisodeLog, Rated, RewardSource, SourceContext, TrainJob, TrainReport};
-use cinedrone_reward::stars_to_reward;
 use cinedrone_render::{Pose, RenderConfig, Scene, render_pose};
+use cinedrone_reward::stars_to_reward;
 use cinedrone_sim::{Geometry, StepOutcome};
 use serde::Serialize;
 use tokio::sync::broadcast;
@@ -208,20 +208,7 @@ impl Hub {
         let curve = db.curve()?.into_iter().map(|(episode, rated, handcrafted)| CurvePoint { episode, rated, handcrafted }).collect();
         let ratings = db.rating_count()?;
         let (tx, _) = broadcast::channel(256);
-        let inner = Inner {
-            episode: 0,
-            step: 0,
-            shot: "back".into(),
-            phase: "starting",
-            awaiting: None,
-            done: false,
-            ratings,
-            seen: HashMap::new(),
-            curve,
-            last_frames: vec![],
-            stream_fps: 0.0,
-            stop: false,
-        };
+        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: "starting", awaiting: None, done: false, ratings, seen: HashMap::new(), curve, last_frames: vec![], stream_fps: 0.0, stop: false };
         Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx }))
     }
 
@@ -477,11 +464,7 @@ impl RewardSource for HumanSource {
             && row.shot != shot
         {
             return Err(AgentError::Interrupted {
-                reason: format!(
-                    "{}: episode {ep} step {st} was flown with shot {} but the resumed run chose {shot}: the run's config or code changed since those ratings",
-                    self.hub.db().path().display(),
-                    row.shot
-                ),
+                reason: format!("{}: episode {ep} step {st} was flown with shot {} but the resumed run chose {shot}: the run's config or code changed since those ratings", self.hub.db().path().display(), row.shot),
             });
         }
         // A step rated before the run was interrupted: its stored verdict, not a second ask.

@@ -75,15 +75,7 @@ pub fn quick_config(window_s: f64) -> TrainConfig {
 /// Starts a rating run of `episodes` on blockworld-train / path at `speed`.
 pub fn start(cfg: TrainConfig, episodes: u64, speed: f64) -> Run {
     let dir = tempfile::tempdir().unwrap();
-    let job = TrainJob {
-        world: cinedrone_world::generate::builtin("blockworld-train").unwrap(),
-        route: "path".into(),
-        config: Some(cfg),
-        seed: 5,
-        episodes,
-        out: dir.path().join("run"),
-        resume: false,
-    };
+    let job = TrainJob { world: cinedrone_world::generate::builtin("blockworld-train").unwrap(), route: "path".into(), config: Some(cfg), seed: 5, episodes, out: dir.path().join("run"), resume: false };
     let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: TOKEN.into(), speed };
     let (tx, rx) = std::sync::mpsc::channel();
     let handle = std::thread::spawn(move || cinedrone_web::rate::run(job, &opts, &mut |s, hub| tx.send((s.addr, hub.clone())).unwrap(), &mut |_, _| {}));

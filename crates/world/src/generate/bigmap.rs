@@ -223,12 +223,6 @@ fn valley_route(rng: &mut impl Rng) -> Vec<DVec2> {
         pts.push(DVec2::new(x, y0 + rng.random_range(-1.0..1.0)));
         x += 25.0;
     }
-    pts.extend([
-        DVec2::new(PASSES[0], y0),
-        DVec2::new(PASSES[0], y1),
-        DVec2::new(PASSES[1], y1),
-        DVec2::new(PASSES[1], y0),
-        DVec2::new(COLS as f64 - 4.0, y0),
-    ]);
+    pts.extend([DVec2::new(PASSES[0], y0), DVec2::new(PASSES[0], y1), DVec2::new(PASSES[1], y1), DVec2::new(PASSES[1], y0), DVec2::new(COLS as f64 - 4.0, y0)]);
     pts
 }

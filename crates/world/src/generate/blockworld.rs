@@ -29,14 +29,7 @@ pub fn generate(rng: &mut impl Rng, bends: bool) -> (HeightMap, BTreeMap<String,
     let points = if bends {
         let d1 = rng.random_range(5.0..8.0);
         let d2 = rng.random_range(5.0..8.0);
-        vec![
-            DVec2::new(cx, 4.0),
-            DVec2::new(cx, 60.0),
-            DVec2::new(cx + d1, 100.0),
-            DVec2::new(cx + d1, 140.0),
-            DVec2::new(cx + d1 - d2, 180.0),
-            DVec2::new(cx + d1 - d2, LENGTH - 4.0),
-        ]
+        vec![DVec2::new(cx, 4.0), DVec2::new(cx, 60.0), DVec2::new(cx + d1, 100.0), DVec2::new(cx + d1, 140.0), DVec2::new(cx + d1 - d2, 180.0), DVec2::new(cx + d1 - d2, LENGTH - 4.0)]
     } else {
         vec![DVec2::new(cx, 4.0), DVec2::new(cx, LENGTH - 4.0)]
     };
@@ -48,11 +41,7 @@ pub fn generate(rng: &mut impl Rng, bends: bool) -> (HeightMap, BTreeMap<String,
         let depth = rng.random_range(4.0..12.0);
         let height = rng.random_range(2.0..15.0);
         let px = path_x(&points, y + len / 2.0);
-        let (x0, x1) = if left {
-            (px - PATH_HALF - offset - depth, px - PATH_HALF - offset)
-        } else {
-            (px + PATH_HALF + offset, px + PATH_HALF + offset + depth)
-        };
+        let (x0, x1) = if left { (px - PATH_HALF - offset - depth, px - PATH_HALF - offset) } else { (px + PATH_HALF + offset, px + PATH_HALF + offset + depth) };
         map.fill_rect(x0, y, x1, y + len, height, ObjectClass::Building);
         y += len + rng.random_range(2.0..10.0);
         left = !left;

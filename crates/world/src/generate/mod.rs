@@ -36,10 +36,7 @@ pub fn builtin_names() -> Vec<&'static str> {
 
 /// Generates the built-in world `name`.
 pub fn builtin(name: &str) -> Result<World, WorldError> {
-    let b = BUILTINS.iter().find(|b| b.name == name).ok_or_else(|| WorldError::UnknownWorld {
-        name: name.to_string(),
-        valid: builtin_names().join(", "),
-    })?;
+    let b = BUILTINS.iter().find(|b| b.name == name).ok_or_else(|| WorldError::UnknownWorld { name: name.to_string(), valid: builtin_names().join(", ") })?;
     let mut rng = ChaCha8Rng::seed_from_u64(b.seed);
     let (map, routes) = match name {
         "blockworld-train" => blockworld::generate(&mut rng, false),

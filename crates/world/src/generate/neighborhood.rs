@@ -145,11 +145,7 @@ fn house(map: &mut HeightMap, rng: &mut impl Rng, r: Rect) {
     let ridge_along_x = (r.x1 - r.x0) >= (r.y1 - r.y0);
     map.fill_with(r.x0, r.y0, r.x1, r.y1, |p| {
         // Distance across the ridge, 0 at the eave and 1 at the ridge.
-        let t = if ridge_along_x {
-            1.0 - ((p.y - (r.y0 + r.y1) / 2.0).abs() / ((r.y1 - r.y0) / 2.0))
-        } else {
-            1.0 - ((p.x - (r.x0 + r.x1) / 2.0).abs() / ((r.x1 - r.x0) / 2.0))
-        };
+        let t = if ridge_along_x { 1.0 - ((p.y - (r.y0 + r.y1) / 2.0).abs() / ((r.y1 - r.y0) / 2.0)) } else { 1.0 - ((p.x - (r.x0 + r.x1) / 2.0).abs() / ((r.x1 - r.x0) / 2.0)) };
         Some((wall + roof * t.clamp(0.0, 1.0), ObjectClass::Roof))
     });
 }
