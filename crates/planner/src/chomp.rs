@@ -39,7 +39,9 @@ use serde::{Deserialize, Serialize};
 use crate::banded::{BandedCholesky, BandedSpd};
 use crate::{Plan, PlanRequest, Planner, Scene};
 
-/// CHOMP weights and limits (the `[planner.chomp]` table).
+/// CHOMP weights and limits (the `[planner.chomp]` table). Valid ranges: weights (λ, w, η)
+/// in [0, 1e6] (λ_shot, w_acc, η > 0), lengths and speeds in [0, 100] m or m/s (ε, steps and
+/// tolerances > 0), counts as `validate` says.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ChompConfig {
@@ -117,16 +119,26 @@ impl Default for ChompConfig {
 
 impl ChompConfig {
     pub(crate) fn validate(&self) -> Result<(), (&'static str, String)> {
-        let nonneg = [("lambda_obs", self.lambda_obs), ("lambda_occ", self.lambda_occ), ("w_vel", self.w_vel), ("actor_gap_m", self.actor_gap_m), ("min_speed", self.min_speed)];
-        for (f, v) in nonneg {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err((f, format!("must be a number >= 0, got {v}")));
+        // Weights are valid up to 1e6 and lengths and speeds up to 100 (m, m/s): beyond that
+        // the cost overflows or the plan is meaningless.
+        let nonneg = [("lambda_obs", self.lambda_obs, 1e6), ("lambda_occ", self.lambda_occ, 1e6), ("w_vel", self.w_vel, 1e6), ("actor_gap_m", self.actor_gap_m, 100.0), ("min_speed", self.min_speed, 100.0)];
+        for (f, v, max) in nonneg {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err((f, format!("must be in [0, {max}], got {v}")));
             }
         }
-        let pos = [("lambda_shot", self.lambda_shot), ("w_acc", self.w_acc), ("epsilon_obs_m", self.epsilon_obs_m), ("epsilon_occ_m", self.epsilon_occ_m), ("eta", self.eta), ("max_step_m", self.max_step_m), ("tolerance_m", self.tolerance_m)];
-        for (f, v) in pos {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((f, format!("must be a number > 0, got {v}")));
+        let pos = [
+            ("lambda_shot", self.lambda_shot, 1e6),
+            ("w_acc", self.w_acc, 1e6),
+            ("epsilon_obs_m", self.epsilon_obs_m, 100.0),
+            ("epsilon_occ_m", self.epsilon_occ_m, 100.0),
+            ("eta", self.eta, 1e6),
+            ("max_step_m", self.max_step_m, 100.0),
+            ("tolerance_m", self.tolerance_m, 100.0),
+        ];
+        for (f, v, max) in pos {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err((f, format!("must be in (0, {max}], got {v}")));
             }
         }
         if !(self.limit_fraction.is_finite() && self.limit_fraction > 0.0 && self.limit_fraction <= 1.0) {

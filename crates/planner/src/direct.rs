@@ -10,7 +10,7 @@ use crate::{Plan, PlanRequest, Planner, Scene};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DirectConfig {
-    /// Natural frequency of the approach to the ideal shot, rad/s (default 0.8).
+    /// Natural frequency of the approach to the ideal shot, rad/s (default 0.8; valid (0, 100]).
     pub omega: f64,
 }
 
@@ -22,8 +22,8 @@ impl Default for DirectConfig {
 
 impl DirectConfig {
     pub(crate) fn validate(&self) -> Result<(), (&'static str, String)> {
-        if !(self.omega.is_finite() && self.omega > 0.0) {
-            return Err(("omega", format!("must be > 0 rad/s, got {}", self.omega)));
+        if !(self.omega.is_finite() && self.omega > 0.0 && self.omega <= 100.0) {
+            return Err(("omega", format!("must be in (0, 100] rad/s, got {}", self.omega)));
         }
         Ok(())
     }
