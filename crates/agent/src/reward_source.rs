@@ -96,9 +96,7 @@ impl SyntheticRaters {
 
 /// A standard normal draw by Box–Muller (deterministic for the generator's state).
 fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1], so ln is finite
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    cinedrone_reward::raters::box_muller(rng.random::<f64>(), rng.random::<f64>())
 }
 
 /// The reward of a set of star ratings: the mean of their mapped values (SPEC "Human reward").

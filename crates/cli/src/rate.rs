@@ -115,25 +115,6 @@ pub fn run(a: RateArgs) -> Result<()> {
     Ok(())
 }
 
-/// One blocking HTTP/1.1 request; the status code and the body.
-fn http(addr: SocketAddr, method: &str, path: &str, token: &str, body: Option<&str>) -> std::io::Result<(u16, String)> {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(addr)?;
-    s.set_read_timeout(Some(Duration::from_secs(30)))?;
-    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\n");
-    if let Some(b) = body {
-        req.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{b}", b.len()));
-    } else {
-        req.push_str("\r\n");
-    }
-    s.write_all(req.as_bytes())?;
-    let mut out = String::new();
-    s.read_to_string(&mut out)?;
-    let code = out.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    let body = out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
-    Ok((code, body))
-}
-
 /// `bench rate`: `raters` concurrent raters, each rating `per_rater` steps through the HTTP
 /// API of a real rating run (real training, real SQLite, real server on loopback) at a high
 /// `--speed`; then every acknowledged rating is looked up in the database.
@@ -166,7 +147,7 @@ pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
                 let (mut acked, mut refused, mut lat) = (vec![], 0usize, vec![]);
                 let mut last = -1i64;
                 while acked.len() < per_rater && !finished.load(Ordering::Relaxed) {
-                    let Ok((200, body)) = http(addr, "GET", &format!("/api/status?rater={name}"), &token, None) else {
+                    let Ok((200, body)) = cinedrone_web::http::request(addr, "GET", &format!("/api/status?rater={name}"), Some(&token), None) else {
                         std::thread::sleep(Duration::from_millis(20));
                         continue;
                     };
@@ -178,7 +159,7 @@ pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
                     let stars = 1 + (id as usize + k) % 5;
                     let body = format!(r#"{{"step_id": {id}, "stars": {stars}, "rater": "{name}"}}"#);
                     let t = Instant::now();
-                    match http(addr, "POST", "/api/ratings", &token, Some(&body)) {
+                    match cinedrone_web::http::request(addr, "POST", "/api/ratings", Some(&token), Some(&body)) {
                         Ok((200, _)) => {
                             lat.push(t.elapsed().as_secs_f64());
                             acked.push(id);

@@ -42,6 +42,12 @@ pub struct Rater {
     pub noise: f64,
 }
 
+/// A standard normal draw from two uniform draws in [0, 1) (Box–Muller); `1 − u1` keeps
+/// the logarithm finite.
+pub fn box_muller(u1: f64, u2: f64) -> f64 {
+    (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 /// The rhythm factor of a shot flown `count` steps in a row.
 pub fn rhythm(count: u32) -> f64 {
     match count {

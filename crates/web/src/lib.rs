@@ -9,5 +9,6 @@
 //! it know nothing of the web.
 
 pub mod auth;
+pub mod http;
 pub mod rate;
 pub mod study;

@@ -4,8 +4,7 @@
 //! step (from `study.toml`) plus Gaussian noise — highest first. They say nothing about what
 //! people prefer; the report marks them.
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::net::SocketAddr;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -13,41 +12,9 @@ use serde_json::{Value, json};
 
 use super::spec::Study;
 
-/// One blocking HTTP/1.1 request (`Connection: close`) with a bearer token and optional JSON
-/// body: the status code and body. Enough for the simulator; not a general client.
-pub fn http(addr: SocketAddr, method: &str, path: &str, token: &str, body: Option<&str>) -> std::io::Result<(u16, String)> {
-    let mut s = TcpStream::connect(addr)?;
-    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\n");
-    let body = body.unwrap_or("");
-    req.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()));
-    s.write_all(req.as_bytes())?;
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw)?;
-    let text = String::from_utf8_lossy(&raw).into_owned();
-    let code = text.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
-    let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(rest) } else { rest.to_string() };
-    Ok((code, body))
-}
-
-fn dechunk(mut s: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = s.split_once("\r\n") {
-        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
-        if n == 0 || rest.len() < n {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        s = rest[n..].trim_start_matches("\r\n");
-    }
-    out
-}
-
-/// A standard normal draw (Box–Muller; `rand` without `rand_distr`).
+/// A standard normal draw from the generator (Box–Muller, as the synthetic raters draw).
 fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]: ln is finite
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    cinedrone_reward::raters::box_muller(rng.random::<f64>(), rng.random::<f64>())
 }
 
 /// What one simulated participant did.
@@ -62,7 +29,7 @@ pub struct Simulated {
 /// standard deviation `noise` (reward units per step).
 pub fn simulate(study: &Study, addr: SocketAddr, token: &str, participants: usize, seed: u64, noise: f64) -> Result<Vec<Simulated>, String> {
     let call = |method: &str, path: &str, body: Option<&str>| -> Result<Value, String> {
-        let (code, text) = http(addr, method, path, token, body).map_err(|e| format!("{method} {path}: {e}"))?;
+        let (code, text) = crate::http::request(addr, method, path, Some(token), body).map_err(|e| format!("{method} {path}: {e}"))?;
         if code != 200 {
             return Err(format!("{method} {path}: HTTP {code}: {text}"));
         }

@@ -194,37 +194,7 @@ pub fn raw_http(addr: &str, request: &[u8]) -> (u16, String) {
 }
 
 /// One HTTP/1.1 request (`Connection: close`) with an optional bearer token and JSON body;
-/// returns the status code and the response body.
+/// returns the status code and the response body, or code 0 when the server is unreachable.
 pub fn http(addr: &str, method: &str, path: &str, bearer: Option<&str>, body: Option<&str>) -> (u16, String) {
-    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    if let Some(t) = bearer {
-        req.push_str(&format!("Authorization: Bearer {t}\r\n"));
-    }
-    if let Some(b) = body {
-        req.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n", b.len()));
-    }
-    req.push_str("\r\n");
-    if let Some(b) = body {
-        req.push_str(b);
-    }
-    let (code, raw) = raw_http(addr, req.as_bytes());
-    let body = match raw.split_once("\r\n\r\n") {
-        Some((head, rest)) if head.to_ascii_lowercase().contains("transfer-encoding: chunked") => dechunk(rest),
-        Some((_, rest)) => rest.to_string(),
-        None => String::new(),
-    };
-    (code, body)
-}
-
-fn dechunk(mut s: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = s.split_once("\r\n") {
-        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
-        if n == 0 || rest.len() < n {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        s = rest[n..].trim_start_matches("\r\n");
-    }
-    out
+    cinedrone_web::http::request(addr, method, path, bearer, body).unwrap_or_else(|e| (0, e.to_string()))
 }
