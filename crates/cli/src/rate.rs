@@ -2,7 +2,6 @@
 //! browser (paper §III-C), and `cinedrone bench rate`, the rating server under load.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -11,29 +10,16 @@ use anyhow::{Context, Result};
 use cinedrone_agent::config::files;
 use cinedrone_agent::run::{recent_handcrafted, recent_reward};
 use cinedrone_agent::{TrainConfig, TrainJob};
-use cinedrone_planner::PlannerKind;
 use cinedrone_web::rate::{RateOptions, Served};
 use clap::Args;
 
 use crate::common::load_world;
+use crate::train::RunArgs;
 
 #[derive(Args)]
 pub struct RateArgs {
-    /// Built-in world name or path to a NAME.world.toml file.
-    #[arg(long)]
-    world: String,
-    /// Route (default: the world's first route).
-    #[arg(long)]
-    route: Option<String>,
-    /// Train until this many episodes are done.
-    #[arg(long, default_value_t = 300)]
-    episodes: u64,
-    /// Seed of the run.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Output directory: the training run's files and ratings.sqlite.
-    #[arg(long)]
-    out: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
     /// Address to listen on; anything but loopback prints a warning (port 0: any free port).
     #[arg(long, default_value = "127.0.0.1:8080")]
     bind: SocketAddr,
@@ -43,41 +29,17 @@ pub struct RateArgs {
     /// Simulated seconds per wall second while a step plays (default 1.0, as the paper).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
-    /// Config file (TOML): the simulator's tables, [agent], and [rate] (window_s, timeout_s,
-    /// fallback, presence_s, stream_fps, jpeg_quality).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Planner (default from the config).
-    #[arg(long)]
-    planner: Option<String>,
-    /// Continue the interrupted run in --out: from its checkpoint, with the ratings stored
-    /// since applied again (nothing acknowledged is lost, no rated step is asked again).
-    #[arg(long)]
-    resume: bool,
 }
 
-pub fn run(a: RateArgs) -> Result<()> {
-    anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
-    let world = load_world(&a.world)?;
-    let route = a.route.clone().unwrap_or_else(|| world.route_names().into_iter().next().expect("every world has roam"));
-    let config = if a.config.is_some() || a.planner.is_some() {
-        let mut cfg = match &a.config {
-            Some(p) => TrainConfig::from_file(p)?,
-            None => TrainConfig::default(),
-        };
-        if let Some(name) = &a.planner {
-            cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
-        }
-        Some(cfg)
-    } else {
-        None
-    };
+pub fn run(args: RateArgs) -> Result<()> {
+    let (world, route, config) = args.run.resolve(None)?;
+    let a = &args;
     let token = a.token.clone().unwrap_or_else(cinedrone_web::auth::random_token);
     if let Some(w) = cinedrone_web::auth::bind_warning(&a.bind) {
         eprintln!("{w}");
     }
     let opts = RateOptions { bind: a.bind, token, speed: a.speed };
-    let job = TrainJob { world, route: route.clone(), config, seed: a.seed, episodes: a.episodes, out: a.out.clone(), resume: a.resume };
+    let job = a.run.job(world, &route, config);
     let report = cinedrone_web::rate::run(
         job,
         &opts,
@@ -102,16 +64,16 @@ pub fn run(a: RateArgs) -> Result<()> {
             );
         },
     )
-    .with_context(|| format!("rating run in {}", a.out.display()))?;
+    .with_context(|| format!("rating run in {}", a.run.out.display()))?;
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
     let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
     println!(
         "trained {} / {} from human ratings, seed {}: {} episodes{from} in {:.1} s; last {} episodes: rated reward/step {:.4}, hand-crafted {:.4}",
-        a.world, route, a.seed, report.episodes, report.wall_s, report.config.agent.curve_episodes_per_point, report.final_reward_per_step, report.final_handcrafted_per_step
+        a.run.world, route, a.run.seed, report.episodes, report.wall_s, report.config.agent.curve_episodes_per_point, report.final_reward_per_step, report.final_handcrafted_per_step
     );
-    println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT, "ratings.sqlite"].map(|f| a.out.join(f).display().to_string()).join(", "));
+    println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT, "ratings.sqlite"].map(|f| a.run.out.join(f).display().to_string()).join(", "));
     Ok(())
 }
 

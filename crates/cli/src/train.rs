@@ -15,76 +15,98 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::common::load_world;
 
+/// The flags of a training run, shared by `train` and `rate`.
 #[derive(Args)]
-pub struct TrainArgs {
+pub struct RunArgs {
     /// Built-in world name or path to a NAME.world.toml file.
     #[arg(long)]
-    world: String,
+    pub world: String,
     /// Route (default: the world's first route).
     #[arg(long)]
-    route: Option<String>,
+    pub route: Option<String>,
     /// Train until this many episodes are done.
     #[arg(long, default_value_t = 300)]
-    episodes: u64,
+    pub episodes: u64,
     /// Seed of the run: initial weights, exploration and episode i's start (seeded from it and i).
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub seed: u64,
     /// Output directory.
     #[arg(long)]
-    out: PathBuf,
-    /// Config file (TOML): the simulator's tables and an optional [agent] table; absent keys
-    /// take their defaults. With --resume, the checkpoint's config is used unless this is given.
+    pub out: PathBuf,
+    /// Config file (TOML): the simulator's tables and optional [agent], [raters] and [rate]
+    /// tables; absent keys take their defaults. With --resume, the checkpoint's config is
+    /// used unless this is given.
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub config: Option<PathBuf>,
     /// Planner (default from the config).
     #[arg(long)]
-    planner: Option<String>,
+    pub planner: Option<String>,
+    /// Continue the interrupted run in --out from its checkpoint (weights, optimiser, replay,
+    /// generator, episode count); it ends with the same model as an uninterrupted run.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+impl RunArgs {
+    /// The world, the route (the world's first when not given) and, when a file, a planner or
+    /// `reward` is given, the explicit config: without one a fresh run takes the defaults and
+    /// a resumed run its checkpoint's.
+    pub fn resolve(&self, reward: Option<RewardSourceKind>) -> Result<(cinedrone_world::World, String, Option<TrainConfig>)> {
+        anyhow::ensure!(self.episodes >= 1, "--episodes: must be at least 1");
+        let world = load_world(&self.world)?;
+        let route = match &self.route {
+            Some(r) => r.clone(),
+            None => world.route_names().into_iter().next().expect("every world has roam"),
+        };
+        let config = if self.config.is_some() || self.planner.is_some() || reward.is_some() {
+            let mut cfg = match &self.config {
+                Some(p) => TrainConfig::from_file(p)?,
+                None => TrainConfig::default(),
+            };
+            if let Some(name) = &self.planner {
+                cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
+            }
+            if let Some(k) = reward {
+                cfg.agent.reward_source = k;
+            }
+            Some(cfg)
+        } else {
+            None
+        };
+        Ok((world, route, config))
+    }
+
+    /// The job these flags ask for.
+    pub fn job(&self, world: cinedrone_world::World, route: &str, config: Option<TrainConfig>) -> TrainJob {
+        TrainJob { world, route: route.to_string(), config, seed: self.seed, episodes: self.episodes, out: self.out.clone(), resume: self.resume }
+    }
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    run: RunArgs,
     /// Reward source: handcrafted (the paper's Eq. 1-5) or raters (the synthetic rater panel
     /// of the config's [raters] table; labelled synthetic). Default from the config:
     /// handcrafted. Live human ratings: `cinedrone rate`.
     #[arg(long)]
     reward: Option<String>,
-    /// Continue the interrupted run in --out from its checkpoint (weights, optimiser, replay,
-    /// generator, episode count); it ends with the same model as an uninterrupted run.
-    #[arg(long)]
-    resume: bool,
 }
 
-pub fn run(a: TrainArgs) -> Result<()> {
-    anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
-    let world = load_world(&a.world)?;
-    let route = match &a.route {
-        Some(r) => r.clone(),
-        None => world.route_names().into_iter().next().expect("every world has roam"),
-    };
-    // An explicit config (file and/or planner); without one a fresh run takes the defaults
-    // and a resumed run its checkpoint's.
-    let reward = match &a.reward {
+pub fn run(args: TrainArgs) -> Result<()> {
+    let reward = match &args.reward {
         Some(r) => match RewardSourceKind::parse(r).map_err(|e| anyhow::anyhow!("--reward: {e}"))? {
             RewardSourceKind::Human => anyhow::bail!("--reward human: live ratings need people watching; run `cinedrone rate`"),
             k => Some(k),
         },
         None => None,
     };
-    let config = if a.config.is_some() || a.planner.is_some() || reward.is_some() {
-        let mut cfg = match &a.config {
-            Some(p) => TrainConfig::from_file(p)?,
-            None => TrainConfig::default(),
-        };
-        if let Some(name) = &a.planner {
-            cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
-        }
-        if let Some(k) = reward {
-            cfg.agent.reward_source = k;
-        }
-        Some(cfg)
-    } else {
-        None
-    };
+    let a = &args.run;
+    let (world, route, config) = a.resolve(reward)?;
     let pb = ProgressBar::new(a.episodes);
     pb.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
     pb.set_prefix("train");
-    let job = TrainJob { world, route: route.clone(), config, seed: a.seed, episodes: a.episodes, out: a.out.clone(), resume: a.resume };
+    let job = a.job(world, &route, config);
     let report = cinedrone_agent::train(job, &mut |log, dqn| {
         if pb.position() == 0 && log.episode > 0 {
             pb.set_position(log.episode);
