@@ -91,11 +91,10 @@ impl DistanceField {
         self.data[(k * self.rows + ys) * self.cols + c] as f64
     }
 
-    /// Signed distance (m) from `p` to the nearest obstacle: positive in free space.
+    /// The eight voxel samples around `p` and its fractional position between them, shared by
+    /// both lookups so they read the field the same way.
     #[inline]
-    pub fn distance(&self, p: DVec3) -> f64 {
-        // The value of `distance_and_gradient` without the gradient, with the same
-        // arithmetic in the same order, so the two agree bit for bit (a test holds them).
+    fn corners(&self, p: DVec3) -> Corners {
         let s = self.cell;
         let u = (p.x / s - 0.5).clamp(0.0, (self.cols - 1) as f64);
         let v = (p.y / s - 0.5).clamp(0.0, (self.rows - 1) as f64);
@@ -108,16 +107,31 @@ impl DistanceField {
         let c1 = (c0 + 1).min(self.cols - 1);
         let r1 = (r0 + 1).min(self.rows - 1);
         let k1 = (k0 + 1).min(self.levels - 1);
+        Corners {
+            d: [self.at(c0, r0, k0), self.at(c1, r0, k0), self.at(c0, r1, k0), self.at(c1, r1, k0), self.at(c0, r0, k1), self.at(c1, r0, k1), self.at(c0, r1, k1), self.at(c1, r1, k1)],
+            f: [fu, fv, fw],
+            wz,
+            wmax,
+            moves: [c1 != c0, r1 != r0, k1 != k0],
+        }
+    }
+
+    /// Signed distance (m) from `p` to the nearest obstacle: positive in free space.
+    #[inline]
+    pub fn distance(&self, p: DVec3) -> f64 {
+        // The value of `distance_and_gradient` without the gradient, with the same
+        // arithmetic in the same order, so the two agree bit for bit (a test holds them).
+        let Corners { d: [d000, d100, d010, d110, d001, d101, d011, d111], f: [fu, fv, fw], wz, wmax, .. } = self.corners(p);
         let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
-        let x00 = lerp(self.at(c0, r0, k0), self.at(c1, r0, k0), fu);
-        let x10 = lerp(self.at(c0, r1, k0), self.at(c1, r1, k0), fu);
-        let x01 = lerp(self.at(c0, r0, k1), self.at(c1, r0, k1), fu);
-        let x11 = lerp(self.at(c0, r1, k1), self.at(c1, r1, k1), fu);
+        let x00 = lerp(d000, d100, fu);
+        let x10 = lerp(d010, d110, fu);
+        let x01 = lerp(d001, d101, fu);
+        let x11 = lerp(d011, d111, fu);
         let y0 = lerp(x00, x10, fv);
         let y1 = lerp(x01, x11, fv);
         let mut d = lerp(y0, y1, fw);
         if wz > wmax {
-            d += (wz - wmax) * s;
+            d += (wz - wmax) * self.cell;
         }
         d
     }
@@ -127,25 +141,7 @@ impl DistanceField {
     /// voxel; points above the top level add their height above it.
     pub fn distance_and_gradient(&self, p: DVec3) -> (f64, DVec3) {
         let s = self.cell;
-        let u = (p.x / s - 0.5).clamp(0.0, (self.cols - 1) as f64);
-        let v = (p.y / s - 0.5).clamp(0.0, (self.rows - 1) as f64);
-        let wz = p.z / s - 0.5;
-        let wmax = (self.levels - 1) as f64;
-        let w = wz.clamp(0.0, wmax);
-        let (c0, fu) = split(u, self.cols);
-        let (r0, fv) = split(v, self.rows);
-        let (k0, fw) = split(w, self.levels);
-        let c1 = (c0 + 1).min(self.cols - 1);
-        let r1 = (r0 + 1).min(self.rows - 1);
-        let k1 = (k0 + 1).min(self.levels - 1);
-        let d000 = self.at(c0, r0, k0);
-        let d100 = self.at(c1, r0, k0);
-        let d010 = self.at(c0, r1, k0);
-        let d110 = self.at(c1, r1, k0);
-        let d001 = self.at(c0, r0, k1);
-        let d101 = self.at(c1, r0, k1);
-        let d011 = self.at(c0, r1, k1);
-        let d111 = self.at(c1, r1, k1);
+        let Corners { d: [d000, d100, d010, d110, d001, d101, d011, d111], f: [fu, fv, fw], wz, wmax, moves: [mu, mv, mw] } = self.corners(p);
         let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
         let x00 = lerp(d000, d100, fu);
         let x10 = lerp(d010, d110, fu);
@@ -169,13 +165,26 @@ impl DistanceField {
             lerp(a, b, fw)
         };
         let dw = y1 - y0;
-        let mut g = DVec3::new(if inside_u && c1 != c0 { du / s } else { 0.0 }, if inside_v && r1 != r0 { dv / s } else { 0.0 }, if inside_w && k1 != k0 { dw / s } else { 0.0 });
+        let mut g = DVec3::new(if inside_u && mu { du / s } else { 0.0 }, if inside_v && mv { dv / s } else { 0.0 }, if inside_w && mw { dw / s } else { 0.0 });
         if wz > wmax {
             d += (wz - wmax) * s;
             g.z = 1.0;
         }
         (d, g)
     }
+}
+
+/// What [`DistanceField::corners`] reads around a point.
+struct Corners {
+    /// Samples d000, d100, d010, d110, d001, d101, d011, d111 (x fastest).
+    d: [f64; 8],
+    /// Fractions along x, y, z between the samples.
+    f: [f64; 3],
+    /// Unclamped height index and the top level's index.
+    wz: f64,
+    wmax: f64,
+    /// Whether the upper samples differ from the lower ones along x, y, z (not at an edge).
+    moves: [bool; 3],
 }
 
 #[inline]
