@@ -160,6 +160,10 @@ impl ChompConfig {
 /// Bound on how fast the interpolated distance field changes per metre.
 const LIPSCHITZ: f64 = 1.7320508075688772;
 
+/// Slack (m) added to the distance in the early-exit bounds, for the rounding of a sample's
+/// position (p0 + Δ·1 need not be p1 to the last bit).
+const BOUND_SLACK_M: f64 = 1e-9;
+
 /// CHOMP's cost of a clearance `d` with threshold `eps`, and its derivative.
 #[inline]
 pub fn clearance_cost(d: f64, eps: f64) -> (f64, f64) {
@@ -238,12 +242,17 @@ pub struct Problem<'a> {
     /// ξ_{−1} and ξ_0: the fixed boundary.
     before: DVec3,
     start: DVec3,
+    /// Body clearance at `start` (the value of [`Problem::body_clearance`]): the first
+    /// segment's lower end in every evaluation's exact early-exit bounds.
+    start_clearance: f64,
 }
 
 impl<'a> Problem<'a> {
     /// The problem of planning `req` in `scene` with `cfg`.
     pub fn new(scene: &'a Scene<'a>, req: &'a PlanRequest<'a>, cfg: &'a ChompConfig) -> Self {
-        Problem { scene, req, cfg, before: req.pos - req.vel * req.dt, start: req.pos }
+        let mut problem = Problem { scene, req, cfg, before: req.pos - req.vel * req.dt, start: req.pos, start_clearance: 0.0 };
+        problem.start_clearance = problem.body_clearance_from(scene.df.distance(req.pos), req.pos);
+        problem
     }
 
     /// Number of free waypoints.
@@ -282,10 +291,10 @@ impl<'a> Problem<'a> {
         (d - self.req.limits.radius, g)
     }
 
-    /// The value of [`Problem::body_clearance`] alone (the same bits, a cheaper lookup),
-    /// for the early-exit tests.
-    fn body_clearance_value(&self, p: DVec3) -> f64 {
-        let mut d = self.scene.df.distance(p) - DF_OVERSTATEMENT * self.scene.map.cell();
+    /// The value of [`Problem::body_clearance`] at `p` from the field's distance `df` there
+    /// (the same bits, from a value-only lookup), for the early-exit bounds.
+    fn body_clearance_from(&self, df: f64, p: DVec3) -> f64 {
+        let mut d = df - DF_OVERSTATEMENT * self.scene.map.cell();
         if p.z < d {
             d = p.z;
         }
@@ -306,8 +315,9 @@ impl<'a> Problem<'a> {
         if s > 0.0 { (s, delta / s) } else { (0.0, DVec3::ZERO) }
     }
 
-    /// Line-of-sight integral I from `p` to the actor centre `a` and its gradient wrt `p`.
-    fn sight(&self, p: DVec3, a: DVec3) -> (f64, DVec3) {
+    /// Line-of-sight integral I from `p` to the actor centre `a` and its gradient wrt `p`;
+    /// `df_p` is the field's distance at `p`.
+    fn sight(&self, p: DVec3, df_p: f64, a: DVec3) -> (f64, DVec3) {
         let gap = self.cfg.actor_gap_m;
         let dvec = a - p;
         let len = dvec.length();
@@ -316,21 +326,28 @@ impl<'a> Problem<'a> {
         }
         let e = dvec / len;
         let shrink = 1.0 - gap / len;
-        // Early exit, exact: the interpolated field changes by at most √3 per metre (each
-        // voxel difference is at most one cell), so if the segment's midpoint is that far
-        // clear, every sample is beyond ε and the cost and its gradient are zero.
+        // Early exits, exact: the interpolated field changes by at most √3 per metre (each
+        // voxel difference is at most one cell), so a sample that far clear of ε from a point
+        // whose distance is known costs nothing and has no gradient, and skipping it gives
+        // the same bits. The samples lie at most (1 − 1/m)/2 of the segment from its
+        // midpoint: if the midpoint is clear by that much, so is every sample.
+        let m = self.cfg.occ_samples as usize;
+        let eps = self.cfg.epsilon_occ_m;
         let seg = len - gap;
         let mid = p + dvec * (0.5 * shrink);
-        if self.scene.df.distance(mid) >= self.cfg.epsilon_occ_m + LIPSCHITZ * 0.5 * seg {
+        let df_mid = self.scene.df.distance(mid);
+        if df_mid >= eps + LIPSCHITZ * (0.5 * (1.0 - 1.0 / m as f64) * seg + BOUND_SLACK_M) {
             return (0.0, DVec3::ZERO);
         }
-        let m = self.cfg.occ_samples as usize;
         let (mut csum, mut gsum) = (0.0, DVec3::ZERO);
         for j in 0..m {
             let tau = (j as f64 + 0.5) / m as f64;
+            if df_p >= eps + LIPSCHITZ * (tau * seg + BOUND_SLACK_M) || df_mid >= eps + LIPSCHITZ * ((tau - 0.5).abs() * seg + BOUND_SLACK_M) {
+                continue;
+            }
             let q = p + dvec * (tau * shrink);
             let (d, gd) = self.scene.df.distance_and_gradient(q);
-            let (c, dc) = clearance_cost(d, self.cfg.epsilon_occ_m);
+            let (c, dc) = clearance_cost(d, eps);
             csum += c;
             if dc != 0.0 {
                 // Jᵀ·v with J = (1 − τ·shrink)·I − τ·(gap/len)·e·eᵀ, the Jacobian of q wrt p.
@@ -387,6 +404,10 @@ impl<'a> Problem<'a> {
         // braking distance and at least ε_obs, smooth, and barely more than ε_obs at a
         // walking actor's speed (1.5 → 1.54 m at 1.4 m/s).
         let brake = if cfg.braking_clearance { 1.0 / (2.0 * self.req.limits.max_accel * dt * dt) } else { 0.0 };
+        // The field's distance at every free waypoint, read once: the obstacle term's bounds
+        // and the line of sight from the same waypoint both use it.
+        let df_at: Vec<f64> = x.iter().map(|&p| self.scene.df.distance(p)).collect();
+        let mut d0 = self.start_clearance;
         for k in 1..=n as isize {
             let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
             let delta = p1 - p0;
@@ -394,12 +415,16 @@ impl<'a> Problem<'a> {
             let b = brake * delta.length_squared();
             let eps = (cfg.epsilon_obs_m * cfg.epsilon_obs_m + b * b).sqrt();
             let (mut cmean, mut dce, mut g0, mut g1) = (0.0, 0.0, DVec3::ZERO, DVec3::ZERO);
-            // Early exit as in `sight`: a segment whose end is clear by more than ε plus its
-            // length (times the field's Lipschitz bound) costs nothing.
-            let d_end = self.body_clearance_value(p1);
-            let skip = d_end >= eps + LIPSCHITZ * delta.length();
-            for j in (1..=m).filter(|_| !skip) {
+            // Early exits as in `sight`, from the body clearance at both ends of the segment
+            // (body clearance is as Lipschitz as the field): a sub-step clear of ε by the
+            // bound from either end costs nothing and is skipped, with the same bits.
+            let d1 = self.body_clearance_from(df_at[k as usize - 1], p1);
+            let len = delta.length();
+            for j in 1..=m {
                 let f = j as f64 / m as f64;
+                if d0 >= eps + LIPSCHITZ * (f * len + BOUND_SLACK_M) || d1 >= eps + LIPSCHITZ * ((1.0 - f) * len + BOUND_SLACK_M) {
+                    continue;
+                }
                 let (d, gd) = self.body_clearance(p0 + delta * f);
                 let (c, dc) = clearance_cost(d, eps);
                 cmean += c / m as f64;
@@ -409,6 +434,7 @@ impl<'a> Problem<'a> {
                     g0 += gd * (dc * (1.0 - f) / m as f64);
                 }
             }
+            d0 = d1;
             // ∂ε/∂Δ = (b/ε)·2·brake·Δ, and Δ = p1 − p0.
             let ge = delta * (b / eps * 2.0 * brake * dce * s);
             costs.obs += s * cmean;
@@ -420,7 +446,7 @@ impl<'a> Problem<'a> {
             for k in 1..=n as isize {
                 let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
                 let (s, ds) = self.speed_weight(p1 - p0);
-                let (i, gi) = self.sight(p1, self.req.actor[k as usize]);
+                let (i, gi) = self.sight(p1, df_at[k as usize - 1], self.req.actor[k as usize]);
                 costs.occ += i * s;
                 add(&mut grad, k, (gi * s + ds * i) * cfg.lambda_occ);
                 add(&mut grad, k - 1, (-ds * i) * cfg.lambda_occ);
