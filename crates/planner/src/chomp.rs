@@ -26,8 +26,8 @@
 //! stop at an iteration cap or when the largest waypoint update is below a threshold, are
 //! kept inside the map, and are finally re-timed along their geometric path within a
 //! fraction of the drone's speed and acceleration limits (`retime`), so what the controller
-//! receives is flyable with authority to spare. The obstacle clearance grows with the
-//! segment's speed (its braking distance), and the distance field is read with its
+//! receives is flyable with authority to spare. Each segment also pays the obstacle cost at
+//! its stopping point, its braking distance ahead (speed-dependent clearance), and the distance field is read with its
 //! measured error against the exact geometry subtracted.
 
 use std::sync::Arc;
@@ -76,11 +76,13 @@ pub struct ChompConfig {
     /// Floor of the speed weighting the obstacle and occlusion integrals, in m/s (default 2.0):
     /// without it a slow drone would barely feel an obstacle or an occluder.
     pub min_speed: f64,
-    /// Speed-dependent clearance (default true): the obstacle clearance of a segment flown at
-    /// speed v is √(ε_obs² + (v²/2a)²), at least its braking distance v²/2a at the drone's
-    /// max acceleration a (beyond the body radius, which the clearance already excludes), so
-    /// the faster a segment the farther from obstacles it must stay. False: the fixed ε_obs
-    /// of the papers.
+    /// Speed-dependent clearance (default false): every segment flown at speed v also pays
+    /// the obstacle cost at its stopping point, its braking distance v²/2a ahead (a the
+    /// drone's max acceleration), so there is at least radius + v²/2a + ε_obs of room along
+    /// the direction of travel, and a fast segment keeps its distance from what is ahead of
+    /// it but not from walls beside it. False: the obstacle cost of the papers alone, which
+    /// is the default because the hard safety layer keeps every route collision-free without
+    /// it and the term costs shot quality (docs/results.md, "Safety").
     pub braking_clearance: bool,
     /// Fraction of the drone's max speed and acceleration that plans are re-timed within,
     /// in (0, 1] (default 0.8): the rest is the tracker's authority to correct errors.
@@ -110,7 +112,7 @@ impl Default for ChompConfig {
             occ_samples: 6,
             actor_gap_m: 0.5,
             min_speed: 2.0,
-            braking_clearance: true,
+            braking_clearance: false,
             limit_fraction: 0.8,
             retime: true,
         }
@@ -173,20 +175,6 @@ pub fn clearance_cost(d: f64, eps: f64) -> (f64, f64) {
         ((d - eps) * (d - eps) / (2.0 * eps), (d - eps) / eps)
     } else {
         (-d + eps / 2.0, -1.0)
-    }
-}
-
-/// ∂c/∂ε of [`clearance_cost`] at clearance `d`: how the cost grows as the clearance
-/// threshold grows (the speed-dependent clearance makes ε a function of the waypoints).
-#[inline]
-pub fn clearance_cost_deps(d: f64, eps: f64) -> f64 {
-    if d >= eps {
-        0.0
-    } else if d > 0.0 {
-        let u = d - eps;
-        -u / eps - u * u / (2.0 * eps * eps)
-    } else {
-        0.5
     }
 }
 
@@ -399,11 +387,13 @@ impl<'a> Problem<'a> {
         }
         // Obstacles, arc-length weighted, at sub-steps of every segment.
         let m = cfg.obs_substeps as usize;
-        // Speed-dependent clearance ε_k = √(ε_obs² + b²), b = ‖Δ‖²/(2·a·dt²) the braking
-        // distance at the segment's speed (a the drone's max acceleration): at least the
-        // braking distance and at least ε_obs, smooth, and barely more than ε_obs at a
-        // walking actor's speed (1.5 → 1.54 m at 1.4 m/s).
-        let brake = if cfg.braking_clearance { 1.0 / (2.0 * self.req.limits.max_accel * dt * dt) } else { 0.0 };
+        // The braking term: a segment flown at speed v = ‖Δ‖/dt must leave room to stop
+        // ahead of it, so its stopping point q = p1 + (v²/2a)·Δ/‖Δ‖ = p1 + β‖Δ‖Δ (a the
+        // drone's max acceleration) pays the same clearance cost as the path. The room is
+        // needed along the direction of travel only: a wall beside a fast segment costs no
+        // more than beside a slow one, so the drone still flies down narrow streets.
+        let beta = if cfg.braking_clearance { 1.0 / (2.0 * self.req.limits.max_accel * dt * dt) } else { 0.0 };
+        let eps = cfg.epsilon_obs_m;
         // The field's distance at every free waypoint, read once: the obstacle term's bounds
         // and the line of sight from the same waypoint both use it.
         let df_at: Vec<f64> = x.iter().map(|&p| self.scene.df.distance(p)).collect();
@@ -412,9 +402,7 @@ impl<'a> Problem<'a> {
             let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
             let delta = p1 - p0;
             let (s, ds) = self.speed_weight(delta);
-            let b = brake * delta.length_squared();
-            let eps = (cfg.epsilon_obs_m * cfg.epsilon_obs_m + b * b).sqrt();
-            let (mut cmean, mut dce, mut g0, mut g1) = (0.0, 0.0, DVec3::ZERO, DVec3::ZERO);
+            let (mut cmean, mut g0, mut g1) = (0.0, DVec3::ZERO, DVec3::ZERO);
             // Early exits as in `sight`, from the body clearance at both ends of the segment
             // (body clearance is as Lipschitz as the field): a sub-step clear of ε by the
             // bound from either end costs nothing and is skipped, with the same bits.
@@ -428,18 +416,31 @@ impl<'a> Problem<'a> {
                 let (d, gd) = self.body_clearance(p0 + delta * f);
                 let (c, dc) = clearance_cost(d, eps);
                 cmean += c / m as f64;
-                dce += clearance_cost_deps(d, eps) / m as f64;
                 if dc != 0.0 {
                     g1 += gd * (dc * f / m as f64);
                     g0 += gd * (dc * (1.0 - f) / m as f64);
                 }
             }
             d0 = d1;
-            // ∂ε/∂Δ = (b/ε)·2·brake·Δ, and Δ = p1 − p0.
-            let ge = delta * (b / eps * 2.0 * brake * dce * s);
             costs.obs += s * cmean;
-            add(&mut grad, k, (g1 * s + ds * cmean + ge) * cfg.lambda_obs);
-            add(&mut grad, k - 1, (g0 * s - ds * cmean - ge) * cfg.lambda_obs);
+            add(&mut grad, k, (g1 * s + ds * cmean) * cfg.lambda_obs);
+            add(&mut grad, k - 1, (g0 * s - ds * cmean) * cfg.lambda_obs);
+            // The stopping point, β‖Δ‖² ahead of p1: skipped, exactly, when p1 is clear of ε
+            // by that distance.
+            let ahead = beta * len * len;
+            if beta > 0.0 && len > 0.0 && d1 < eps + LIPSCHITZ * (ahead + BOUND_SLACK_M) {
+                let q = p1 + delta * (beta * len);
+                let (d, gd) = self.body_clearance(q);
+                let (c, dc) = clearance_cost(d, eps);
+                if c != 0.0 || dc != 0.0 {
+                    // ∂q/∂p1 = I + J and ∂q/∂p0 = −J, J = β(‖Δ‖·I + ΔΔᵀ/‖Δ‖) (symmetric).
+                    let v = gd * dc;
+                    let jv = (v * len + delta * (delta.dot(v) / len)) * beta;
+                    costs.obs += s * c;
+                    add(&mut grad, k, ((v + jv) * s + ds * c) * cfg.lambda_obs);
+                    add(&mut grad, k - 1, (-jv * s - ds * c) * cfg.lambda_obs);
+                }
+            }
         }
         // Occlusion: line of sight from every waypoint to the forecast actor.
         if cfg.lambda_occ > 0.0 {

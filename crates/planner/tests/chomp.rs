@@ -56,10 +56,40 @@ fn each_cost_gradient_matches_finite_differences() {
     let only = |obs: f64, occ: f64, shot: f64| ChompConfig { lambda_obs: obs, lambda_occ: occ, lambda_shot: shot, ..base.clone() };
     check_gradient(&only(0.0, 0.0, 1e-9), &map);
     check_gradient(&only(0.0, 0.0, 1.0), &map);
-    check_gradient(&ChompConfig { braking_clearance: false, ..only(1.0, 0.0, 1e-9) }, &map);
+    check_gradient(&ChompConfig { braking_clearance: true, ..only(1.0, 0.0, 1e-9) }, &map);
+    check_gradient(&ChompConfig { braking_clearance: true, ..base.clone() }, &map);
     check_gradient(&only(1.0, 0.0, 1e-9), &map);
     check_gradient(&only(0.0, 1.0, 1e-9), &map);
     check_gradient(&base, &map);
+}
+
+/// The obstacle cost of a straight line of waypoints at `speed` m/s from `from` along `dir`.
+fn line_cost(map: &HeightMap, braking: bool, from: DVec3, dir: DVec3, speed: f64) -> f64 {
+    let df = DistanceField::new(map, 8.0);
+    let scene = Scene { map, df: &df };
+    let n = 10;
+    let pts: Vec<DVec3> = (0..=n).map(|k| from + dir * (speed * 0.2 * k as f64)).collect();
+    let actor = vec![DVec3::new(1.0, 1.0, 0.9); n + 1];
+    let req = request(from, dir * speed, &pts, &actor);
+    let cfg = ChompConfig { braking_clearance: braking, lambda_occ: 0.0, ..ChompConfig::default() };
+    Problem::new(&scene, &req, &cfg).evaluate(&pts[1..], None).obs
+}
+
+#[test]
+fn braking_clearance_keeps_room_ahead_not_beside() {
+    // A wall across x = 30..32 and a long wall along y = 24..26.
+    let mut map = HeightMap::flat(40, 60, 1.0);
+    map.fill_rect(30.0, 0.0, 32.0, 20.0, 10.0, ObjectClass::Building);
+    map.fill_rect(0.0, 24.0, 28.0, 26.0, 10.0, ObjectClass::Building);
+    // Flying at 4 m/s toward the wall, ending 3 m short of it: 2.5 m clear of the body,
+    // beyond ε = 1.5 m, but the braking distance 16/6 = 2.7 m ahead reaches into ε.
+    let toward = (DVec3::new(19.0, 10.0, 4.0), DVec3::X);
+    assert_eq!(line_cost(&map, false, toward.0, toward.1, 4.0), 0.0);
+    assert!(line_cost(&map, true, toward.0, toward.1, 4.0) > 0.0);
+    // Flying as fast along the long wall, 3 m from it: the term adds nothing.
+    let along = (DVec3::new(2.0, 21.0, 4.0), DVec3::X);
+    assert_eq!(line_cost(&map, false, along.0, along.1, 4.0), 0.0);
+    assert_eq!(line_cost(&map, true, along.0, along.1, 4.0), 0.0);
 }
 
 #[test]
