@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use burn::module::Module;
 use burn::tensor::Device;
-use cinedrone_sim::{Env, Observation, Policy, Shot};
+use cinedrone_sim::{Observation, Policy, Shot};
 
 use crate::config::{TrainConfig, files};
 use crate::dqn::infer_device;
@@ -116,7 +116,7 @@ impl Policy for DqnPolicy {
     fn name(&self) -> String {
         self.name.clone()
     }
-    fn act(&mut self, _env: &Env, obs: &Observation) -> Shot {
+    fn act(&mut self, obs: &Observation) -> Shot {
         greedy(&self.q_values(obs))
     }
 }

@@ -108,7 +108,7 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
             cinedrone_sim::Policy::reset(&mut policy, i);
             loop {
                 let obs = env.observe();
-                let shot: Shot = cinedrone_sim::Policy::act(&mut policy, &env, &obs);
+                let shot: Shot = cinedrone_sim::Policy::act(&mut policy, &obs);
                 let out = env.step(shot);
                 if out.done {
                     break;

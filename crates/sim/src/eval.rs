@@ -32,9 +32,10 @@ pub fn policy_seed(seed: u64, i: u64) -> u64 {
 pub fn run_episode(env: &mut Env, policy: &mut dyn Policy, seed: u64, policy_seed: u64) -> Vec<StepInfo> {
     let mut obs = env.reset(seed);
     policy.reset(policy_seed);
+    policy.search(env);
     let mut steps = vec![];
     loop {
-        let a = policy.act(env, &obs);
+        let a = policy.act(&obs);
         let out = env.step(a);
         obs = out.obs;
         steps.push(out.info);

@@ -3,6 +3,11 @@
 //! re-simulating the episode (the actor does not react to the drone, so the future is the
 //! same whatever the drone does). The oracle shares prefixes by cloning the environment after
 //! each step and explores branches in parallel.
+//!
+//! The seam is the observation: every policy picks its shot from the [`Observation`] alone
+//! (what a learned policy, a Python callable or a person sees). The oracle is the one policy
+//! that is not a function of observations; it is a search over the simulator, run once per
+//! episode in [`Policy::search`], and then plays back what it found.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,9 +21,12 @@ pub trait Policy: Send {
     fn name(&self) -> String;
     /// Called at the start of every episode with that episode's policy seed.
     fn reset(&mut self, _seed: u64) {}
-    /// The shot for the next decision step. `env` is the environment in its current state;
-    /// only the oracle looks at it.
-    fn act(&mut self, env: &Env, obs: &Observation) -> Shot;
+    /// Called once the episode's environment has been reset, before the first decision: a
+    /// policy that plans by searching the simulator (the oracle) does it here. Policies that
+    /// act on observations ignore it.
+    fn search(&mut self, _env: &Env) {}
+    /// The shot for the next decision step, from the observation alone.
+    fn act(&mut self, obs: &Observation) -> Shot;
 }
 
 /// Uniformly random shots.
@@ -39,7 +47,7 @@ impl Policy for RandomPolicy {
     fn reset(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
-    fn act(&mut self, _env: &Env, _obs: &Observation) -> Shot {
+    fn act(&mut self, _obs: &Observation) -> Shot {
         Shot::from_index(self.rng.random_range(0..4))
     }
 }
@@ -51,15 +59,16 @@ impl Policy for FixedPolicy {
     fn name(&self) -> String {
         self.0.name().into()
     }
-    fn act(&mut self, _env: &Env, _obs: &Observation) -> Shot {
+    fn act(&mut self, _obs: &Observation) -> Shot {
         self.0
     }
 }
 
-/// The best action sequence by exhaustive search, planned at the episode's first step.
+/// The best action sequence by exhaustive search, planned when the episode starts.
 #[derive(Default)]
 pub struct OraclePolicy {
     plan: Vec<Shot>,
+    next: usize,
 }
 
 impl Policy for OraclePolicy {
@@ -68,16 +77,20 @@ impl Policy for OraclePolicy {
     }
     fn reset(&mut self, _seed: u64) {
         self.plan.clear();
+        self.next = 0;
     }
-    fn act(&mut self, env: &Env, _obs: &Observation) -> Shot {
+    fn search(&mut self, env: &Env) {
+        // The simulation is deterministic and the actor ignores the drone, so the sequence
+        // found from the episode's start is the one to fly, step by step.
         let k = env.step_index() as usize;
-        if k == 0 || k >= self.plan.len() {
-            let (_, seq) = best_sequence(env);
-            // Indices stay aligned with the episode's step index.
-            self.plan = vec![Shot::Back; k];
-            self.plan.extend(seq);
-        }
-        self.plan.get(k).copied().unwrap_or(Shot::Back)
+        self.plan = vec![Shot::Back; k];
+        self.plan.extend(best_sequence(env).1);
+        self.next = k;
+    }
+    fn act(&mut self, _obs: &Observation) -> Shot {
+        let shot = self.plan.get(self.next).copied().unwrap_or(Shot::Back);
+        self.next += 1;
+        shot
     }
 }
 
