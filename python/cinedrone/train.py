@@ -1,0 +1,96 @@
+"""Training and evaluation through the Rust code the CLI runs: ``train`` is ``cinedrone
+train``, ``evaluate`` is ``cinedrone eval`` (or, for a Python callable of the observation,
+the same episodes and the same record)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from typing import Any, Callable, Optional, Union
+
+from ._cinedrone import CinedroneError, evaluate_callable, run_cli
+from .env import to_obs
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def _config_file(config: Any, tmp: str) -> Optional[str]:
+    """A path for ``--config``: a path as it is, a dict written as TOML (checked by Rust when
+    it is read back)."""
+    if config is None:
+        return None
+    if isinstance(config, (str, os.PathLike)):
+        return os.fspath(config)
+    if isinstance(config, dict):
+        path = os.path.join(tmp, "config.toml")
+        with open(path, "w") as f:
+            f.write(_to_toml(config))
+        return path
+    raise CinedroneError(f"config: must be a path to a TOML file or a dict, got {type(config).__name__}")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise CinedroneError(f"config: unsupported value {v!r}")
+
+
+def _to_toml(d: dict, prefix: str = "") -> str:
+    plain = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    out = ("\n".join(plain) + "\n") if plain else ""
+    for k, v in d.items():
+        if isinstance(v, dict):
+            name = f"{prefix}.{k}" if prefix else k
+            out += f"\n[{name}]\n" + _to_toml(v, name)
+    return out
+
+
+def train(world: str, route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None) -> str:
+    """Trains the DQN as ``cinedrone train`` does and returns the run directory (model,
+    resolved config, metrics.csv, reward curves)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        args = ["train", "--world", os.fspath(world), "--out", os.fspath(out), "--seed", str(int(seed))]
+        if route is not None:
+            args += ["--route", route]
+        if episodes is not None:
+            args += ["--episodes", str(int(episodes))]
+        cfg = _config_file(config, tmp)
+        if cfg is not None:
+            args += ["--config", cfg]
+        if planner is not None:
+            args += ["--planner", planner]
+        if reward is not None:
+            args += ["--reward", reward]
+        if resume:
+            args.append("--resume")
+        run_cli(args)
+    return os.fspath(out)
+
+
+def evaluate(world: str, route: Optional[str], policy: Union[str, PathLike, Callable[[dict], int]], *, episodes: int = 20, seed: int = 0, config: Any = None, name: Optional[str] = None) -> dict:
+    """The evaluation record of ``cinedrone eval`` as a dict. ``policy`` is a built-in name
+    (random, back, front, left, right, oracle), a trained run directory or model file, or a
+    Python callable ``f(observation) -> action``, scored on the same episodes."""
+    if callable(policy):
+        wrapped = lambda m, s, c: policy(to_obs((m, s, c)))  # noqa: E731
+        label = name or getattr(policy, "__name__", "python")
+        with tempfile.TemporaryDirectory() as tmp:
+            return json.loads(evaluate_callable(os.fspath(world), route, wrapped, label, int(episodes), int(seed), _config_file(config, tmp)))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "record.json")
+        args = ["eval", "--world", os.fspath(world), "--policy", os.fspath(policy), "--episodes", str(int(episodes)), "--seed", str(int(seed)), "--out", out]
+        if route is not None:
+            args += ["--route", route]
+        cfg = _config_file(config, tmp)
+        if cfg is not None:
+            args += ["--config", cfg]
+        run_cli(args)
+        with open(out) as f:
+            return json.load(f)
