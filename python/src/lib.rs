@@ -35,7 +35,7 @@ fn resolve_config(config: Option<&Bound<'_, PyAny>>) -> anyhow::Result<Config> {
     if let Ok(d) = c.cast::<PyDict>() {
         let value = py_to_toml(d.as_any()).map_err(|e| anyhow::anyhow!("config: {e}"))?;
         let text = toml::to_string(&value).map_err(|e| anyhow::anyhow!("config: {e}"))?;
-        return Ok(cinedrone_agent_config(&text)?);
+        return cinedrone_agent_config(&text);
     }
     let path: PathBuf = c.extract().map_err(|_| anyhow::anyhow!("config: must be a path to a TOML file or a dict, got {}", c.get_type().name().map(|n| n.to_string()).unwrap_or_default()))?;
     load_config(Some(&path), None)
