@@ -9,6 +9,7 @@ in SPEC's shot order, 0 back, 1 front, 2 left, 3 right. Reward: the step's rewar
 
 from __future__ import annotations
 
+import json
 import os
 from typing import Any, Callable, Optional
 
@@ -94,7 +95,7 @@ class CinedroneEnv(gym.Env):
 
     def step(self, action):
         raw, reward, terminated, truncated, info = self._sim.step(_check_action(action))
-        return to_obs(raw), float(reward), bool(terminated), bool(truncated), info
+        return to_obs(raw), float(reward), bool(terminated), bool(truncated), json.loads(info)
 
     def render(self):
         if self.render_mode != "rgb_array":

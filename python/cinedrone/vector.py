@@ -3,6 +3,7 @@ released, following Gymnasium's vector API (batched arrays, next-step autoreset)
 
 from __future__ import annotations
 
+import json
 import os
 from typing import Any, Optional, Sequence
 
@@ -70,5 +71,5 @@ class VectorEnv(gym.vector.VectorEnv):
         terminated = np.asarray(terminated, dtype=bool)
         truncated = np.asarray(truncated, dtype=bool)
         self._needs_reset = terminated | truncated
-        info = {"steps": infos}
+        info = {"steps": [None if i is None else json.loads(i) for i in infos]}
         return self._batch(raw), np.asarray(rewards, dtype=np.float64), terminated, truncated, info

@@ -74,28 +74,6 @@ fn py_to_toml(v: &Bound<'_, PyAny>) -> Result<toml::Value, String> {
     Err(format!("unsupported value of type {}", v.get_type().name().map(|n| n.to_string()).unwrap_or_default()))
 }
 
-fn json_to_py(py: Python<'_>, v: &serde_json::Value) -> PyResult<Py<PyAny>> {
-    use serde_json::Value;
-    Ok(match v {
-        Value::Null => py.None(),
-        Value::Bool(b) => b.into_pyobject(py)?.to_owned().into_any().unbind(),
-        Value::Number(n) => match (n.as_i64(), n.as_u64()) {
-            (Some(i), _) => i.into_pyobject(py)?.into_any().unbind(),
-            (None, Some(u)) => u.into_pyobject(py)?.into_any().unbind(),
-            _ => n.as_f64().unwrap_or(f64::NAN).into_pyobject(py)?.into_any().unbind(),
-        },
-        Value::String(s) => s.into_pyobject(py)?.into_any().unbind(),
-        Value::Array(a) => PyList::new(py, a.iter().map(|x| json_to_py(py, x)).collect::<PyResult<Vec<_>>>()?)?.into_any().unbind(),
-        Value::Object(o) => {
-            let d = PyDict::new(py);
-            for (k, x) in o {
-                d.set_item(k, json_to_py(py, x)?)?;
-            }
-            d.into_any().unbind()
-        }
-    })
-}
-
 /// The map lane exactly as the DQN is fed it: grey level / 255 as f32, little-endian bytes.
 fn map_bytes(obs: &Observation) -> Vec<u8> {
     obs.crop.iter().flat_map(|&g| (g as f32 / 255.0).to_le_bytes()).collect()
@@ -153,13 +131,15 @@ fn obs_tuple<'py>(py: Python<'py>, obs: &Observation) -> PyResult<Bound<'py, PyA
     (PyBytes::new(py, &map_bytes(obs)), obs.shot.index(), obs.count_norm).into_pyobject(py).map(|t| t.into_any())
 }
 
-fn info_dict(py: Python<'_>, info: &StepInfo) -> PyResult<Py<PyAny>> {
-    let v = serde_json::to_value(info).map_err(|e| CinedroneError::new_err(e.to_string()))?;
-    json_to_py(py, &v)
+/// A step's info as JSON text: Python's C JSON parser builds the dict several times faster
+/// than one PyO3 call per frame field would (measured: the binding's overhead per step fell
+/// from about a millisecond).
+fn info_json(info: &StepInfo) -> PyResult<String> {
+    serde_json::to_string(info).map_err(|e| CinedroneError::new_err(e.to_string()))
 }
 
 fn stepped_tuple<'py>(py: Python<'py>, s: &Stepped) -> PyResult<Bound<'py, PyAny>> {
-    (obs_tuple(py, &s.obs)?, s.reward, s.terminated, s.truncated, info_dict(py, &s.info)?).into_pyobject(py).map(|t| t.into_any())
+    (obs_tuple(py, &s.obs)?, s.reward, s.terminated, s.truncated, info_json(&s.info)?).into_pyobject(py).map(|t| t.into_any())
 }
 
 /// One cinedrone environment: `Sim(world, route=None, config=None)`.
@@ -213,7 +193,7 @@ impl Sim {
         obs_tuple(py, &obs)
     }
 
-    /// Flies one 6 s decision step: (observation, reward, terminated, truncated, info).
+    /// Flies one 6 s decision step: (observation, reward, terminated, truncated, info JSON).
     fn step<'py>(&mut self, py: Python<'py>, action: i64) -> PyResult<Bound<'py, PyAny>> {
         let s = py.detach(|| self.core.step(action)).map_err(err)?;
         stepped_tuple(py, &s)
@@ -282,7 +262,7 @@ impl VecSim {
 
     /// Steps env i with `actions[i]`, or resets it from `resets[i]` where that is a seed
     /// (Gymnasium's next-step autoreset). Returns (observations, rewards, terminated,
-    /// truncated, infos); a reset env reports reward 0, not done, and info None.
+    /// truncated, info JSON texts); a reset env reports reward 0, not done, and info None.
     fn step<'py>(&mut self, py: Python<'py>, actions: Vec<i64>, resets: Vec<Option<u64>>) -> PyResult<Bound<'py, PyAny>> {
         let n = self.cores.len();
         if actions.len() != n || resets.len() != n {
@@ -308,7 +288,7 @@ impl VecSim {
                     rewards.push(s.reward);
                     terms.push(s.terminated);
                     truncs.push(s.truncated);
-                    infos.append(info_dict(py, &s.info)?)?;
+                    infos.append(info_json(&s.info)?)?;
                     obs.push(s.obs);
                 }
                 Err(o) => {
