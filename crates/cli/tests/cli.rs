@@ -36,7 +36,7 @@ fn fails_with(o: &Output, needles: &[&str]) {
 }
 
 const SPEC_ROUTES: [(&str, &[&str]); 5] =
-    [("blockworld-train", &["path", "roam"]), ("blockworld-test1", &["path", "roam"]), ("blockworld-test2", &["path", "roam"]), ("bigmap", &["block", "long", "mountain", "pillar", "roam"]), ("neighborhood", &["test", "train", "roam"])];
+    [("blockworld-train", &["path", "roam"]), ("blockworld-test1", &["path", "roam"]), ("blockworld-test2", &["path", "roam"]), ("blockworld-val", &["path", "roam"]), ("bigmap", &["block", "long", "mountain", "pillar", "roam"]), ("neighborhood", &["test", "train", "roam"])];
 
 #[test]
 fn worlds_json_lists_every_spec_world_and_route() {

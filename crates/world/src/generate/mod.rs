@@ -21,10 +21,11 @@ pub struct Builtin {
 }
 
 /// Every built-in world, in the order `cinedrone worlds` lists them.
-pub const BUILTINS: [Builtin; 5] = [
+pub const BUILTINS: [Builtin; 6] = [
     Builtin { name: "blockworld-train", seed: 11, description: "straight walking path with blocks (2-15 m) alternating left and right; the paper's training map" },
     Builtin { name: "blockworld-test1", seed: 12, description: "block world test map 1: another layout of blocks along a straight path" },
     Builtin { name: "blockworld-test2", seed: 13, description: "block world test map 2: blocks along a path with two bends" },
+    Builtin { name: "blockworld-val", seed: 14, description: "block world validation map: a fourth layout of blocks along a straight path, for choosing hyper-parameters (never a test map)" },
     Builtin { name: "bigmap", seed: 21, description: "480 x 160 m: city-like block section, two rows of lean pillars, three rows of hills" },
     Builtin { name: "neighborhood", seed: 31, description: "suburban streets with gable-roofed houses, trees, bushes and parked cars (0.5 m cells)" },
 ];
@@ -42,6 +43,7 @@ pub fn builtin(name: &str) -> Result<World, WorldError> {
         "blockworld-train" => blockworld::generate(&mut rng, false),
         "blockworld-test1" => blockworld::generate(&mut rng, false),
         "blockworld-test2" => blockworld::generate(&mut rng, true),
+        "blockworld-val" => blockworld::generate(&mut rng, false),
         "bigmap" => bigmap::generate(&mut rng),
         "neighborhood" => neighborhood::generate(&mut rng),
         _ => unreachable!("every BUILTINS entry has a generator"),
