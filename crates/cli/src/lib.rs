@@ -11,6 +11,7 @@ pub mod film;
 pub mod import;
 pub mod maps;
 pub mod rate;
+pub mod reproduce;
 pub mod study;
 pub mod train;
 pub mod worlds;
@@ -61,6 +62,13 @@ pub enum Cmd {
     Import(import::ImportArgs),
     /// The user study (paper §IV-C): make the clips, serve the ranking page, report Table IV.
     Study(study::StudyArgs),
+    /// The paper's Tables I-III and Fig. 6 in one command, held out, cached, as a report:
+    /// DIR/index.html, DIR/report.md, DIR/results.json.
+    ///
+    /// Every training and evaluation is cached under DIR/cache by its arguments, config and
+    /// the code version, so a re-run only does what changed. --quick runs the same path with
+    /// few episodes and one seed.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 /// Runs one parsed command.
@@ -77,6 +85,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Snapshot(a) => film::snapshot(a),
         Cmd::Import(a) => import::run(a),
         Cmd::Study(a) => study::run(a),
+        Cmd::Reproduce(a) => reproduce::run(a),
     }
 }
 

@@ -35,8 +35,14 @@ fn fails_with(o: &Output, needles: &[&str]) {
     assert!(!err.contains("panicked"), "{err}");
 }
 
-const SPEC_ROUTES: [(&str, &[&str]); 5] =
-    [("blockworld-train", &["path", "roam"]), ("blockworld-test1", &["path", "roam"]), ("blockworld-test2", &["path", "roam"]), ("blockworld-val", &["path", "roam"]), ("bigmap", &["block", "long", "mountain", "pillar", "roam"]), ("neighborhood", &["test", "train", "roam"])];
+const SPEC_ROUTES: [(&str, &[&str]); 6] = [
+    ("blockworld-train", &["path", "roam"]),
+    ("blockworld-test1", &["path", "roam"]),
+    ("blockworld-test2", &["path", "roam"]),
+    ("blockworld-val", &["path", "roam"]),
+    ("bigmap", &["block", "long", "mountain", "pillar", "roam"]),
+    ("neighborhood", &["test", "train", "roam"]),
+];
 
 #[test]
 fn worlds_json_lists_every_spec_world_and_route() {

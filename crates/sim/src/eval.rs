@@ -96,6 +96,9 @@ pub struct EvalRecord {
     /// Frames by the body's clearance from obstacles, in the bins of
     /// [`CLEARANCE_BIN_EDGES_M`]: below 0 m, 0–0.25, 0.25–0.5, 0.5–1, 1–2, 2–4, 4–8, 8 m and more.
     pub clearance_histogram: [usize; 8],
+    /// Frames with the drone above an obstacle (a cell of a class other than ground, road and
+    /// off-map, more than 0.5 m high), over frames: the time spent over obstacles.
+    pub over_obstacle_frame_rate: f64,
 }
 
 /// Upper edges (m) of the clearance histogram's bins but the last (which is open).
@@ -148,6 +151,8 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
     let mut min_clearance = f64::INFINITY;
     let mut interventions = 0u64;
     let mut histogram = [0usize; 8];
+    let mut over_obstacle = 0usize;
+    let map = &template.geometry().world.map;
     for steps in runs {
         let r: Vec<f64> = steps.iter().map(|s| s.reward.total).collect();
         returns.push(r.iter().sum::<f64>());
@@ -177,6 +182,7 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
                 pr_ok += cfg.reward.presence_in_bounds(f.metrics.presence) as usize;
                 min_clearance = min_clearance.min(f.clearance_m);
                 histogram[clearance_bin(f.clearance_m)] += 1;
+                over_obstacle += over_an_obstacle(map, f.drone) as usize;
             }
         }
         if let Some((_, n)) = run {
@@ -209,5 +215,15 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
         min_clearance_m: if min_clearance.is_finite() { min_clearance } else { 0.0 },
         safety_interventions_per_episode: if runs.is_empty() { 0.0 } else { interventions as f64 / runs.len() as f64 },
         clearance_histogram: histogram,
+        over_obstacle_frame_rate: ratio(over_obstacle, frames),
+    }
+}
+
+/// Whether the drone at `p` is above an obstacle cell (see `over_obstacle_frame_rate`).
+fn over_an_obstacle(map: &cinedrone_world::HeightMap, p: cinedrone_world::DVec3) -> bool {
+    use cinedrone_world::ObjectClass;
+    match map.cell_of(p.truncate()) {
+        Some((r, c)) => !matches!(map.class(r, c), ObjectClass::Ground | ObjectClass::Road | ObjectClass::OffMap) && map.h(r, c) > 0.5,
+        None => false,
     }
 }
