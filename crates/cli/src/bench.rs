@@ -40,8 +40,43 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "render" => crate::film::bench_render(),
         "agent" => bench_agent(),
         "rate" => crate::rate::bench_rate(a.raters.max(1), a.ratings.max(1)),
-        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent, rate)"),
+        "oracle" => bench_oracle(&a),
+        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent, rate, oracle)"),
     }
+}
+
+/// The oracle's branch and bound against the plain exhaustive search, on the same episode
+/// starts, in one run: wall time of each (both use every core), and a check that both give
+/// the same return and sequence.
+fn bench_oracle(a: &BenchArgs) -> Result<()> {
+    use cinedrone_sim::policy::{best_sequence, best_sequence_exhaustive};
+    let cases = [("blockworld-train", "path"), ("neighborhood", "roam")];
+    let n = a.episodes.max(1);
+    println!("oracle: branch and bound against exhaustive search, planner {}, {n} episode starts each (seed 7)", a.planner);
+    println!("{:<18} {:<8} {:>14} {:>14} {:>9} {:>10}", "world", "route", "exhaustive s", "b&b s", "speed-up", "identical");
+    let kind = PlannerKind::parse(&a.planner).map_err(anyhow::Error::msg)?;
+    for (w, r) in cases {
+        let mut cfg = Config::default();
+        cfg.planner.kind = kind;
+        let mut env = make_env(load_world(w)?, cfg, Some(r))?;
+        let pb = progress(2 * n, w);
+        let (mut t_ex, mut t_bb, mut same) = (0.0, 0.0, 0usize);
+        for i in 0..n {
+            env.reset(episode_seed(7, i));
+            let t = Instant::now();
+            let ex = best_sequence_exhaustive(&env);
+            t_ex += t.elapsed().as_secs_f64();
+            pb.inc(1);
+            let t = Instant::now();
+            let bb = best_sequence(&env);
+            t_bb += t.elapsed().as_secs_f64();
+            pb.inc(1);
+            same += (ex.0.to_bits() == bb.0.to_bits() && ex.1 == bb.1) as usize;
+        }
+        pb.finish_and_clear();
+        println!("{:<18} {:<8} {:>14.2} {:>14.2} {:>8.1}x {:>6}/{}", w, r, t_ex, t_bb, t_ex / t_bb, same, n);
+    }
+    Ok(())
 }
 
 /// Real-time factor of whole episodes with the random policy on one thread.

@@ -263,6 +263,10 @@ impl Env {
     pub fn route_name(&self) -> &str {
         &self.route_name
     }
+    /// The shot being flown and its repetition count c (0 at the start of an episode).
+    pub fn shot_and_count(&self) -> (Shot, u32) {
+        (self.st.shot, self.st.count)
+    }
     /// Decision steps taken in this episode.
     pub fn step_index(&self) -> u32 {
         self.st.step

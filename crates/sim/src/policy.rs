@@ -11,6 +11,9 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::sync::Mutex;
+
+use cinedrone_reward::alpha;
 use rayon::prelude::*;
 
 use crate::env::{Env, Observation, Shot};
@@ -96,7 +99,26 @@ impl Policy for OraclePolicy {
 
 /// The highest-return action sequence from `env`'s current state to the end of the episode,
 /// with its return. Ties go to the lowest action indices, so the answer is deterministic.
+///
+/// Branch and bound over the same tree as [`best_sequence_exhaustive`], with the same answer
+/// bit for bit: no step can earn more than α_c (Eq. 4 with R_avg ≤ 1, a collision ≤ 0), so
+/// the best the remaining steps can add from repetition count c is a small maximisation over
+/// α alone, and a branch whose prefix plus that bound cannot reach the best complete
+/// sequence found so far is cut, before its step is simulated or after. Children are
+/// explored best bound first so a good sequence is found early. A cut branch holds only
+/// sequences worse than the answer, so at every node the exhaustive choice survives (see
+/// the tests, which compare both on every built-in block world).
 pub fn best_sequence(env: &Env) -> (f64, Vec<Shot>) {
+    let cfg = env.config();
+    let steps = cfg.time.steps_per_episode as usize;
+    let bound = RestBound::new(steps, cfg.reward.c_opt);
+    let search = Bnb { bound, best: Mutex::new(f64::NEG_INFINITY), steps };
+    search.node(env, 0.0, 0).unwrap_or((0.0, vec![]))
+}
+
+/// The plain exhaustive search over all 4^steps sequences (prefixes shared): the reference
+/// the branch and bound is tested and timed against.
+pub fn best_sequence_exhaustive(env: &Env) -> (f64, Vec<Shot>) {
     search(env, 0)
 }
 
@@ -121,6 +143,111 @@ fn search(env: &Env, depth: usize) -> (f64, Vec<Shot>) {
         }
     }
     best
+}
+
+/// U(k, c): the most that k more steps can earn when the shot flown has been repeated c
+/// times: each step earns at most α of its count (Eq. 3–4 with R_avg ≤ 1; a crash earns
+/// at most 0 and ends the episode), and the count either grows (same shot) or restarts.
+struct RestBound {
+    u: Vec<Vec<f64>>,
+    c_opt: f64,
+}
+
+impl RestBound {
+    fn new(steps: usize, c_opt: f64) -> RestBound {
+        let cmax = steps + 2;
+        let mut u = vec![vec![0.0; cmax + 1]; steps + 1];
+        for k in 1..=steps {
+            for c in 0..cmax {
+                let repeat = alpha((c + 1) as u32, c_opt) + u[k - 1][c + 1];
+                let switch = alpha(1, c_opt) + u[k - 1][1];
+                u[k][c] = repeat.max(switch);
+            }
+        }
+        RestBound { u, c_opt }
+    }
+    /// The bound on one step flown at count `c` plus the `k` after it.
+    fn step_and_rest(&self, c: usize, k: usize) -> f64 {
+        alpha(c as u32, self.c_opt) + self.u[k][c.min(self.u[k].len() - 1)]
+    }
+}
+
+/// Slack (in reward) on every cut, far above the rounding of a few additions, so a cut
+/// never depends on the order in which rewards were summed.
+const CUT_SLACK: f64 = 1e-9;
+
+struct Bnb {
+    bound: RestBound,
+    /// The best total return of a complete sequence found so far (shared by the threads).
+    best: Mutex<f64>,
+    steps: usize,
+}
+
+impl Bnb {
+    fn cut(&self, optimistic: f64) -> bool {
+        optimistic + CUT_SLACK < *self.best.lock().expect("incumbent lock")
+    }
+
+    fn found(&self, total: f64) {
+        let mut b = self.best.lock().expect("incumbent lock");
+        if total > *b {
+            *b = total;
+        }
+    }
+
+    /// The exhaustive search's (value, sequence) of this subtree, over the branches that
+    /// survive the cuts; None when every branch was cut. `prefix` is the reward so far.
+    fn node(&self, env: &Env, prefix: f64, depth: usize) -> Option<(f64, Vec<Shot>)> {
+        if env.done() {
+            return Some((0.0, vec![]));
+        }
+        let (shot, count) = env.shot_and_count();
+        let left = self.steps.saturating_sub(env.step_index() as usize);
+        if left == 0 {
+            return Some((0.0, vec![]));
+        }
+        let count_after = |a: Shot| if a == shot { count as usize + 1 } else { 1 };
+        // Simulate the children that the bound does not cut already.
+        let simulate = |a: Shot| -> Option<(Shot, Env, f64, bool)> {
+            let c = count_after(a);
+            if self.cut(prefix + self.bound.step_and_rest(c, left - 1)) {
+                return None;
+            }
+            let mut child = env.clone();
+            let out = child.step(a);
+            if out.done {
+                self.found(prefix + out.reward);
+            }
+            Some((a, child, out.reward, out.done))
+        };
+        let mut kids: Vec<(Shot, Env, f64, bool)> = if depth == 0 { Shot::ALL.par_iter().filter_map(|&a| simulate(a)).collect() } else { Shot::ALL.iter().filter_map(|&a| simulate(a)).collect() };
+        // Best bound first: the most promising branch sets the incumbent the others face.
+        let rest_bound = |a: Shot, r: f64, done: bool| if done { r } else { r + self.bound.u[left - 1][count_after(a).min(self.bound.u[left - 1].len() - 1)] };
+        kids.sort_by(|x, y| rest_bound(y.0, y.2, y.3).total_cmp(&rest_bound(x.0, x.2, x.3)));
+        let explore = |(a, child, r, done): &(Shot, Env, f64, bool)| -> Option<(usize, f64, Vec<Shot>)> {
+            if *done {
+                // As the exhaustive search adds it: the step's reward plus a rest of 0.
+                return Some((a.index(), *r + 0.0, vec![*a]));
+            }
+            if self.cut(prefix + rest_bound(*a, *r, false)) {
+                return None;
+            }
+            let (rest, mut seq) = self.node(child, prefix + r, depth + 1)?;
+            seq.insert(0, *a);
+            Some((a.index(), r + rest, seq))
+        };
+        let mut results: Vec<(usize, f64, Vec<Shot>)> = if depth == 0 { kids.par_iter().filter_map(explore).collect() } else { kids.iter().filter_map(explore).collect() };
+        // The exhaustive search's choice, made the same way: in action order, a later child
+        // replaces the best only if its value is strictly greater.
+        results.sort_by_key(|r| r.0);
+        let mut best: Option<(usize, f64, Vec<Shot>)> = None;
+        for r in results {
+            if best.as_ref().is_none_or(|b| r.1 > b.1) {
+                best = Some(r);
+            }
+        }
+        best.map(|(_, v, seq)| (v, seq))
+    }
 }
 
 /// A built-in policy by name.
