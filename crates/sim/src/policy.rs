@@ -2,7 +2,9 @@
 //! `left`, `right`, and `oracle`, the exact best of all 4^steps action sequences found by
 //! re-simulating the episode (the actor does not react to the drone, so the future is the
 //! same whatever the drone does). The oracle shares prefixes by cloning the environment after
-//! each step and explores branches in parallel.
+//! each step, cuts branches that cannot beat the best sequence found (branch and bound on
+//! the reward's α bound, with the exhaustive search's answer bit for bit) and explores the
+//! top level in parallel.
 //!
 //! The seam is the observation: every policy picks its shot from the [`Observation`] alone
 //! (what a learned policy, a Python callable or a person sees). The oracle is the one policy
