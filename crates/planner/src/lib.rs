@@ -193,15 +193,9 @@ impl Default for PlannerConfig {
     }
 }
 
-/// A bad planner configuration value.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("planner.{field}: {reason}")]
-pub struct PlannerConfigError {
-    /// Field path inside `[planner]`.
-    pub field: String,
-    /// What is wrong.
-    pub reason: String,
-}
+/// A bad planner configuration value: the workspace's one config error shape, section
+/// `planner` (nested fields dotted: `chomp.eta`).
+pub type PlannerConfigError = cinedrone_world::FieldError;
 
 impl PlannerConfig {
     /// Number of waypoint intervals over the horizon.
@@ -211,7 +205,7 @@ impl PlannerConfig {
 
     /// Checks every value.
     pub fn validate(&self) -> Result<(), PlannerConfigError> {
-        let err = |field: &str, reason: String| Err(PlannerConfigError { field: field.to_string(), reason });
+        let err = |field: &str, reason: String| Err(PlannerConfigError::new("planner", field, reason));
         if !(self.waypoint_dt_s.is_finite() && self.waypoint_dt_s > 0.0) {
             return err("waypoint_dt_s", format!("must be > 0 s, got {}", self.waypoint_dt_s));
         }
@@ -239,8 +233,8 @@ impl PlannerConfig {
         if !(self.target_speed_fraction.is_finite() && self.target_speed_fraction > 0.0 && self.target_speed_fraction <= 1.0) {
             return err("target_speed_fraction", format!("must be in (0, 1], got {}", self.target_speed_fraction));
         }
-        self.direct.validate().map_err(|(f, r)| PlannerConfigError { field: format!("direct.{f}"), reason: r })?;
-        self.chomp.validate().map_err(|(f, r)| PlannerConfigError { field: format!("chomp.{f}"), reason: r })?;
+        self.direct.validate().map_err(|(f, r)| PlannerConfigError::new("planner", format!("direct.{f}"), r))?;
+        self.chomp.validate().map_err(|(f, r)| PlannerConfigError::new("planner", format!("chomp.{f}"), r))?;
         Ok(())
     }
 }

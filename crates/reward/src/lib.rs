@@ -54,20 +54,14 @@ impl Default for RewardConfig {
     }
 }
 
-/// A bad reward configuration value: the field and why.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("reward.{field}: {reason}")]
-pub struct RewardConfigError {
-    /// Field name inside `[reward]`.
-    pub field: &'static str,
-    /// What is wrong with it.
-    pub reason: String,
-}
+/// A bad reward configuration value: the workspace's one config error shape, section
+/// `reward`.
+pub type RewardConfigError = cinedrone_world::FieldError;
 
 impl RewardConfig {
     /// Checks that every value is usable: finite, tolerances positive, bounds ordered.
     pub fn validate(&self) -> Result<(), RewardConfigError> {
-        let err = |field, reason: String| Err(RewardConfigError { field, reason });
+        let err = |field: &str, reason: String| Err(RewardConfigError::new("reward", field, reason));
         for (field, v) in [
             ("theta_opt_deg", self.theta_opt_deg),
             ("theta_tol_deg", self.theta_tol_deg),

@@ -166,6 +166,12 @@ pub struct ConfigError {
     pub reason: String,
 }
 
+impl From<cinedrone_world::FieldError> for ConfigError {
+    fn from(e: cinedrone_world::FieldError) -> ConfigError {
+        ConfigError { path: None, field: e.path(), reason: e.reason }
+    }
+}
+
 impl Config {
     /// Parses a TOML document (absent tables and keys take their defaults).
     pub fn from_toml(text: &str, path: Option<&Path>) -> Result<Config, ConfigError> {
@@ -240,8 +246,8 @@ impl Config {
         if !(0.0..=1.0).contains(&self.camera.occluded_threshold) {
             return err("camera.occluded_threshold", format!("must be in [0, 1], got {}", self.camera.occluded_threshold));
         }
-        self.reward.validate().map_err(|e| ConfigError { path: None, field: format!("reward.{}", e.field), reason: e.reason })?;
-        self.planner.validate().map_err(|e| ConfigError { path: None, field: format!("planner.{}", e.field), reason: e.reason })?;
+        self.reward.validate()?;
+        self.planner.validate()?;
         Ok(())
     }
 }

@@ -23,6 +23,32 @@ pub enum WorldError {
     Inconsistent { field: String, reason: String },
 }
 
+/// A config value outside its documented range: the one shape of every config error in
+/// the workspace (`reward`, `planner`, `render`, and the simulator's own tables), printed
+/// `SECTION.FIELD: reason`. A config read from a file adds the file in front
+/// (`cinedrone_sim::ConfigError`: `FILE: SECTION.FIELD: reason`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{section}.{field}: {reason}")]
+pub struct FieldError {
+    /// The config table (`reward`, `planner`, `render`, ...).
+    pub section: &'static str,
+    /// The field inside it (dotted for nested tables: `chomp.eta`).
+    pub field: String,
+    /// What is wrong, with the valid range.
+    pub reason: String,
+}
+
+impl FieldError {
+    /// A field error of `section`.
+    pub fn new(section: &'static str, field: impl Into<String>, reason: impl Into<String>) -> Self {
+        FieldError { section, field: field.into(), reason: reason.into() }
+    }
+    /// The dotted path `section.field`.
+    pub fn path(&self) -> String {
+        format!("{}.{}", self.section, self.field)
+    }
+}
+
 impl WorldError {
     /// Shorthand for an [`WorldError::Invalid`] error.
     pub fn invalid(path: impl Into<PathBuf>, field: impl Into<String>, reason: impl Into<String>) -> Self {

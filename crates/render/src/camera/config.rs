@@ -34,20 +34,14 @@ impl Default for RenderConfig {
     }
 }
 
-/// A render setting that is out of range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("render.{field}: {reason}")]
-pub struct RenderConfigError {
-    /// The field.
-    pub field: &'static str,
-    /// What is wrong.
-    pub reason: String,
-}
+/// A render setting that is out of range: the workspace's one config error shape, section
+/// `render`.
+pub type RenderConfigError = cinedrone_world::FieldError;
 
 impl RenderConfig {
     /// Checks every value; the error names the field.
     pub fn validate(&self) -> Result<(), RenderConfigError> {
-        let bad = |field, reason: String| Err(RenderConfigError { field, reason });
+        let bad = |field: &str, reason: String| Err(RenderConfigError::new("render", field, reason));
         if !self.sun_azimuth_deg.is_finite() {
             return bad("sun_azimuth_deg", format!("must be a number, got {}", self.sun_azimuth_deg));
         }
