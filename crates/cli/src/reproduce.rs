@@ -83,7 +83,7 @@ impl Scale {
         if a.smoke {
             Scale { block_train: 2, bigmap_train: 2, hood_train: 2, hood_roam: 2, eval: 2, oracle: 1, clips: 0, curve_bin: 1 }
         } else if a.quick {
-            Scale { block_train: 30, bigmap_train: 30, hood_train: 30, hood_roam: 30, eval: 10, oracle: 2, clips: 1, curve_bin: 5 }
+            Scale { block_train: 100, bigmap_train: 200, hood_train: 100, hood_roam: 200, eval: 20, oracle: 4, clips: 1, curve_bin: 10 }
         } else {
             Scale { block_train: 300, bigmap_train: 1500, hood_train: 500, hood_roam: 2000, eval: 100, oracle: 20, clips: 3, curve_bin: 30 }
         }
