@@ -57,6 +57,10 @@ pub struct ReproduceArgs {
     pub smoke: bool,
 }
 
+/// A generated world that no policy trained on: the neighborhood generator with a seed of
+/// its own (the built-in neighborhood is generator seed 31).
+const FRESH_WORLD: &str = "neighborhood@2026";
+
 /// Episodes of each part of the run.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 struct Scale {
@@ -299,6 +303,7 @@ impl Plan {
         // Fig. 6 generalisation: worlds no policy trained on.
         let general = vec![s("random"), s("back"), p.block[0].dir.display().to_string(), long.clone(), p.hood["roam"].dir.display().to_string()];
         p.eval("bigmap", "roam", "chomp", &general, scale.eval)?;
+        p.eval(FRESH_WORLD, "roam", "chomp", &general, scale.eval)?;
         if let Some(autzen) = p.autzen.clone() {
             p.eval(&autzen.display().to_string(), "roam", "chomp", &general, scale.eval)?;
         }
@@ -504,7 +509,7 @@ fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Value> {
     // Fig. 6: behaviours of every evaluated policy, and the worlds no policy trained on.
     let mut behaviours = vec![];
     let mut general = vec![];
-    let mut worlds: Vec<(String, String)> = vec![("bigmap".into(), "roam".into())];
+    let mut worlds: Vec<(String, String)> = vec![("bigmap".into(), "roam".into()), (FRESH_WORLD.into(), "roam".into())];
     if let Some(az) = &p.autzen {
         worlds.push((az.display().to_string(), "roam".into()));
     }
@@ -709,7 +714,10 @@ fn report(p: &Plan, results: &Value, wall_s: f64) -> Result<(String, String)> {
         ("Table III: neighborhood test route", md_table(&t("table3"))),
         ("Optimality gap: trained / oracle on the oracle's episodes", md_gaps(&t("oracle_gap"))),
         ("Fig. 6: behaviours", md_behaviours(&fig6["behaviours"].as_array().cloned().unwrap_or_default())),
-        (&*format!("Fig. 6: worlds no policy trained on (bigmap roam; Autzen: {})", fig6["autzen"].as_str().unwrap_or("")), md_behaviours(&fig6["generalisation"].as_array().cloned().unwrap_or_default())),
+        (
+            &*format!("Fig. 6: worlds no policy trained on ({FRESH_WORLD} roam, a fresh neighborhood layout; bigmap roam, whose routes some policies trained on; Autzen: {})", fig6["autzen"].as_str().unwrap_or("")),
+            md_behaviours(&fig6["generalisation"].as_array().cloned().unwrap_or_default()),
+        ),
     ];
     let mut md = format!("# cinedrone reproduce\n\n{intro}\n\nWall time of this run: {wall_s:.0} s.\n\n");
     for (title, body) in &sections {

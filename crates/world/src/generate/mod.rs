@@ -35,11 +35,18 @@ pub fn builtin_names() -> Vec<&'static str> {
     BUILTINS.iter().map(|b| b.name).collect()
 }
 
-/// Generates the built-in world `name`.
+/// Generates the built-in world `name`, or `NAME@SEED`: the generator of the built-in NAME
+/// with another seed, a fresh world of the same kind that no policy has seen (e.g.
+/// `neighborhood@2026`).
 pub fn builtin(name: &str) -> Result<World, WorldError> {
-    let b = BUILTINS.iter().find(|b| b.name == name).ok_or_else(|| WorldError::UnknownWorld { name: name.to_string(), valid: builtin_names().join(", ") })?;
-    let mut rng = ChaCha8Rng::seed_from_u64(b.seed);
-    let (map, routes) = match name {
+    let unknown = || WorldError::UnknownWorld { name: name.to_string(), valid: builtin_names().join(", ") + ", or NAME@SEED for a fresh layout" };
+    let (base, seed) = match name.split_once('@') {
+        Some((base, seed)) => (base, Some(seed.parse::<u64>().map_err(|_| unknown())?)),
+        None => (name, None),
+    };
+    let b = BUILTINS.iter().find(|b| b.name == base).ok_or_else(unknown)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed.unwrap_or(b.seed));
+    let (map, routes) = match base {
         "blockworld-train" => blockworld::generate(&mut rng, false),
         "blockworld-test1" => blockworld::generate(&mut rng, false),
         "blockworld-test2" => blockworld::generate(&mut rng, true),
@@ -48,7 +55,10 @@ pub fn builtin(name: &str) -> Result<World, WorldError> {
         "neighborhood" => neighborhood::generate(&mut rng),
         _ => unreachable!("every BUILTINS entry has a generator"),
     };
-    let world = World { name: b.name.to_string(), description: b.description.to_string(), map, routes };
+    let world = match seed {
+        Some(seed) => World { name: name.to_string(), description: format!("{} generator with seed {seed} (a fresh layout)", b.name), map, routes },
+        None => World { name: b.name.to_string(), description: b.description.to_string(), map, routes },
+    };
     world.check_routes()?;
     Ok(world)
 }
@@ -64,6 +74,18 @@ mod tests {
             assert!(w.map.max_height() > 1.0, "{}", b.name);
             assert!(!w.routes.is_empty());
         }
+    }
+
+    #[test]
+    fn a_seed_suffix_gives_a_fresh_layout_of_the_same_kind() {
+        let fresh = builtin("neighborhood@2026").unwrap();
+        let base = builtin("neighborhood").unwrap();
+        assert_eq!(fresh.name, "neighborhood@2026");
+        assert_eq!(fresh.route_names(), base.route_names());
+        assert_ne!(fresh.map, base.map);
+        assert_eq!(fresh, builtin("neighborhood@2026").unwrap());
+        assert!(builtin("neighborhood@x").is_err());
+        assert!(builtin("atlantis@3").is_err());
     }
 
     #[test]
