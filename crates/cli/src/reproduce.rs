@@ -413,15 +413,34 @@ fn run_one(exe: &Path, job: &Job, log: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The evaluation records of one file, by policy name.
-fn records(path: &Path) -> Result<BTreeMap<String, Value>> {
+/// The evaluation records of one file, by policy name; a policy that is not there reads as
+/// null (and its cells as "–"), never a panic.
+struct Records(BTreeMap<String, Value>);
+
+static NULL: Value = Value::Null;
+
+impl std::ops::Index<&str> for Records {
+    type Output = Value;
+    fn index(&self, k: &str) -> &Value {
+        self.0.get(k).unwrap_or(&NULL)
+    }
+}
+
+impl std::ops::Index<&String> for Records {
+    type Output = Value;
+    fn index(&self, k: &String) -> &Value {
+        &self[k.as_str()]
+    }
+}
+
+fn records(path: &Path) -> Result<Records> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: reading", path.display()))?;
     let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: not an evaluation record", path.display()))?;
     let list = match v.get("records") {
         Some(Value::Array(a)) => a.clone(),
         _ => vec![v],
     };
-    Ok(list.into_iter().map(|r| (r["policy"].as_str().unwrap_or("").to_string(), r)).collect())
+    Ok(Records(list.into_iter().map(|r| (r["policy"].as_str().unwrap_or("").to_string(), r)).collect()))
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -453,7 +472,10 @@ fn world_label(w: &str) -> String {
 
 /// Builds results.json from the finished jobs.
 fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Value> {
-    let rec = |w: &str, r: &str, planner: &str, tag: &'static str| -> Result<BTreeMap<String, Value>> { records(&p.evals[&(w.to_string(), r.to_string(), planner.to_string(), tag)]) };
+    let rec = |w: &str, r: &str, planner: &str, tag: &'static str| -> Result<Records> {
+        let path = p.evals.get(&(w.to_string(), r.to_string(), planner.to_string(), tag)).with_context(|| format!("no evaluation of {w}/{r} ({planner}, {tag}) in the plan"))?;
+        records(path)
+    };
     let key = |t: &Trained| t.dir.display().to_string();
     let (ne, no) = ("main", "oracle");
     let n_oracle = p.scale.oracle;
@@ -525,7 +547,7 @@ fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Value> {
         if *tag != ne {
             continue;
         }
-        for (pol, x) in records(path)? {
+        for (pol, x) in records(path)?.0 {
             let b = json!({
                 "world": world_label(w), "route": r, "planner": planner, "policy": named(&pol), "episodes": x["episodes"],
                 "mean": x["mean_reward_per_step"], "switch_180_share": x["switch_180_rate"], "mean_shot_length_steps": x["mean_shot_length_steps"],
