@@ -9,15 +9,15 @@ import os
 import tempfile
 from typing import Any, Callable, Optional, Union
 
-from ._cinedrone import CinedroneError, evaluate_callable, run_cli
+from ._cinedrone import CinedroneError, config_to_toml, evaluate_callable, run_cli
 from .env import to_obs
 
 PathLike = Union[str, "os.PathLike[str]"]
 
 
 def _config_file(config: Any, tmp: str) -> Optional[str]:
-    """A path for ``--config``: a path as it is, a dict written as TOML (checked by Rust when
-    it is read back)."""
+    """A path for ``--config``: a path as it is, a dict written as TOML by the Rust core
+    (checked when the CLI reads it back)."""
     if config is None:
         return None
     if isinstance(config, (str, os.PathLike)):
@@ -25,31 +25,9 @@ def _config_file(config: Any, tmp: str) -> Optional[str]:
     if isinstance(config, dict):
         path = os.path.join(tmp, "config.toml")
         with open(path, "w") as f:
-            f.write(_to_toml(config))
+            f.write(config_to_toml(config))
         return path
     raise CinedroneError(f"config: must be a path to a TOML file or a dict, got {type(config).__name__}")
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise CinedroneError(f"config: unsupported value {v!r}")
-
-
-def _to_toml(d: dict, prefix: str = "") -> str:
-    plain = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, dict)]
-    out = ("\n".join(plain) + "\n") if plain else ""
-    for k, v in d.items():
-        if isinstance(v, dict):
-            name = f"{prefix}.{k}" if prefix else k
-            out += f"\n[{name}]\n" + _to_toml(v, name)
-    return out
 
 
 def train(world: str, route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None) -> str:

@@ -33,12 +33,23 @@ fn resolve_config(config: Option<&Bound<'_, PyAny>>) -> anyhow::Result<Config> {
         return load_config(None, None);
     }
     if let Ok(d) = c.cast::<PyDict>() {
-        let value = py_to_toml(d.as_any()).map_err(|e| anyhow::anyhow!("config: {e}"))?;
-        let text = toml::to_string(&value).map_err(|e| anyhow::anyhow!("config: {e}"))?;
-        return cinedrone_agent_config(&text);
+        return cinedrone_agent_config(&dict_toml(d)?);
     }
     let path: PathBuf = c.extract().map_err(|_| anyhow::anyhow!("config: must be a path to a TOML file or a dict, got {}", c.get_type().name().map(|n| n.to_string()).unwrap_or_default()))?;
     load_config(Some(&path), None)
+}
+
+/// A dict of TOML tables as TOML text.
+fn dict_toml(d: &Bound<'_, PyDict>) -> anyhow::Result<String> {
+    let value = py_to_toml(d.as_any()).map_err(|e| anyhow::anyhow!("config: {e}"))?;
+    toml::to_string(&value).map_err(|e| anyhow::anyhow!("config: {e}"))
+}
+
+/// A config dict as the TOML text of a `--config` file (what `train` and `evaluate` hand the
+/// CLI); the values are checked when the CLI reads the file.
+#[pyfunction]
+fn config_to_toml(config: &Bound<'_, PyDict>) -> PyResult<String> {
+    dict_toml(config).map_err(err)
 }
 
 /// A config from TOML text, read as a training config (its `[agent]` table is checked and
@@ -382,6 +393,7 @@ fn _cinedrone(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_cli, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_callable, m)?)?;
     m.add_function(wrap_pyfunction!(builtin_worlds, m)?)?;
+    m.add_function(wrap_pyfunction!(config_to_toml, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
