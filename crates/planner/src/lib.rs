@@ -158,9 +158,10 @@ pub struct PlannerConfig {
     /// 0.1, valid 0–2). The check simulates the simulator's own tracker, whose error it
     /// therefore already contains; the bound is the margin left for anything else.
     pub safety_margin_m: f64,
-    /// Shot targets are moved out of obstacles to the nearest place (at the shot's
-    /// distance, or above) where the body has at least this clearance, in m (default 1.0,
-    /// valid 0–10).
+    /// Shot targets are moved out of obstacles to a place near the ideal (at the shot's
+    /// distance, or above) where the body has at least this clearance and which sees the
+    /// actor, in m (default 1.0, valid 0–10). A clear ideal from which half the actor or
+    /// more is hidden is moved to such a place too.
     pub target_clearance_m: f64,
     /// The shot's azimuth around the actor turns no faster than this fraction of the drone's
     /// max speed allows at the shot distance, after the actor's own speed (default 1.0,

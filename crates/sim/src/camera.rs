@@ -64,14 +64,19 @@ pub fn silhouette_fraction(cam: DVec3, centre: DVec3, actor: &ActorConfig, camer
     (area_m2 * f * f / (dist * dist) * clip / (camera.width as f64 * camera.height as f64)).min(1.0)
 }
 
+/// The fraction of the actor's visibility samples hidden from a camera at `cam`.
+pub fn occlusion(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> f64 {
+    let samples = visibility_samples(cam, body, actor, camera);
+    let hidden = samples.iter().filter(|p| !line_of_sight(map, cam, **p)).count();
+    hidden as f64 / samples.len() as f64
+}
+
 /// All metrics of one frame for a camera at `cam` filming `body`.
 pub fn frame_metrics(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig, collision: bool) -> FrameMetrics {
     let centre = body.centre(actor);
     let d = cam - centre;
     let tilt = d.z.atan2(d.truncate().length());
-    let samples = visibility_samples(cam, body, actor, camera);
-    let hidden = samples.iter().filter(|p| !line_of_sight(map, cam, **p)).count();
-    let occlusion = hidden as f64 / samples.len() as f64;
+    let occlusion = occlusion(map, cam, body, actor, camera);
     let presence = silhouette_fraction(cam, centre, actor, camera) * (1.0 - occlusion);
     FrameMetrics { tilt, presence, occlusion, collision }
 }

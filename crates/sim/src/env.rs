@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::actor::{Actor, Walkable};
-use crate::camera::{Body, frame_metrics};
+use crate::camera::{Body, frame_metrics, occlusion};
 use crate::config::Config;
 use crate::drone::{Drone, collides};
 use crate::safety::{brake_and_climb, plan_is_clear};
@@ -247,7 +247,7 @@ impl Env {
             az: 0.0,
             interventions: 0,
         };
-        let moves = Arc::new(target_moves(geo.world.map.max_height() + cfg.drone.radius + cfg.planner.target_clearance_m + 1.0));
+        let moves = Arc::new(target_moves(geo.world.map.max_height() + cfg.drone.radius + cfg.planner.target_clearance_m + 1.0, cfg.shot.distance));
         Ok(Env { geo, cfg, route_name: route_name.to_string(), route, moves, st })
     }
 
@@ -333,7 +333,8 @@ impl Env {
             let t = -((warm_ticks - k - 1) as f64) * dt;
             actor.step(map, &self.geo.walk, &cfg.actor, t, dt);
         }
-        let pos = start_position(&cfg, map, actor.pos, actor.heading);
+        let rules = TargetRules { map, moves: &self.moves, d: cfg.shot.distance, clear_r: cfg.drone.radius + cfg.planner.target_clearance_m, occluded: cfg.camera.occluded_threshold };
+        let pos = start_position(&cfg, &rules, actor.pos, actor.heading);
         let mut planner = AnyPlanner::from_config(&cfg.planner);
         planner.reset();
         self.st =
@@ -360,6 +361,7 @@ impl Env {
         let rate = self.orbit_rate();
         let clear_r = cfg.drone.radius + cfg.planner.target_clearance_m;
         let v_target = cfg.planner.target_speed_fraction * cfg.drone.max_speed;
+        let rules = TargetRules { map, moves: &self.moves, d: cfg.shot.distance, clear_r, occluded: cfg.camera.occluded_threshold };
         let mut shot: Vec<DVec3> = Vec::with_capacity(n + 1);
         let mut actor = Vec::with_capacity(n + 1);
         for k in 0..=n {
@@ -368,9 +370,13 @@ impl Env {
             // the targets over the horizon never swing faster than the drone can follow.
             let az = turn_toward(self.st.az, goal, rate * k as f64 * wdt);
             let ideal = shot_at(cfg, map, feet, az);
-            let mut target = project_target(map, &self.moves, feet, ideal, az, cfg.shot.distance, clear_r);
+            let body = Body { feet, base: ground_under(map, feet) };
+            let hidden = |p: DVec3| occlusion(map, p, &body, &cfg.actor, &cfg.camera);
+            let mut target = rules.target(&body, hidden, ideal, az);
             // A target that the projection made jump is pulled back toward its predecessor
-            // to the target speed, where that is clear too.
+            // to the target speed, where that is clear. (Asking too that it hide no more of
+            // the actor left targets jumping, and the drone chasing them over roofs: bigmap
+            // `roam`, validation seed 777, lost 0.015 reward per step.)
             if let Some(&prev) = shot.last() {
                 let step = target - prev;
                 let max = v_target * wdt;
@@ -382,7 +388,7 @@ impl Env {
                 }
             }
             shot.push(target);
-            actor.push(feet.extend(ground_under(map, feet) + cfg.actor.height * 0.5));
+            actor.push(body.centre(&cfg.actor));
         }
         OwnedPlanRequest { t0: self.st.t, dt: wdt, pos: self.st.drone.pos, vel: self.st.drone.vel, shot, actor, limits: Limits { max_speed: cfg.drone.max_speed, max_accel: cfg.drone.max_accel, radius: cfg.drone.radius } }
     }
@@ -485,13 +491,26 @@ impl Env {
     }
 }
 
-/// Where the drone starts: the ideal back shot, raised until it is clear of obstacles. Where
+/// Where the drone starts: the back shot's target by `rules` (the ideal back shot, or a
+/// place near it with room and a view of the actor) where the body has room there with the
+/// safety margin; else the ideal back shot raised until it is clear of obstacles. Where
 /// that is impossible (over off-map cells, which are walls of unbounded height, or inside a
 /// tree row), the nearest clear place on the way from there toward the actor, then the same
 /// for the other shots; the raised back shot if nothing is clear.
-fn start_position(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, heading: f64) -> DVec3 {
+fn start_position(cfg: &Config, rules: &TargetRules, feet: DVec2, heading: f64) -> DVec3 {
+    let map = rules.map;
     // With the safety layer the start must pass its check (radius plus margin) too.
     let r = cfg.drone.radius + if cfg.planner.safety { cfg.planner.safety_margin_m } else { 0.0 };
+    // The drone starts where the back shot's targets will be, so that the first frames film
+    // the actor. (Raising the ideal alone could park it on a roof edge that hides the
+    // actor until it has flown to its first target.)
+    let centre = ideal_shot(cfg, map, feet, heading, Shot::Back);
+    let body = Body { feet, base: ground_under(map, feet) };
+    let target = rules.target(&body, |p| occlusion(map, p, &body, &cfg.actor, &cfg.camera), centre, heading + Shot::Back.azimuth_offset());
+    let fits = |v: f64, size: f64| v >= r + 0.1 && v <= size - r - 0.1;
+    if fits(target.x, map.width_m()) && fits(target.y, map.depth_m()) && !collides(map, target, r) {
+        return target;
+    }
     let ceiling = map.max_height() + 10.0;
     let raised = |mut p: DVec3| {
         // Inside the map by the body's radius where the map is wide enough; its middle
@@ -504,7 +523,6 @@ fn start_position(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, h
         }
         p
     };
-    let centre = ideal_shot(cfg, map, feet, heading, Shot::Back);
     let first = raised(centre);
     if !collides(map, first, r) {
         return first;
@@ -544,44 +562,95 @@ fn shot_at(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, az: f64)
     DVec3::new(feet.x + d * az.cos(), feet.y + d * az.sin(), centre_z + d * cfg.reward.theta_opt().tan())
 }
 
+/// How many metres of turn round the actor one metre of climb weighs in the order of a
+/// moved target's places. Climbing changes the tilt, which the reward scores, and a turn at
+/// the shot distance does not, so a turn is preferred: 1 m of climb weighs as much as 16 m
+/// of arc (115° at 8 m). (Ordering by plain displacement preferred climbing over a block to
+/// turning past it and cost the side shots a third of their in-bounds tilt on the block
+/// worlds; on the validation seed 777, weights 4 and 8 left more occluded frames and less
+/// in-bounds tilt for `back` on neighborhood `roam` than 16, and a strict height-first
+/// order less in-bounds tilt.)
+const CLIMB_COST: f64 = 16.0;
+
+/// How many clear places the search for a moved target examines for the least occluded
+/// view (it stops early at a view with nothing hidden).
+const TARGET_VIEWS: usize = 24;
+
 /// Moves of a blocked target, nearest first: azimuth offsets every 7.5° round the actor at
-/// the shot distance, and height offsets every 0.5 m up to `max_up`: the smallest climb
-/// first, and at each height the smallest turn.
-fn target_moves(max_up: f64) -> Vec<(f64, f64)> {
+/// the shot distance `d`, and height offsets every 0.5 m up to `max_up`, ordered by the arc
+/// length of the turn plus `CLIMB_COST` times the climb.
+fn target_moves(max_up: f64, d: f64) -> Vec<(f64, f64)> {
     let mut v = vec![];
     let steps_up = (max_up / 0.5).ceil().max(0.0) as usize;
     for j in -24i32..24 {
         let daz = j as f64 * 7.5f64.to_radians();
         for i in 0..=steps_up {
             let dz = i as f64 * 0.5;
-            v.push((dz, daz.abs(), daz));
+            v.push((d * daz.abs() + CLIMB_COST * dz, dz, daz));
         }
     }
-    // Height first, then the turn: the reward scores only the tilt and the actor's size in
-    // the image, which a turn round the actor at the shot distance leaves as they are and a
-    // climb does not (a first version ordered by plain displacement, which preferred
-    // climbing over a block to turning past it and cost the side shots a third of their
-    // in-bounds tilt on the block worlds). A total order keeps the choice deterministic.
+    // A total order keeps the choice deterministic.
     v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
-    v.into_iter().map(|(z, _, a)| (a, z)).collect()
+    v.into_iter().map(|(_, z, a)| (a, z)).collect()
 }
 
-/// The shot target `ideal` (at azimuth `az`, distance `d` from the actor's feet) if the body
-/// has `clear_r` of room there, else the nearest such place at the same distance or above,
-/// on the map; `ideal` itself if there is none.
-fn project_target(map: &cinedrone_world::HeightMap, moves: &[(f64, f64)], feet: DVec2, ideal: DVec3, az: f64, d: f64, clear_r: f64) -> DVec3 {
-    let inside = |p: DVec3| p.x >= clear_r && p.y >= clear_r && p.x <= map.width_m() - clear_r && p.y <= map.depth_m() - clear_r;
-    if inside(ideal) && !collides(map, ideal, clear_r) {
-        return ideal;
-    }
-    for &(daz, dz) in moves {
-        let a = az + daz;
-        let p = DVec3::new(feet.x + d * a.cos(), feet.y + d * a.sin(), ideal.z + dz);
-        if inside(p) && !collides(map, p, clear_r) {
-            return p;
+/// Where shot targets go: the map, the candidate moves, and the rules a target must meet.
+struct TargetRules<'a> {
+    map: &'a cinedrone_world::HeightMap,
+    /// The candidate moves of `target_moves`.
+    moves: &'a [(f64, f64)],
+    /// Shot distance in m.
+    d: f64,
+    /// Room the drone must have at a target, in m (body radius plus the target clearance).
+    clear_r: f64,
+    /// Hidden fraction of the actor from which a frame counts as occluded.
+    occluded: f64,
+}
+
+impl TargetRules<'_> {
+    /// The shot target for the ideal place `ideal` (at azimuth `az` from the body's feet).
+    /// The ideal itself where the drone has `clear_r` of room and less than `occluded` of
+    /// the actor is hidden from it (`hidden` gives the hidden fraction of the camera's
+    /// visibility samples). Otherwise, of the first `TARGET_VIEWS` places with room at the
+    /// same distance or above on the map, in the order of `moves`, the first from which
+    /// nothing is hidden, else the one that hides least; a clear but occluded ideal is
+    /// kept unless one of them hides less. `ideal` itself if no place has room.
+    fn target(&self, body: &Body, hidden: impl Fn(DVec3) -> f64, ideal: DVec3, az: f64) -> DVec3 {
+        let (map, clear_r) = (self.map, self.clear_r);
+        let inside = |p: DVec3| p.x >= clear_r && p.y >= clear_r && p.x <= map.width_m() - clear_r && p.y <= map.depth_m() - clear_r;
+        let mut best: Option<(f64, DVec3)> = None;
+        if inside(ideal) && !collides(map, ideal, clear_r) {
+            let h = hidden(ideal);
+            if h < self.occluded {
+                return ideal;
+            }
+            best = Some((h, ideal));
         }
+        // The search goes on past the first clear place for one that also sees the actor:
+        // a target turned round a corner behind another building films a wall. (The
+        // nearest clear place alone raised the occluded-frame rate of the roaming routes;
+        // looking for a view from a clear but occluded ideal too brought it below the rate
+        // before the targets were moved at all.)
+        let mut seen = 0;
+        for &(daz, dz) in self.moves {
+            let a = az + daz;
+            let p = DVec3::new(body.feet.x + self.d * a.cos(), body.feet.y + self.d * a.sin(), ideal.z + dz);
+            if inside(p) && !collides(map, p, clear_r) {
+                let h = hidden(p);
+                if h == 0.0 {
+                    return p;
+                }
+                if best.is_none_or(|(b, _)| h < b) {
+                    best = Some((h, p));
+                }
+                seen += 1;
+                if seen == TARGET_VIEWS {
+                    break;
+                }
+            }
+        }
+        best.map_or(ideal, |(_, p)| p)
     }
-    ideal
 }
 
 /// The highest obstacle top within `radius` (m) of `p` horizontally (0 over bare ground).
@@ -654,6 +723,61 @@ mod tests {
                 assert!(!collides(&geo.world.map, p, cfg.drone.radius), "{route} seed {seed}: starts in collision at {p:?}");
             }
         }
+    }
+
+    /// The target rules on a 40 m × 40 m flat map with `blocks` (x0, y0, x1, y1, height)
+    /// for an actor at (20, 20) filmed from the west (azimuth π): the ideal is (12, 20).
+    fn target_on(blocks: &[(f64, f64, f64, f64, f64)]) -> (HeightMap, DVec3, DVec3) {
+        let cfg = Config::default();
+        let mut map = HeightMap::flat(40, 40, 1.0);
+        for &(x0, y0, x1, y1, h) in blocks {
+            map.fill_rect(x0, y0, x1, y1, h, ObjectClass::Building);
+        }
+        let feet = DVec2::new(20.0, 20.0);
+        let az = std::f64::consts::PI;
+        let ideal = shot_at(&cfg, &map, feet, az);
+        let moves = target_moves(map.max_height() + 3.0, cfg.shot.distance);
+        let body = Body { feet, base: 0.0 };
+        let clear_r = cfg.drone.radius + cfg.planner.target_clearance_m;
+        let rules = TargetRules { map: &map, moves: &moves, d: cfg.shot.distance, clear_r, occluded: cfg.camera.occluded_threshold };
+        let target = rules.target(&body, |p| hidden(&map, p), ideal, az);
+        assert!(!collides(&map, target, clear_r), "target {target:?} has no room");
+        let horizontal = (target.truncate() - feet).length();
+        assert!((horizontal - cfg.shot.distance).abs() < 1e-9 && target.z >= ideal.z - 1e-9, "target {target:?} is not at the shot distance or above");
+        (map, ideal, target)
+    }
+
+    /// The hidden fraction of the actor at (20, 20) from `p`.
+    fn hidden(map: &HeightMap, p: DVec3) -> f64 {
+        let cfg = Config::default();
+        occlusion(map, p, &Body { feet: DVec2::new(20.0, 20.0), base: 0.0 }, &cfg.actor, &cfg.camera)
+    }
+
+    #[test]
+    fn a_clear_target_in_view_is_the_ideal_itself() {
+        let (_, ideal, target) = target_on(&[(30.0, 30.0, 34.0, 34.0, 6.0)]);
+        assert_eq!(target, ideal);
+    }
+
+    #[test]
+    fn a_clear_target_behind_a_wall_moves_to_a_view_of_the_actor() {
+        // A 4 m wall 3 m east of the ideal hides the actor from it, though the drone has room.
+        let (map, ideal, target) = target_on(&[(15.0, 17.0, 16.0, 23.0, 4.0)]);
+        assert!(hidden(&map, ideal) >= 0.5, "the test needs an occluded ideal");
+        assert_ne!(target, ideal);
+        assert_eq!(hidden(&map, target), 0.0, "target {target:?}");
+    }
+
+    #[test]
+    fn a_blocked_target_passes_a_clear_place_without_a_view_for_one_with_it() {
+        // A tall block covers the ideal. The nearest places with room are 30° either way;
+        // the northern one (first in the order) is hidden from the actor by a wall.
+        let blocks = [(9.0, 18.0, 15.0, 22.0, 30.0), (16.0, 21.0, 17.0, 25.0, 5.0)];
+        let (map, _, target) = target_on(&blocks);
+        let north = DVec3::new(20.0 + 8.0 * (std::f64::consts::PI - 30f64.to_radians()).cos(), 20.0 + 8.0 * (std::f64::consts::PI - 30f64.to_radians()).sin(), target.z);
+        assert!(!collides(&map, north, 1.5) && hidden(&map, north) >= 0.5, "the test needs a clear but occluded first place");
+        assert!(target.y < 20.0, "target {target:?} should be the southern place");
+        assert_eq!(hidden(&map, target), 0.0, "target {target:?}");
     }
 
     #[test]
