@@ -567,9 +567,9 @@ fn shot_at(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, az: f64)
 /// the shot distance does not, so a turn is preferred: 1 m of climb weighs as much as 16 m
 /// of arc (115° at 8 m). (Ordering by plain displacement preferred climbing over a block to
 /// turning past it and cost the side shots a third of their in-bounds tilt on the block
-/// worlds; on the validation seed 777, weights 4 and 8 left more occluded frames and less
-/// in-bounds tilt for `back` on neighborhood `roam` than 16, and a strict height-first
-/// order less in-bounds tilt.)
+/// worlds. On the validation seed 777, `back` on neighborhood `roam`: weights 4 and 8 left
+/// more occluded frames than 16, 0.049 and 0.045 against 0.039, at about the same in-bounds
+/// tilt; a strict height-first order left fewer, 0.033, but lost 0.012 of in-bounds tilt.)
 const CLIMB_COST: f64 = 16.0;
 
 /// How many clear places the search for a moved target examines for the least occluded
