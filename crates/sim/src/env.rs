@@ -333,8 +333,7 @@ impl Env {
             let t = -((warm_ticks - k - 1) as f64) * dt;
             actor.step(map, &self.geo.walk, &cfg.actor, t, dt);
         }
-        let rules = TargetRules { map, moves: &self.moves, d: cfg.shot.distance, clear_r: cfg.drone.radius + cfg.planner.target_clearance_m, occluded: cfg.camera.occluded_threshold };
-        let pos = start_position(&cfg, &rules, actor.pos, actor.heading);
+        let pos = start_position(&cfg, &self.target_rules(), actor.pos, actor.heading);
         let mut planner = AnyPlanner::from_config(&cfg.planner);
         planner.reset();
         self.st =
@@ -359,9 +358,9 @@ impl Env {
         let heading = self.st.actor.forecast_heading();
         let goal = heading + self.st.shot.azimuth_offset();
         let rate = self.orbit_rate();
-        let clear_r = cfg.drone.radius + cfg.planner.target_clearance_m;
+        let rules = self.target_rules();
+        let clear_r = rules.clear_r;
         let v_target = cfg.planner.target_speed_fraction * cfg.drone.max_speed;
-        let rules = TargetRules { map, moves: &self.moves, d: cfg.shot.distance, clear_r, occluded: cfg.camera.occluded_threshold };
         let mut shot: Vec<DVec3> = Vec::with_capacity(n + 1);
         let mut actor = Vec::with_capacity(n + 1);
         for k in 0..=n {
@@ -391,6 +390,12 @@ impl Env {
             actor.push(body.centre(&cfg.actor));
         }
         OwnedPlanRequest { t0: self.st.t, dt: wdt, pos: self.st.drone.pos, vel: self.st.drone.vel, shot, actor, limits: Limits { max_speed: cfg.drone.max_speed, max_accel: cfg.drone.max_accel, radius: cfg.drone.radius } }
+    }
+
+    /// The rules the shot targets (and the drone's start) meet in this world and config.
+    fn target_rules(&self) -> TargetRules<'_> {
+        let cfg = &self.cfg;
+        TargetRules { map: &self.geo.world.map, moves: &self.moves, d: cfg.shot.distance, clear_r: cfg.drone.radius + cfg.planner.target_clearance_m, occluded: cfg.camera.occluded_threshold }
     }
 
     /// The planner in its current (warm-started) state.
