@@ -13,12 +13,14 @@
 //! - [`reward_source`]: where step rewards come from (hand-crafted, synthetic raters, or
 //!   people through `cinedrone rate`);
 //! - [`run`]: a whole training run in a directory, as `cinedrone train` does it;
-//! - [`plot`]: the reward curve.
+//! - [`plot`]: the reward curve;
+//! - [`denormals`]: flush-to-zero while training, so Adam's tiny moments cost nothing.
 //!
 //! Everything runs on burn's Flex CPU backend on one thread and is deterministic for a seed.
 
 pub mod checkpoint;
 pub mod config;
+pub mod denormals;
 pub mod dqn;
 pub mod error;
 pub mod net;

@@ -247,6 +247,8 @@ fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episo
     let source_name = source.name();
     let every = cfg.agent.checkpoint_every_episodes;
     let t = Instant::now();
+    // Denormals flushed for the loop only (see `denormals`); restored before returning.
+    let flush = crate::denormals::FlushDenormals::new(cfg.agent.flush_denormals);
     while dqn.episode < job.episodes {
         let log = dqn.run_episode_with(&mut env, source.as_mut())?;
         on_episode(&log, &dqn);
@@ -254,6 +256,7 @@ fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episo
             write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
         }
     }
+    drop(flush);
     let wall_s = t.elapsed().as_secs_f64();
     if dqn.episode > job.episodes {
         warnings.push(format!("the checkpoint already holds {} episodes (more than --episodes {})", dqn.episode, job.episodes));

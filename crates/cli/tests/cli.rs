@@ -56,7 +56,7 @@ fn worlds_json_lists_every_spec_world_and_route() {
     }
 }
 
-const REQUIRED: [&str; 17] = [
+const REQUIRED: [&str; 18] = [
     "world",
     "route",
     "policy",
@@ -74,6 +74,7 @@ const REQUIRED: [&str; 17] = [
     "min_clearance_m",
     "safety_interventions_per_episode",
     "planner",
+    "actor_moving_rate",
 ];
 
 fn check_record(r: &serde_json::Value, world: &str, route: &str, policy: &str, episodes: u64) {
@@ -86,7 +87,7 @@ fn check_record(r: &serde_json::Value, world: &str, route: &str, policy: &str, e
     assert_eq!(r["episodes"], episodes);
     let m = r["mean_reward_per_step"].as_f64().unwrap();
     assert!((-4.5..=1.0).contains(&m), "{m}");
-    for k in ["collision_rate", "occluded_frame_rate", "tilt_in_bounds_rate", "presence_in_bounds_rate", "switch_rate"] {
+    for k in ["collision_rate", "occluded_frame_rate", "tilt_in_bounds_rate", "presence_in_bounds_rate", "switch_rate", "actor_moving_rate"] {
         let x = r[k].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&x), "{k} = {x}");
     }

@@ -109,8 +109,10 @@ pub fn shortest_path(map: &HeightMap, a: (usize, usize), b: (usize, usize), max_
 enum Mode {
     /// Follows a named route, turning back at either end.
     Route { route: Arc<Route>, length: f64, s: f64, dir: f64 },
-    /// Walks A* paths to random reachable goals.
-    Roam { path: Arc<Route>, length: f64, s: f64, rng: ChaCha8Rng, label: u32 },
+    /// Walks A* paths to random reachable goals. `s` is the carrot's arc length, `along`
+    /// the actor's own progress (its projection on the path) and `stuck` the ticks in a row
+    /// it could not move.
+    Roam { path: Arc<Route>, length: f64, s: f64, along: f64, stuck: u32, rng: ChaCha8Rng, label: u32 },
 }
 
 /// The actor's state. Cheap to clone (routes and paths are shared).
@@ -143,14 +145,15 @@ impl Actor {
         let length = path.length();
         let ahead = path.point_at(cfg.lookahead_m) - pos;
         let heading = if ahead.length() > 1e-9 { ahead.y.atan2(ahead.x) } else { 0.0 };
-        Actor { pos, vel: DVec2::ZERO, heading, mode: Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m, rng, label }, history: VecDeque::new() }
+        Actor { pos, vel: DVec2::ZERO, heading, mode: Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m, along: 0.0, stuck: 0, rng, label }, history: VecDeque::new() }
     }
 
     /// Walks one tick of `dt` seconds at time `t` (the time after the tick).
     pub fn step(&mut self, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, t: f64, dt: f64) {
         let ds = cfg.speed * dt;
+        let walkable = |p: DVec2| map.walkable_at(p, cfg.walkable_max_height);
         // Move the carrot along the path; the actor walks toward it, so corners are rounded.
-        let target = match &mut self.mode {
+        let new_pos = match &mut self.mode {
             Mode::Route { route, length, s, dir } => {
                 *s += *dir * ds;
                 if *s > *length {
@@ -160,25 +163,39 @@ impl Actor {
                     *s = -*s;
                     *dir = 1.0;
                 }
-                route.point_at(*s)
+                let new_pos = step_toward(self.pos, route.point_at(*s), ds);
+                // Never step onto an unwalkable cell (a lookahead corner could cut one).
+                if walkable(new_pos) { new_pos } else { self.pos }
             }
-            Mode::Roam { path, length, s, rng, label } => {
-                *s += ds;
-                if *s > *length + cfg.lookahead_m * 0.5 && (path.points.last().copied().unwrap_or(self.pos) - self.pos).length() < cfg.lookahead_m {
+            Mode::Roam { path, length, s, along, stuck, rng, label } => {
+                // A roaming actor must never stay blocked: the carrot only runs `lookahead_m`
+                // ahead of the actor's own progress (it used to run on to the path's end while
+                // a refused step held the actor, which then stood there for good, 48 % of the
+                // time on a fresh neighborhood), a refused shortcut falls back to the path
+                // itself and then to sliding along one axis, and an actor that still cannot
+                // move for `ROAM_STUCK_S` walks a fresh path from where it stands.
+                *along = project(path, self.pos, *along, *s + ds);
+                *s = (*s + ds).min(*along + cfg.lookahead_m);
+                let at_end = *along >= *length - 1e-6 || (*s >= *length && (path.points.last().copied().unwrap_or(self.pos) - self.pos).length() < 0.5 * cfg.lookahead_m);
+                let stuck_too_long = *stuck as f64 * dt >= ROAM_STUCK_S;
+                if at_end || stuck_too_long {
                     let next = next_roam_path(map, walk, self.pos, *label, rng, cfg);
                     *length = next.length();
                     *path = Arc::new(next);
+                    *along = 0.0;
                     *s = cfg.lookahead_m.min(*length);
+                    *stuck = 0;
                 }
-                path.point_at(*s)
+                let candidates = [step_toward(self.pos, path.point_at(*s), ds), step_toward(self.pos, path.point_at((*along + ds).min(*length)), ds), step_toward(self.pos, path.point_at((*along + 0.5 * map.cell()).min(*length)), ds)];
+                let slide = |p: DVec2| [DVec2::new(p.x, self.pos.y), DVec2::new(self.pos.x, p.y)];
+                let new_pos = candidates.into_iter().chain(slide(candidates[0])).find(|p| walkable(*p) && (*p - self.pos).length() > 1e-9).unwrap_or(self.pos);
+                // A path that is a single point (an island with no goal) is the only reason to
+                // stand still, and then it is not "stuck".
+                let moving = (new_pos - self.pos).length() > 1e-9;
+                *stuck = if moving || *length < 1e-9 { 0 } else { *stuck + 1 };
+                new_pos
             }
         };
-        let to = target - self.pos;
-        let dist = to.length();
-        let step = if dist > 1e-9 { to * (ds.min(dist) / dist) } else { DVec2::ZERO };
-        let new_pos = self.pos + step;
-        // Never step onto an unwalkable cell (a lookahead corner could cut one).
-        let new_pos = if map.walkable_at(new_pos, cfg.walkable_max_height) { new_pos } else { self.pos };
         self.vel = (new_pos - self.pos) / dt;
         self.pos = new_pos;
         if self.vel.length() > 1e-6 {
@@ -220,6 +237,41 @@ impl Actor {
         let v = self.forecast_velocity();
         if v.length() > 0.3 { v.y.atan2(v.x) } else { self.heading }
     }
+}
+
+/// How long a roaming actor may be unable to move before it walks a fresh path, in s.
+pub const ROAM_STUCK_S: f64 = 1.0;
+
+/// A step of at most `ds` from `from` toward `to`.
+fn step_toward(from: DVec2, to: DVec2, ds: f64) -> DVec2 {
+    let d = to - from;
+    let dist = d.length();
+    if dist > 1e-9 { from + d * (ds.min(dist) / dist) } else { from }
+}
+
+/// Arc length in [`lo`, `hi`] of the point of `path` nearest to `p`, never less than `lo`
+/// (the actor's progress only moves forward).
+fn project(path: &Route, p: DVec2, lo: f64, hi: f64) -> f64 {
+    let (mut best, mut best_d2) = (lo, f64::INFINITY);
+    let mut s0 = 0.0;
+    for w in path.points.windows(2) {
+        if s0 > hi {
+            break;
+        }
+        let l = (w[1] - w[0]).length();
+        if s0 + l >= lo && l > 0.0 {
+            // The nearest point of this segment's part inside [lo, hi].
+            let u_lo = ((lo - s0) / l).max(0.0);
+            let u_hi = ((hi - s0) / l).min(1.0).max(u_lo);
+            let u = ((p - w[0]).dot(w[1] - w[0]) / (l * l)).clamp(u_lo, u_hi);
+            let d2 = (w[0] + (w[1] - w[0]) * u - p).length_squared();
+            if d2 < best_d2 {
+                (best, best_d2) = (s0 + u * l, d2);
+            }
+        }
+        s0 += l;
+    }
+    best.max(lo)
 }
 
 /// A path from `pos` to a random reachable goal within `roam_max_goal_m`.

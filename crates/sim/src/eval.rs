@@ -99,6 +99,9 @@ pub struct EvalRecord {
     /// Frames with the drone above an obstacle (a cell of a class other than ground, road and
     /// off-map, more than 0.5 m high), over frames: the time spent over obstacles.
     pub over_obstacle_frame_rate: f64,
+    /// Frames in which the actor moved since the frame before, over the frames that have one
+    /// before them in their episode.
+    pub actor_moving_rate: f64,
 }
 
 /// Upper edges (m) of the clearance histogram's bins but the last (which is open).
@@ -152,6 +155,7 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
     let mut interventions = 0u64;
     let mut histogram = [0usize; 8];
     let mut over_obstacle = 0usize;
+    let (mut actor_pairs, mut actor_moved) = (0usize, 0usize);
     let map = &template.geometry().world.map;
     for steps in runs {
         let r: Vec<f64> = steps.iter().map(|s| s.reward.total).collect();
@@ -162,6 +166,7 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
             collisions += 1;
         }
         let mut run: Option<(Shot, usize)> = None;
+        let mut last_actor: Option<cinedrone_world::DVec3> = None;
         for s in steps {
             shares[s.shot.index()] += 1;
             interventions += s.safety_interventions as u64;
@@ -183,6 +188,11 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
                 min_clearance = min_clearance.min(f.clearance_m);
                 histogram[clearance_bin(f.clearance_m)] += 1;
                 over_obstacle += over_an_obstacle(map, f.drone) as usize;
+                if let Some(p) = last_actor {
+                    actor_pairs += 1;
+                    actor_moved += ((f.actor - p).length() > 1e-6) as usize;
+                }
+                last_actor = Some(f.actor);
             }
         }
         if let Some((_, n)) = run {
@@ -216,6 +226,7 @@ pub fn summarize(template: &Env, world: &str, policy_name: &str, runs: &[Vec<Ste
         safety_interventions_per_episode: if runs.is_empty() { 0.0 } else { interventions as f64 / runs.len() as f64 },
         clearance_histogram: histogram,
         over_obstacle_frame_rate: ratio(over_obstacle, frames),
+        actor_moving_rate: ratio(actor_moved, actor_pairs),
     }
 }
 
