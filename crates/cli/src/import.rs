@@ -39,6 +39,15 @@ pub struct ImportArgs {
     /// for rasters: anything narrower than about twice this stands out as an obstacle.
     #[arg(long, default_value_t = 15.0)]
     ground_window: f64,
+    /// Where the world's south-west corner at height 0 lies on Earth, `LAT,LON,ALT` (WGS84
+    /// degrees, metres above mean sea level): written as the world's `[geo]` table, which
+    /// `fly` needs to map GPS positions to the map.
+    #[arg(long, value_name = "LAT,LON,ALT", value_parser = parse_origin)]
+    origin: Option<cinedrone_world::GeoRef>,
+}
+
+fn parse_origin(s: &str) -> Result<cinedrone_world::GeoRef, String> {
+    cinedrone_world::GeoRef::parse(s).map_err(|e| e.to_string())
 }
 
 fn parse_units(s: &str) -> Result<Units, String> {
@@ -54,7 +63,7 @@ pub fn run(a: ImportArgs) -> Result<()> {
     // Check the input type before any work, so a typo fails at once.
     SourceFormat::from_path(&a.input)?;
     let routes = a.routes.iter().map(|r| parse_route_arg(r)).collect::<Result<Vec<_>, _>>()?;
-    let opts = ImportOptions { cell: a.cell, units: a.units, routes, ground_window_m: a.ground_window, name: Some(name.clone()), ..Default::default() };
+    let opts = ImportOptions { cell: a.cell, units: a.units, routes, ground_window_m: a.ground_window, name: Some(name.clone()), origin: a.origin, ..Default::default() };
     let large = std::fs::metadata(&a.input).map(|m| m.len() >= PROGRESS_MIN_BYTES).unwrap_or(false);
     let mut bar: Option<ProgressBar> = None;
     let mut on_progress = |done: u64, total: u64| {

@@ -69,11 +69,15 @@ pub struct ImportOptions {
     pub max_cells: usize,
     /// World name. Default `None`: the input file's stem.
     pub name: Option<String>,
+    /// Where the world's (0, 0, 0), the grid's south-west corner at the ground datum, lies on
+    /// Earth (`--origin LAT,LON,ALT`), written as the world file's `[geo]` table so a flight
+    /// can map GPS to world metres. Default `None`: the world has no geodetic reference.
+    pub origin: Option<cinedrone_world::GeoRef>,
 }
 
 impl Default for ImportOptions {
     fn default() -> Self {
-        ImportOptions { cell: 1.0, units: None, routes: vec![], ground_window_m: 15.0, max_fill_cells: 3, max_cells: cinedrone_world::limits::MAX_CELLS, name: None }
+        ImportOptions { cell: 1.0, units: None, routes: vec![], ground_window_m: 15.0, max_fill_cells: 3, max_cells: cinedrone_world::limits::MAX_CELLS, name: None, origin: None }
     }
 }
 
@@ -275,7 +279,7 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
     let (hu, vu, units_from) = units;
     let description =
         format!("imported from {file_name} ({source}{}), {hu} ({units_from}), {}; south-west corner at ({:.3}, {:.3}) in the source coordinates", points.map(|p| format!(", {p} points")).unwrap_or_default(), done.ground, origin.x, origin.y);
-    let world = World { name, description, map, routes };
+    let world = World { name, description, map, routes, geo: opts.origin };
     let report = ImportReport { format, source, units: hu, vertical_units: vu, units_from, origin, points, ground: done.ground, filled_cells: done.filled_cells, off_map_cells: done.off_map_cells, warnings };
     Ok(Imported { world, report })
 }

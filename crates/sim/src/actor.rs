@@ -196,6 +196,28 @@ impl Actor {
                 new_pos
             }
         };
+        self.moved_to(new_pos, cfg, t, dt);
+    }
+
+    /// An actor known only from outside observations (a real flight's tracker): it stands at
+    /// `pos` with `heading` at time `t` and moves only by [`Actor::observed_at`].
+    pub fn observed(pos: DVec2, heading: f64, t: f64) -> Actor {
+        let route = Arc::new(Route { points: vec![pos, pos + DVec2::new(heading.cos(), heading.sin())] });
+        let mut a = Actor { pos, vel: DVec2::ZERO, heading, mode: Mode::Route { route, length: 1.0, s: 0.0, dir: 0.0 }, history: VecDeque::new() };
+        a.observe(t);
+        a
+    }
+
+    /// Moves the actor to `pos`, observed at time `t`, `dt` seconds after the last
+    /// observation: velocity, heading and forecast follow exactly as [`Actor::step`] updates
+    /// them after its own move, so a flight's forecast is the simulator's.
+    pub fn observed_at(&mut self, pos: DVec2, cfg: &ActorConfig, t: f64, dt: f64) {
+        self.moved_to(pos, cfg, t, dt);
+    }
+
+    /// The bookkeeping after a move to `new_pos` at time `t`: velocity, smoothed heading and
+    /// the forecast's history.
+    fn moved_to(&mut self, new_pos: DVec2, cfg: &ActorConfig, t: f64, dt: f64) {
         self.vel = (new_pos - self.pos) / dt;
         self.pos = new_pos;
         if self.vel.length() > 1e-6 {

@@ -23,6 +23,13 @@ impl Drone {
     /// the acceleration limit, then the speed limit.
     pub fn track(&mut self, plan: &Plan, t: f64, dt: f64, cfg: &DroneConfig) {
         let (p_ref, v_ref, a_ref) = plan.sample(t + dt);
+        self.track_reference(p_ref, v_ref, a_ref, dt, cfg);
+    }
+
+    /// Advances one tick of `dt` seconds toward the reference position, velocity and
+    /// acceleration (a flight controller's setpoint), with the law and limits of
+    /// [`Drone::track`].
+    pub fn track_reference(&mut self, p_ref: DVec3, v_ref: DVec3, a_ref: DVec3, dt: f64, cfg: &DroneConfig) {
         let a = (a_ref + cfg.track_kp * (p_ref - self.pos) + cfg.track_kd * (v_ref - self.vel)).clamp_length_max(cfg.max_accel);
         let v_new = (self.vel + a * dt).clamp_length_max(cfg.max_speed);
         // Trapezoidal position update keeps the tracker's error small at 10 Hz.

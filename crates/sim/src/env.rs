@@ -448,6 +448,79 @@ impl Env {
         self.st.planner.flown(&flown);
     }
 
+    /// The frame a camera at `drone` films of the actor with feet at `feet` at time `t`:
+    /// the metrics the reward scores, the collision rule and the exact clearance (what
+    /// [`Env::step`] records each tick; a flight's vehicle simulator scores the same way).
+    pub fn frame_at(&self, t: f64, drone: DVec3, feet: DVec2, heading: f64) -> FrameRecord {
+        let (cfg, map) = (&self.cfg, &self.geo.world.map);
+        let collision = collides(map, drone, cfg.drone.radius);
+        let body = Body { feet, base: ground_under(map, feet) };
+        let metrics = frame_metrics(map, drone, &body, &cfg.actor, &cfg.camera, collision);
+        let clearance_m = frame_clearance(map, &self.geo.df, drone, cfg.drone.radius);
+        FrameRecord { t, actor: body.feet.extend(body.base), heading, drone, metrics, clearance_m }
+    }
+
+    /// The actor's state.
+    pub fn actor(&self) -> &Actor {
+        &self.st.actor
+    }
+
+    /// Where an episode with the actor at `feet` heading `heading` starts the drone (the
+    /// back shot's target, see [`Env::reset`]).
+    pub fn start_position_for(&self, feet: DVec2, heading: f64) -> DVec3 {
+        start_position(&self.cfg, &self.target_rules(), feet, heading)
+    }
+
+    /// Starts a flight (a real vehicle, see the `flight` crate): time 0, the actor observed
+    /// at `feet` heading `heading`, the drone as measured, the back shot with count 0, and no
+    /// end. From then on [`Env::flight_tick`], [`Env::decide`] and [`Env::replan_now`] run
+    /// the loop of [`Env::step`] with the world outside supplying the actor and the drone.
+    pub fn begin_flight(&mut self, feet: DVec2, heading: f64, drone: Drone) -> Observation {
+        let cfg = &self.cfg;
+        let mut planner = AnyPlanner::from_config(&cfg.planner);
+        planner.reset();
+        let actor = Actor::observed(feet, heading, 0.0);
+        self.st = State { t: 0.0, tick: 0, step: 0, actor, drone, planner, plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![drone.pos, drone.pos] }, shot: Shot::Back, count: 0, done: false, az: 0.0, interventions: 0 };
+        self.st.az = heading + Shot::Back.azimuth_offset();
+        self.observe()
+    }
+
+    /// One tick of a flight at time `t` (s since it began): the actor observed at `feet`,
+    /// the drone as measured; the shot target's azimuth turns as in [`Env::step`].
+    pub fn flight_tick(&mut self, t: f64, feet: DVec2, drone: Drone) {
+        let dt = (t - self.st.t).max(1e-6);
+        self.st.actor.observed_at(feet, &self.cfg.actor, t, dt);
+        self.turn_target(self.st.shot, dt);
+        self.st.drone = drone;
+        self.st.t = t;
+    }
+
+    /// Takes the decision `action` for the next step, as [`Env::step`] does at its start;
+    /// returns the repetition count c.
+    pub fn decide(&mut self, action: Shot) -> u32 {
+        let count = if action == self.st.shot { self.st.count + 1 } else { 1 };
+        self.st.shot = action;
+        self.st.count = count;
+        self.st.step += 1;
+        self.st.interventions = 0;
+        count
+    }
+
+    /// Replans now, the safety layer checking the plan against the map before it is adopted
+    /// (as [`Env::step`] does at 5 Hz); returns the plan to fly and whether the planner's
+    /// own plan was rejected.
+    pub fn replan_now(&mut self) -> (&Plan, bool) {
+        let before = self.st.interventions;
+        self.replan();
+        (&self.st.plan, self.st.interventions > before)
+    }
+
+    /// Turns the shot target's azimuth toward `action`'s for one tick of `dt` seconds.
+    fn turn_target(&mut self, action: Shot, dt: f64) {
+        let rate = self.orbit_rate();
+        self.st.az = turn_toward(self.st.az, self.st.actor.forecast_heading() + action.azimuth_offset(), rate * dt);
+    }
+
     /// Flies `action` for one decision step.
     pub fn step(&mut self, action: Shot) -> StepOutcome {
         let cfg = self.cfg.clone();
@@ -458,15 +531,11 @@ impl Env {
             let info = StepInfo { step: self.st.step, shot: prev, prev_shot: prev, count: self.st.count, switched: false, switch_180: false, reward: RewardBreakdown::default(), safety_interventions: 0, frames: vec![] };
             return StepOutcome { obs: self.observe(), reward: 0.0, done: true, info };
         }
-        self.st.shot = action;
-        self.st.count = count;
-        self.st.step += 1;
+        self.decide(action);
         let dt = cfg.time.tick_s;
         let replan_every = ((1.0 / (cfg.planner.replan_hz * dt)).round() as u64).max(1);
         let n = cfg.time.frames_per_step();
         let mut frames = Vec::with_capacity(n);
-        self.st.interventions = 0;
-        let rate = self.orbit_rate();
         for i in 0..n {
             // A new shot mode is planned at once; otherwise at the replanning rate.
             if i == 0 || self.st.tick.is_multiple_of(replan_every) {
@@ -474,15 +543,13 @@ impl Env {
             }
             let map = &self.geo.world.map;
             self.st.actor.step(map, &self.geo.walk, &cfg.actor, self.st.t + dt, dt);
-            self.st.az = turn_toward(self.st.az, self.st.actor.forecast_heading() + action.azimuth_offset(), rate * dt);
+            self.turn_target(action, dt);
             self.st.drone.track(&self.st.plan, self.st.t, dt, &cfg.drone);
             self.st.t += dt;
             self.st.tick += 1;
-            let collision = collides(map, self.st.drone.pos, cfg.drone.radius);
-            let body = Body { feet: self.st.actor.pos, base: ground_under(map, self.st.actor.pos) };
-            let metrics = frame_metrics(map, self.st.drone.pos, &body, &cfg.actor, &cfg.camera, collision);
-            let clearance_m = frame_clearance(map, &self.geo.df, self.st.drone.pos, cfg.drone.radius);
-            frames.push(FrameRecord { t: self.st.t, actor: body.feet.extend(body.base), heading: self.st.actor.heading, drone: self.st.drone.pos, metrics, clearance_m });
+            let frame = self.frame_at(self.st.t, self.st.drone.pos, self.st.actor.pos, self.st.actor.heading);
+            let collision = frame.metrics.collision;
+            frames.push(frame);
             if collision {
                 break;
             }
@@ -713,7 +780,7 @@ mod tests {
         }
         let mut routes = BTreeMap::new();
         routes.insert("east".into(), Route { points: vec![DVec2::new(17.0, 20.0), DVec2::new(58.0, 20.0)] });
-        World { name: "edge".into(), description: String::new(), map, routes }
+        World { name: "edge".into(), description: String::new(), map, routes, geo: None }
     }
 
     #[test]

@@ -14,6 +14,10 @@
 //! classes = "blockworld-train.class.tif"    # optional: all ground when absent
 //! [routes]
 //! path = [[30.0, 5.0], [30.0, 195.0]]      # metres from the south-west corner
+//! [geo]                      # optional: where world (0, 0, 0) lies on Earth (WGS84)
+//! lat = 44.0521              # degrees north
+//! lon = -123.0868            # degrees east
+//! alt = 130.0                # metres above mean sea level of height 0
 //! ```
 
 use std::collections::BTreeMap;
@@ -47,6 +51,9 @@ struct WorldToml {
     /// `[x, y, z]` silently, dropping the third number).
     #[serde(default)]
     routes: BTreeMap<String, Vec<Vec<f64>>>,
+    /// Where world (0, 0, 0) lies on Earth (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    geo: Option<crate::GeoRef>,
 }
 
 /// A raster read from a TIFF file, with the GeoTIFF georeferencing where present.
@@ -223,6 +230,7 @@ pub fn save(world: &World, path: &Path) -> Result<(), WorldError> {
         heights: heights.clone(),
         classes: Some(classes.clone()),
         routes: world.routes.iter().map(|(k, r)| (k.clone(), r.points.iter().map(|p| vec![p.x, p.y]).collect())).collect(),
+        geo: world.geo,
     };
     let text = toml::to_string(&doc).map_err(|e| io_err(path, e))?;
     // The rasters are renamed before the world file, so a reader never finds a world file
@@ -280,6 +288,9 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         let (field, reason) = toml_error(&text, &e);
         WorldError::invalid(path, field, reason)
     })?;
+    if let Some(g) = &doc.geo {
+        g.validate().map_err(|e| WorldError::invalid(path, e.path(), e.reason))?;
+    }
     // The size limits are checked before the rasters are read, so a file claiming a huge or
     // tiny grid is refused without reading (or allocating for) its rasters.
     let (min_cell, max_cell) = (limits::MIN_CELL_M, limits::MAX_CELL_M);
@@ -348,7 +359,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         })?;
         routes.insert(name, route);
     }
-    Ok(World { name: doc.name, description: doc.description, map, routes })
+    Ok(World { name: doc.name, description: doc.description, map, routes, geo: doc.geo })
 }
 
 #[cfg(test)]
@@ -361,7 +372,7 @@ mod tests {
         map.fill_rect(2.0, 20.0, 4.0, 22.0, 2.0, ObjectClass::Tree);
         let mut routes = BTreeMap::new();
         routes.insert("walk".into(), Route { points: vec![DVec2::new(5.0, 2.0), DVec2::new(8.0, 28.0)] });
-        World { name: "small".into(), description: "test".into(), map, routes }
+        World { name: "small".into(), description: "test".into(), map, routes, geo: None }
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod distance;
 pub mod error;
 pub mod file;
 pub mod generate;
+pub mod geo;
 pub mod heightmap;
 pub mod limits;
 pub mod raycast;
@@ -23,6 +24,7 @@ pub use collision::{body_clearance, collides, obstacle_distance};
 pub use crop::{CROP_CELLS, CROP_SIZE, StateCrop, state_crop};
 pub use distance::DistanceField;
 pub use error::{FieldError, WorldError};
+pub use geo::GeoRef;
 pub use heightmap::HeightMap;
 pub use world::{ROAM, Route, World};
 

@@ -49,6 +49,10 @@ pub struct World {
     pub map: HeightMap,
     /// Named routes, without the implicit `roam`.
     pub routes: BTreeMap<String, Route>,
+    /// Where the world lies on Earth, if known (a world file's `[geo]` table; `import` fills
+    /// it from the source's georeferencing or `--origin`). Flights need it to map GPS
+    /// positions to world metres.
+    pub geo: Option<crate::GeoRef>,
 }
 
 impl World {

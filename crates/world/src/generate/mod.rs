@@ -56,8 +56,8 @@ pub fn builtin(name: &str) -> Result<World, WorldError> {
         _ => unreachable!("every BUILTINS entry has a generator"),
     };
     let world = match seed {
-        Some(seed) => World { name: name.to_string(), description: format!("{} generator with seed {seed} (a fresh layout)", b.name), map, routes },
-        None => World { name: b.name.to_string(), description: b.description.to_string(), map, routes },
+        Some(seed) => World { name: name.to_string(), description: format!("{} generator with seed {seed} (a fresh layout)", b.name), map, routes, geo: None },
+        None => World { name: b.name.to_string(), description: b.description.to_string(), map, routes, geo: None },
     };
     world.check_routes()?;
     Ok(world)
