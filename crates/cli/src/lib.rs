@@ -8,6 +8,7 @@ pub mod bench;
 pub mod common;
 pub mod eval;
 pub mod film;
+pub mod flight;
 pub mod import;
 pub mod maps;
 pub mod rate;
@@ -69,6 +70,16 @@ pub enum Cmd {
     /// the code version, so a re-run only does what changed. --quick runs the same path with
     /// few episodes and one seed.
     Reproduce(reproduce::ReproduceArgs),
+    /// Fly a director on a PX4/ArduPilot vehicle over MAVLink (the companion computer).
+    ///
+    /// Arms, takes off, films in OFFBOARD/GUIDED from the actor's GPS feed with the
+    /// simulator's decision loop, and ends in HOLD (or lands). Exit 0 when filming ended
+    /// (duration, actor feed ended, pilot took over), 2 when it refused to start, 3 when the
+    /// vehicle link was lost.
+    Fly(flight::FlyArgs),
+    /// A MAVLink vehicle (PX4's or ArduPilot's interface) running the simulator, to test `fly`,
+    /// MAVSDK or a ground station on.
+    Sitl(flight::SitlArgs),
 }
 
 /// Runs one parsed command.
@@ -86,6 +97,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Import(a) => import::run(a),
         Cmd::Study(a) => study::run(a),
         Cmd::Reproduce(a) => reproduce::run(a),
+        Cmd::Fly(a) => flight::fly(a),
+        Cmd::Sitl(a) => flight::sitl(a),
     }
 }
 
@@ -93,6 +106,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 pub fn run_args<I: IntoIterator<Item = String>>(args: I) -> anyhow::Result<()> {
     let cli = Cli::try_parse_from(std::iter::once("cinedrone".to_string()).chain(args))?;
     run(cli)
+}
+
+/// The exit code of a failed command: 3 when a flight lost its vehicle link, else 2.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    match e.downcast_ref::<cinedrone_flight::FlightError>() {
+        Some(cinedrone_flight::FlightError::Link(_)) => 3,
+        _ => 2,
+    }
 }
 
 /// An error as the binary prints it after `error: `: the outermost context first, then the

@@ -1,6 +1,6 @@
 //! `cinedrone`: the command-line binary. Everything but the allocator and the exit code
 //! lives in the library (`lib.rs`). Exit codes: 0 success, 2 bad input or a failed job (the
-//! message says which file, field and reason), 101 only for a bug.
+//! message says which file, field and reason), 3 a flight's lost vehicle link, 101 only for a bug.
 
 use std::process::ExitCode;
 
@@ -16,7 +16,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", cinedrone_cli::error_message(&e));
-            ExitCode::from(2)
+            ExitCode::from(cinedrone_cli::exit_code(&e))
         }
     }
 }
