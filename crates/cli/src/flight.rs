@@ -57,7 +57,7 @@ pub struct SitlArgs {
     #[arg(long)]
     actor_feed_until: Option<f64>,
     /// Place the vehicle at world X,Y (m) instead of below the episode's start (a fault to test).
-    #[arg(long, value_name = "X,Y")]
+    #[arg(long, value_name = "X,Y", allow_hyphen_values = true)]
     start_at: Option<String>,
     /// Where the world's (0, 0, 0) lies, LAT,LON,ALT (default: the world's [geo], else PX4 SITL's home).
     #[arg(long, value_parser = parse_origin)]
@@ -162,13 +162,7 @@ pub fn sitl(a: SitlArgs) -> Result<()> {
     })?;
     match &out.record {
         Some(r) => {
-            println!(
-                "flown: {} steps, reward per step {:.4}, collisions {}, shots {}",
-                r["decisions"],
-                r["mean_reward_per_step"].as_f64().unwrap_or(f64::NAN),
-                r["collision_rate"],
-                r["flight"]["shots"]
-            );
+            println!("flown: {} steps, reward per step {:.4}, collisions {}, shots {}", r["decisions"], r["mean_reward_per_step"].as_f64().unwrap_or(f64::NAN), r["collision_rate"], r["flight"]["shots"]);
             if let Some(p) = &a.record {
                 println!("wrote {}", p.display());
             }

@@ -37,10 +37,7 @@ impl Axis {
         self.x = [x + v * dt, v];
         let p = self.p;
         let (dt2, dt3, dt4) = (dt * dt, dt * dt * dt, dt * dt * dt * dt);
-        self.p = [
-            [p[0][0] + dt * (p[1][0] + p[0][1]) + dt2 * p[1][1] + q * dt4 / 4.0, p[0][1] + dt * p[1][1] + q * dt3 / 2.0],
-            [p[1][0] + dt * p[1][1] + q * dt3 / 2.0, p[1][1] + q * dt2],
-        ];
+        self.p = [[p[0][0] + dt * (p[1][0] + p[0][1]) + dt2 * p[1][1] + q * dt4 / 4.0, p[0][1] + dt * p[1][1] + q * dt3 / 2.0], [p[1][0] + dt * p[1][1] + q * dt3 / 2.0, p[1][1] + q * dt2]];
     }
 
     fn update(&mut self, z: f64, r: f64) {

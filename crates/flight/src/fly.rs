@@ -371,19 +371,7 @@ impl Fly<'_> {
 
     fn command(&mut self, command: MavCmd, p: [f32; 7]) -> Result<MavResult, FlightError> {
         for attempt in 0..3u8 {
-            let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: p[0],
-                param2: p[1],
-                param3: p[2],
-                param4: p[3],
-                param5: p[4],
-                param6: p[5],
-                param7: p[6],
-                command,
-                target_system: VEHICLE_SYSID,
-                target_component: 1,
-                confirmation: attempt,
-            });
+            let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA { param1: p[0], param2: p[1], param3: p[2], param4: p[3], param5: p[4], param6: p[5], param7: p[6], command, target_system: VEHICLE_SYSID, target_component: 1, confirmation: attempt });
             self.link.send(&msg)?;
             let start = Instant::now();
             while start.elapsed() < Duration::from_millis(1000) {
@@ -537,7 +525,10 @@ impl Fly<'_> {
         if !inside(d.pos.truncate()) {
             return Err(FlightError::Refused(format!("the vehicle is at world ({:.1}, {:.1}) m, outside the map (0-{:.0} m × 0-{:.0} m); check the world's [geo] reference and the vehicle's GPS", d.pos.x, d.pos.y, map.width_m(), map.depth_m())));
         }
-        let surface = { let h = map.height_at(d.pos.truncate()); if h.is_finite() { h } else { f64::INFINITY } };
+        let surface = {
+            let h = map.height_at(d.pos.truncate());
+            if h.is_finite() { h } else { f64::INFINITY }
+        };
         let landed = self.veh.landed.unwrap_or(!self.veh.armed) && d.pos.z < surface + r + 0.5;
         if self.opts.no_arm {
             if landed {
@@ -557,7 +548,12 @@ impl Fly<'_> {
         // A standing actor is taken to face away from the drone: the first shot is the back shot.
         let heading = |f: &Fly, actor: DVec2, drone: DVec3| {
             let v = f.est.at(f.veh.t).map_or(DVec2::ZERO, |e| e.1);
-            if v.length() > 0.3 { v.y.atan2(v.x) } else { let d = actor - drone.truncate(); if d.length() > 1e-6 { d.y.atan2(d.x) } else { 0.0 } }
+            if v.length() > 0.3 {
+                v.y.atan2(v.x)
+            } else {
+                let d = actor - drone.truncate();
+                if d.length() > 1e-6 { d.y.atan2(d.x) } else { 0.0 }
+            }
         };
         // 3. Arm and take off, or take over.
         if !self.opts.no_arm {
@@ -755,7 +751,10 @@ impl Fly<'_> {
     /// the vehicle's yaw setpoint does the same for a camera without a gimbal.
     fn point_gimbal(&mut self, drone: DVec3, feet: DVec2) -> Result<(), FlightError> {
         let map = &self.env.geometry().world.map;
-        let ground = { let h = map.height_at(feet); if h.is_finite() { h } else { 0.0 } };
+        let ground = {
+            let h = map.height_at(feet);
+            if h.is_finite() { h } else { 0.0 }
+        };
         let centre = feet.extend(ground + self.env.config().actor.height * 0.5);
         let d = centre - drone;
         let pitch = d.z.atan2(d.truncate().length());

@@ -209,14 +209,14 @@ struct Sitl<'a> {
 /// Message ids with their default intervals (s, simulated) and the next time due.
 fn default_intervals(actor_rate_hz: f64) -> Vec<(u32, f64, f64)> {
     vec![
-        (0, 1.0, 0.0),    // HEARTBEAT
-        (1, 1.0, 0.0),    // SYS_STATUS
-        (245, 1.0, 0.0),  // EXTENDED_SYS_STATE
-        (24, 0.2, 0.0),   // GPS_RAW_INT
-        (32, 0.05, 0.0),  // LOCAL_POSITION_NED
-        (33, 0.1, 0.0),   // GLOBAL_POSITION_INT
-        (30, 0.05, 0.0),  // ATTITUDE
-        (242, 2.0, 0.0),  // HOME_POSITION
+        (0, 1.0, 0.0),                   // HEARTBEAT
+        (1, 1.0, 0.0),                   // SYS_STATUS
+        (245, 1.0, 0.0),                 // EXTENDED_SYS_STATE
+        (24, 0.2, 0.0),                  // GPS_RAW_INT
+        (32, 0.05, 0.0),                 // LOCAL_POSITION_NED
+        (33, 0.1, 0.0),                  // GLOBAL_POSITION_INT
+        (30, 0.05, 0.0),                 // ATTITUDE
+        (242, 2.0, 0.0),                 // HOME_POSITION
         (144, 1.0 / actor_rate_hz, 0.0), // FOLLOW_TARGET (from the beacon)
     ]
 }
@@ -233,7 +233,10 @@ pub fn run(env: Env, opts: &SitlOptions, stop: &AtomicBool, on_listening: impl F
     let map = &env.geometry().world.map;
     let start = env.drone_pos();
     let xy = opts.start_at.unwrap_or(start.truncate());
-    let ground = { let h = map.height_at(xy); if h.is_finite() { h } else { 0.0 } };
+    let ground = {
+        let h = map.height_at(xy);
+        if h.is_finite() { h } else { 0.0 }
+    };
     let radius = env.config().drone.radius;
     // Landed: the body's bottom on the surface below.
     let home = DVec3::new(xy.x, xy.y, ground + radius);
@@ -574,7 +577,8 @@ impl Sitl<'_> {
         };
         // The vehicle's own failsafe: setpoints stopped in offboard.
         if self.veh.mode == Mode::Offboard && self.veh.sp.is_none_or(|s| self.tv - s.t_recv > self.opts.offboard_loss_s) {
-            self.event("failsafe", format!("no setpoint for {} s: HOLD", self.opts.offboard_loss_s));
+            let last = self.veh.sp.map_or(f64::NAN, |s| s.t_recv);
+            self.event("failsafe", format!("no setpoint for {} s (the last at {last:.2} s): HOLD", self.opts.offboard_loss_s));
             self.set_mode(Mode::Hold, "failsafe");
         }
         // The episode begins when offboard control does.
@@ -698,6 +702,7 @@ impl Sitl<'_> {
             "actor_noise_m": self.opts.actor_noise_m,
             "actor_rate_hz": self.opts.actor_rate_hz,
             "setpoints_received": self.veh.setpoints,
+            "last_setpoint_s": self.veh.sp.map(|s| s.t_recv),
             "offboard_started_s": ep.t0,
             "shots": shots,
             "step_rewards": ep.steps.iter().map(|s| s.reward.total).collect::<Vec<_>>(),
@@ -818,9 +823,7 @@ impl Sitl<'_> {
             242 => MavMessage::HOME_POSITION(HOME_POSITION_DATA { latitude: deg(hlat), longitude: deg(hlon), altitude: (halt * 1000.0) as i32, x: 0.0, y: 0.0, z: 0.0, q: [1.0, 0.0, 0.0, 0.0], ..Default::default() }),
             49 => MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA { latitude: deg(hlat), longitude: deg(hlon), altitude: (halt * 1000.0) as i32 }),
             148 => MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-                capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+                capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2 | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
                 flight_sw_version: 0x010e_00ff,
                 uid: 0x0C1D_E0D0_0001,
                 ..Default::default()

@@ -1,0 +1,188 @@
+//! `cinedrone fly` against `cinedrone sitl`, as real processes over UDP on loopback: a flown
+//! episode scores like `eval` of the same episode, and every fault ends safely — `fly`
+//! killed mid-flight (the vehicle holds within a second), the actor feed lost (hover, then
+//! HOLD), the vehicle outside the map (refused before anything is commanded), the link gone
+//! (exit 3). pytest (`python/tests/test_mavlink.py`) checks the same binaries against
+//! pymavlink and MAVSDK.
+
+use std::io::Read;
+use std::net::UdpSocket;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_cinedrone");
+
+/// A free UDP port on loopback.
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Kills the child when dropped, so a failed assertion leaves no process behind.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    fn wait_output(mut self, limit: Duration) -> Output {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                let (mut stdout, mut stderr) = (vec![], vec![]);
+                self.0.stdout.take().unwrap().read_to_end(&mut stdout).unwrap();
+                self.0.stderr.take().unwrap().read_to_end(&mut stderr).unwrap();
+                return Output { status, stdout, stderr };
+            }
+            assert!(start.elapsed() < limit, "still running after {limit:?}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+fn spawn(args: &[&str]) -> Proc {
+    Proc(Command::new(BIN).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())
+}
+
+fn sitl(port: u16, extra: &[&str]) -> Proc {
+    let listen = format!("udp:127.0.0.1:{port}");
+    let mut args = vec!["sitl", "--world", "blockworld-test1", "--route", "path", "--listen", &listen, "--seed", "103", "--timeout", "60"];
+    args.extend_from_slice(extra);
+    let p = spawn(&args);
+    std::thread::sleep(Duration::from_millis(300));
+    p
+}
+
+fn fly(port: u16, log: &Path, extra: &[&str]) -> Proc {
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let log = log.to_str().unwrap().to_string();
+    let mut args = vec!["fly", "--connect", &connect, "--world", "blockworld-test1", "--policy", "back", "--log", &log];
+    args.extend_from_slice(extra);
+    spawn(&args)
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
+/// Waits until `fly`'s log has a filming row.
+fn wait_filming(log: &Path, limit: Duration) {
+    let start = Instant::now();
+    while !std::fs::read_to_string(log.join("flight.jsonl")).unwrap_or_default().contains("\"phase\":\"film\"") {
+        assert!(start.elapsed() < limit, "no filming within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn events(record: &serde_json::Value) -> Vec<(f64, String, String)> {
+    record["events"].as_array().unwrap().iter().map(|e| (e["t"].as_f64().unwrap(), e["kind"].as_str().unwrap().to_string(), e["detail"].as_str().unwrap().to_string())).collect()
+}
+
+#[test]
+fn a_flown_episode_scores_like_eval_of_the_same_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
+    let f = fly(port, &log, &["--duration", "31"]).wait_output(Duration::from_secs(60));
+    assert!(f.status.success(), "fly: {}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
+    let s = s.wait_output(Duration::from_secs(30));
+    assert!(s.status.success(), "sitl: {}", text(&s.stderr));
+    let flown = read_json(&rec);
+    let eval = Command::new(BIN).args(["eval", "--world", "blockworld-test1", "--route", "path", "--policy", "back", "--episodes", "1", "--seed", "103", "--json"]).output().unwrap();
+    let eval: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+    assert_eq!(flown["collision_rate"], 0.0);
+    assert_eq!(flown["decisions"], 5);
+    let (a, b) = (flown["mean_reward_per_step"].as_f64().unwrap(), eval["mean_reward_per_step"].as_f64().unwrap());
+    assert!((a - b).abs() <= 0.03, "flown {a} against eval {b}");
+    assert_eq!(flown["shot_shares"], eval["shot_shares"]);
+    // The log: a row per setpoint, at 20 Hz of the vehicle's clock while filming.
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(log.join("flight.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let film: Vec<&serde_json::Value> = rows.iter().filter(|r| r["phase"] == "film").collect();
+    let span = film.last().unwrap()["vehicle_t"].as_f64().unwrap() - film[0]["vehicle_t"].as_f64().unwrap();
+    assert!(film.len() as f64 / span >= 19.0, "{} setpoints in {span} s", film.len());
+    assert!(film.iter().all(|r| r["setpoint"].is_array() && r["actor"].is_array()));
+    let summary = read_json(&log.join("summary.json"));
+    assert_eq!(summary["report"]["ended"], "duration");
+    assert!(summary["report"]["decision_us"].is_array() && summary["report"]["plan_us"].is_array());
+}
+
+#[test]
+fn killing_fly_mid_flight_makes_the_vehicle_hold_within_a_second() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "3", "--record", rec.to_str().unwrap()]);
+    let mut f = fly(port, &log, &[]);
+    wait_filming(&log, Duration::from_secs(40));
+    std::thread::sleep(Duration::from_millis(1500));
+    f.0.kill().unwrap();
+    let s = s.wait_output(Duration::from_secs(40));
+    assert!(s.status.success(), "sitl: {}", text(&s.stderr));
+    let record = read_json(&rec);
+    let ev = events(&record);
+    let (t_fail, _, detail) = ev.iter().find(|e| e.1 == "failsafe").unwrap_or_else(|| panic!("no failsafe in {ev:?}")).clone();
+    let last = record["flight"]["last_setpoint_s"].as_f64().unwrap();
+    assert!(t_fail - last <= 1.0, "held {:.2} s after the last setpoint ({detail})", t_fail - last);
+    assert!(ev.iter().any(|e| e.1 == "mode" && e.2.starts_with("Hold by failsafe")), "{ev:?}");
+    assert_eq!(record["collision_rate"], 0.0);
+}
+
+#[test]
+fn a_lost_actor_feed_hovers_then_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "3", "--actor-feed-until", "6", "--record", rec.to_str().unwrap()]);
+    let f = fly(port, &log, &[]).wait_output(Duration::from_secs(60));
+    assert!(f.status.success(), "fly: {}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: ActorLost"), "{}", text(&f.stdout));
+    let rows = std::fs::read_to_string(log.join("flight.jsonl")).unwrap();
+    let hover: Vec<serde_json::Value> = rows.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()).filter(|r| r["phase"] == "hover").collect();
+    assert!(!hover.is_empty(), "no hover rows");
+    // Hovering: the setpoint stays where the actor was lost, at rest.
+    let first = hover[0]["setpoint"].clone();
+    assert!(hover.iter().all(|r| r["setpoint"] == first && r["setpoint_vel"] == serde_json::json!([0.0, 0.0, 0.0])));
+    // The actor timeout (3 s) after the feed stopped at 6 s; the hover (2 s) before the hold.
+    let t0 = hover[0]["t"].as_f64().unwrap();
+    assert!((8.5..=10.5).contains(&t0), "hovered from {t0} s");
+    drop(s.wait_output(Duration::from_secs(40)));
+    let ev = events(&read_json(&rec));
+    assert!(ev.iter().any(|e| e.1 == "mode" && e.2.starts_with("Hold by system 1 component 191")), "{ev:?}");
+}
+
+#[test]
+fn a_vehicle_outside_the_map_is_refused_before_anything_is_commanded() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, log) = (free_port(), dir.path().join("log"));
+    let _s = sitl(port, &["--start-at", "-40,-30"]);
+    let f = fly(port, &log, &[]).wait_output(Duration::from_secs(30));
+    assert_eq!(f.status.code(), Some(2), "{}", text(&f.stderr));
+    let err = text(&f.stderr);
+    assert!(err.contains("refusing to fly") && err.contains("outside the map"), "{err}");
+    let rows = std::fs::read_to_string(log.join("flight.jsonl")).unwrap_or_default();
+    assert!(rows.trim().is_empty(), "commanded something: {rows}");
+}
+
+#[test]
+fn a_lost_vehicle_link_ends_fly_with_exit_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, log) = (free_port(), dir.path().join("log"));
+    let mut s = sitl(port, &["--speed", "2"]);
+    let f = fly(port, &log, &[]);
+    wait_filming(&log, Duration::from_secs(40));
+    s.0.kill().unwrap();
+    let killed = Instant::now();
+    let f = f.wait_output(Duration::from_secs(20));
+    assert_eq!(f.status.code(), Some(3), "{}", text(&f.stderr));
+    assert!(text(&f.stderr).contains("no message from the vehicle"), "{}", text(&f.stderr));
+    assert!(killed.elapsed() < Duration::from_secs(6), "noticed after {:?}", killed.elapsed());
+    let summary = read_json(&log.join("summary.json"));
+    assert!(summary["error"].as_str().unwrap().contains("vehicle link"), "{summary}");
+}
