@@ -41,12 +41,20 @@ impl SceneArgs {
 #[derive(Args)]
 pub struct EpisodeArgs {
     /// Policy that picks the shots: random, back, front, left, right, oracle, or a trained
-    /// model (a `cinedrone train` output DIR or DIR/model.safetensors).
+    /// model (a `cinedrone train` output DIR or DIR/model.safetensors). Required unless the
+    /// command takes a flight log instead (`film --flight`).
     #[arg(long)]
-    pub policy: String,
+    pub policy: Option<String>,
     /// Seed of the episode (episode 0 of `eval --seed S`).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+}
+
+impl EpisodeArgs {
+    /// The policy, which the command needs.
+    pub fn policy(&self) -> Result<&str> {
+        self.policy.as_deref().context("--policy is required (a policy name or a trained model)")
+    }
 }
 
 /// A built-in world by name, or a world file by path.

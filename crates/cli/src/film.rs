@@ -42,6 +42,10 @@ pub struct FilmArgs {
     /// Leave out the strip with the time, shot mode and rewards.
     #[arg(long)]
     no_strip: bool,
+    /// Render what the camera saw on a real flight: the poses logged by `fly --log DIR`
+    /// (instead of flying --policy in the simulator).
+    #[arg(long, value_name = "DIR", conflicts_with = "policy")]
+    flight: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -74,7 +78,7 @@ pub fn clip_options() -> ClipOptions {
 /// config) and the steps.
 fn fly(scene: &SceneArgs, episode: &EpisodeArgs, cfg: Config) -> Result<(Env, Vec<StepInfo>)> {
     let world = load_world(&scene.world)?;
-    fly_world(world, scene.route.as_deref(), &episode.policy, episode.seed, cfg)
+    fly_world(world, scene.route.as_deref(), episode.policy()?, episode.seed, cfg)
 }
 
 /// Flies episode 0 of `seed` with the policy named `policy` on `world` and `route` (the
@@ -127,7 +131,7 @@ pub fn render_clip(env: &Env, steps: &[StepInfo], mut clip: ClipWriter, job: &Cl
 
 /// The label at the right of the strip.
 fn label(env: &Env, episode: &EpisodeArgs) -> String {
-    format!("{} / {}   {}   seed {}", env.geometry().world.name, env.route_name(), episode.policy, episode.seed)
+    format!("{} / {}   {}   seed {}", env.geometry().world.name, env.route_name(), episode.policy.as_deref().unwrap_or("flight"), episode.seed)
 }
 
 fn scene<'a>(env: &'a Env) -> Result<Scene<'a>> {
@@ -146,9 +150,15 @@ pub fn run(a: FilmArgs) -> Result<()> {
         ClipFormat::Mp4 => format!("starting the MP4 encoder for {} (ffmpeg program '{}'; set {FFMPEG_ENV} to use another)", a.out.display(), opts.ffmpeg.display()),
         _ => format!("creating {}", a.out.display()),
     })?;
-    let (env, steps) = fly(&a.scene, &a.episode, cfg)?;
+    let (env, steps) = match &a.flight {
+        Some(dir) => crate::flight::flight_episode(load_world(&a.scene.world)?, cfg, dir)?,
+        None => fly(&a.scene, &a.episode, cfg)?,
+    };
     let timeline = Timeline::new(&steps)?;
-    let label = label(&env, &a.episode);
+    let label = match &a.flight {
+        Some(dir) => format!("{}   flight {}", env.geometry().world.name, dir.display()),
+        None => label(&env, &a.episode),
+    };
     let pb = progress(timeline.frame_times(a.fps, a.duration).len() as u64, "film");
     let job = ClipJob { out: &a.out, fps: a.fps, duration: a.duration, strip_label: (!a.no_strip).then_some(label.as_str()) };
     let n = render_clip(&env, &steps, clip, &job, |_| pb.inc(1))?;
@@ -209,7 +219,7 @@ pub fn bench_render() -> Result<()> {
     let (mut wall1, mut walln) = (0.0, 0.0);
     for (world, route) in cases {
         let args = SceneArgs { world: world.into(), route: Some(route.into()), planner: None, config: None };
-        let (env, steps) = fly(&args, &EpisodeArgs { policy: "back".into(), seed: 0 }, Config::default())?;
+        let (env, steps) = fly(&args, &EpisodeArgs { policy: Some("back".into()), seed: 0 }, Config::default())?;
         let cfg = env.config();
         let camera = cinedrone_sim::config::CameraConfig { width: 640, height: 360, ..cfg.camera.clone() };
         let timeline = Timeline::new(&steps)?;

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, bail, ensure};
 use cinedrone_flight::fly::{FlyConfig, FlyOptions};
 use cinedrone_flight::modes::Autopilot;
 use cinedrone_flight::sitl::SitlOptions;
@@ -194,4 +194,46 @@ pub fn fly(a: FlyArgs) -> Result<()> {
         println!("wrote {}/flight.jsonl, {}/summary.json", d.display(), d.display());
     }
     Ok(())
+}
+
+/// The filmed part of a flight log (`fly --log DIR`) as the steps of an episode, so `map` and
+/// `film` draw and render a real flight as they do a simulated one: each logged tick's vehicle
+/// position and actor estimate become a frame scored by `Env::frame_at`, grouped into the
+/// decision steps of the config, each with the shot `fly` flew.
+pub fn flight_episode(world: cinedrone_world::World, cfg: cinedrone_sim::Config, dir: &std::path::Path) -> Result<(cinedrone_sim::Env, Vec<cinedrone_sim::StepInfo>)> {
+    use cinedrone_sim::{Shot, StepInfo};
+    let rows = cinedrone_flight::log::read(dir)?;
+    let film: Vec<_> = rows.iter().filter(|r| r.phase == "film" && r.actor.is_some()).collect();
+    ensure!(!film.is_empty(), "{}: no filming rows in the flight log", dir.join(cinedrone_flight::log::FLIGHT_LOG).display());
+    let env = make_env(world, cfg.clone(), Some("roam"))?;
+    let step_s = cfg.time.step_s;
+    let mut steps: Vec<StepInfo> = vec![];
+    let mut prev_actor: Option<DVec2> = None;
+    let mut heading = 0.0;
+    for r in film {
+        let k = (r.t / step_s).floor().max(0.0) as u32 + 1;
+        let shot = Shot::parse(&r.shot).with_context(|| format!("{}: unknown shot {:?}", dir.display(), r.shot))?;
+        let actor = r.actor.map(|a| DVec2::new(a[0], a[1])).expect("filtered");
+        if let Some(p) = prev_actor
+            && (actor - p).length() > 1e-3
+        {
+            heading = (actor - p).y.atan2((actor - p).x);
+        }
+        prev_actor = Some(actor);
+        let frame = env.frame_at(r.t, cinedrone_world::DVec3::from_array(r.pos), actor, heading);
+        if steps.last().is_none_or(|s| s.step != k) {
+            let prev = steps.last().map_or(Shot::Back, |s| s.shot);
+            let count = steps.last().map_or(1, |s| if s.shot == shot { s.count + 1 } else { 1 });
+            let switched = shot != prev;
+            steps.push(StepInfo { step: k, shot, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(shot), reward: Default::default(), safety_interventions: 0, frames: vec![] });
+        }
+        let s = steps.last_mut().expect("pushed");
+        s.safety_interventions += r.safety_rejected as u32;
+        s.frames.push(frame);
+    }
+    for s in &mut steps {
+        let metrics: Vec<_> = s.frames.iter().map(|f| f.metrics).collect();
+        s.reward = cinedrone_reward::step_reward(&cfg.reward, &metrics, s.count);
+    }
+    Ok((env, steps))
 }

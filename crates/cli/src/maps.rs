@@ -20,6 +20,10 @@ pub struct MapArgs {
     /// Seed of the episode drawn with --policy (episode 0 of `eval --seed S`).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Draw a real flight: the log written by `fly --log DIR` (vehicle path by shot, the
+    /// actor as estimated).
+    #[arg(long, value_name = "DIR", conflicts_with = "policy")]
+    flight: Option<PathBuf>,
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
@@ -37,12 +41,19 @@ pub fn run(a: MapArgs) -> Result<()> {
     if let Some(p) = &a.policy {
         let make = policy_factory(p)?;
         let planner = cfg.planner.kind.name();
-        let mut env = make_env(world.clone(), cfg, a.scene.route.as_deref())?;
+        let mut env = make_env(world.clone(), cfg.clone(), a.scene.route.as_deref())?;
         let mut policy = make();
         let s = run_episode(&mut env, policy.as_mut(), episode_seed(a.seed, 0), policy_seed(a.seed, 0));
         let total: f64 = s.iter().map(|x| x.reward.total).sum();
         let shots: Vec<&str> = s.iter().map(|x| x.shot.name()).collect();
         title = format!("{} / {}: policy {p}, planner {planner}, seed {}: {} -> {:.3} per step", world.name, env.route_name(), a.seed, shots.join(" "), total / s.len() as f64);
+        steps = Some(s);
+    }
+    if let Some(dir) = &a.flight {
+        let (_, s) = crate::flight::flight_episode(world.clone(), cfg, dir)?;
+        let total: f64 = s.iter().map(|x| x.reward.total).sum();
+        let shots: Vec<&str> = s.iter().map(|x| x.shot.name()).collect();
+        title = format!("{}: flight {}: {} -> {:.3} per step", world.name, dir.display(), shots.join(" "), total / s.len().max(1) as f64);
         steps = Some(s);
     }
     let opts = MapOptions { route: a.scene.route.as_deref(), episode: steps.as_deref(), occluded_threshold: threshold, title };

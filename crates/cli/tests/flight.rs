@@ -113,6 +113,15 @@ fn a_flown_episode_scores_like_eval_of_the_same_episode() {
     let summary = read_json(&log.join("summary.json"));
     assert_eq!(summary["report"]["ended"], "duration");
     assert!(summary["report"]["decision_us"].is_array() && summary["report"]["plan_us"].is_array());
+    // The flight drawn on the map and rendered from the logged poses.
+    let png = dir.path().join("flight.png");
+    let m = Command::new(BIN).args(["map", "--world", "blockworld-test1", "--flight", log.to_str().unwrap(), "--out", png.to_str().unwrap()]).output().unwrap();
+    assert!(m.status.success(), "{}", text(&m.stderr));
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+    let frames = dir.path().join("frames");
+    let f = Command::new(BIN).args(["film", "--world", "blockworld-test1", "--flight", log.to_str().unwrap(), "--out", frames.to_str().unwrap(), "--duration", "1", "--fps", "4"]).output().unwrap();
+    assert!(f.status.success(), "{}", text(&f.stderr));
+    assert_eq!(std::fs::read_dir(&frames).unwrap().count(), 4);
 }
 
 #[test]
