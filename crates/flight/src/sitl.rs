@@ -43,6 +43,9 @@ pub const BEACON_SYSID: u8 = 2;
 /// 2 left, 3 right); a real autopilot ignores it, `sitl` scores the repetition count by it.
 pub const SHOT_VALUE_NAME: &str = "shot";
 
+/// How long after a step's start (s) a shot announcement still counts for that step.
+const ANNOUNCE_SLACK_S: f64 = 0.5;
+
 /// How `sitl` runs.
 #[derive(Clone, Debug)]
 pub struct SitlOptions {
@@ -189,7 +192,8 @@ struct Sitl<'a> {
     veh: Vehicle,
     ep: Option<Episode>,
     ep_actor: cinedrone_sim::actor::Actor,
-    announced: Shot,
+    /// The shots `fly` announced, with the vehicle time of each decision.
+    announced: Vec<(f64, Shot)>,
     tv: f64,
     socket: UdpSocket,
     peers: Vec<Peer>,
@@ -265,7 +269,7 @@ pub fn run(env: Env, opts: &SitlOptions, stop: &AtomicBool, on_listening: impl F
         veh,
         ep: None,
         ep_actor,
-        announced: Shot::Back,
+        announced: vec![],
         tv: 0.0,
         socket,
         peers: vec![],
@@ -413,7 +417,9 @@ impl Sitl<'_> {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => self.setpoint(&sp),
             MavMessage::NAMED_VALUE_INT(nv) => {
                 if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(SHOT_VALUE_NAME) && (0..4).contains(&nv.value) {
-                    self.announced = Shot::from_index(nv.value as usize);
+                    let stamped = nv.time_boot_ms as f64 / 1000.0;
+                    let t = if nv.time_boot_ms > 0 && (stamped - self.tv).abs() < 2.0 { stamped } else { self.tv };
+                    self.announced.push((t, Shot::from_index(nv.value as usize)));
                 }
             }
             MavMessage::TIMESYNC(t) => {
@@ -652,10 +658,6 @@ impl Sitl<'_> {
         }
         let cfg = self.env.config().clone();
         let n = cfg.time.frames_per_step();
-        if ep.tick.is_multiple_of(n) {
-            // A new step flies the shot `fly` announced last.
-            ep.shot = self.announced;
-        }
         let t_ep = ep.tick as f64 * dt;
         {
             let geo = self.env.geometry();
@@ -669,6 +671,10 @@ impl Sitl<'_> {
             self.events.push(Event { t: self.tv, episode_t: Some(t_ep + dt), kind: "collision".into(), detail: format!("{:?}", self.veh.drone.pos) });
         }
         if collision || ep.tick.is_multiple_of(n) {
+            // The step's shot: the last one `fly` decided before a little after the step began
+            // (its clock and ours differ by a telemetry period or so).
+            let step_start = ep.t0 + (((ep.tick - 1) / n) * n) as f64 * dt;
+            ep.shot = self.announced.iter().rev().find(|(t, _)| *t <= step_start + ANNOUNCE_SLACK_S).map_or(Shot::Back, |a| a.1);
             let prev = ep.steps.last().map_or(Shot::Back, |s| s.shot);
             let frames = std::mem::take(&mut ep.frames);
             let metrics: Vec<_> = frames.iter().map(|f| f.metrics).collect();
@@ -877,7 +883,8 @@ impl Sitl<'_> {
             if h.is_finite() { h } else { 0.0 }
         };
         let (lat, lon, alt) = self.opts.geo.to_geodetic(p.extend(ground));
-        let var = (sigma * sigma).max(0.0) as f32;
+        // The fix's own accuracy, as a phone's GPS states it: 1 cm for the exact feed.
+        let var = (sigma * sigma).max(1e-4) as f32;
         let msg = MavMessage::FOLLOW_TARGET(FOLLOW_TARGET_DATA {
             timestamp: (now_v * 1000.0) as u64,
             lat: (lat * 1e7).round() as i32,
