@@ -24,8 +24,6 @@ import subprocess
 import threading
 import time
 
-import pytest
-
 # MAVLink 2 and the common dialect, chosen before pymavlink builds its parser: sitl and fly
 # speak only MAVLink 2 and only common messages, so anything else would show up as a frame
 # pymavlink cannot decode instead of being hidden by a larger dialect.
@@ -43,7 +41,7 @@ MAP_W, MAP_D = 64.0, 220.0  # blockworld-train's size in m (x east, y north)
 
 # PX4 custom modes: main mode in bits 16-23, AUTO sub-mode in bits 24-31.
 PX4_POSCTL, PX4_AUTO, PX4_OFFBOARD = 3, 4, 6
-PX4_TAKEOFF, PX4_LOITER, PX4_LAND = 2, 3, 6
+PX4_TAKEOFF, PX4_LOITER = 2, 3
 
 
 def px4_mode(custom_mode):
@@ -411,13 +409,14 @@ class PyMavlinkPx4(threading.Thread):
             self.physics(t - last)
             last = t
             if self.mode() == (PX4_OFFBOARD, 0) and (self.sp is None or t - self.sp[0] > 0.5):
-                # PX4's offboard failsafe (COM_OF_LOSS_T): setpoints stopped.
+                # PX4's offboard-loss failsafe (COM_OF_LOSS_T, 0.5 s here as in sitl).
                 self.set_mode(PX4_AUTO, PX4_LOITER, "failsafe")
             if t >= due["hb"]:
                 due["hb"] = t + 0.5
                 self.heartbeat()
             if t >= due["lpn"]:
-                due["lpn"] += 0.02
+                # On a 50 Hz grid (fly asks for 50 Hz); after a stall, no burst to catch up.
+                due["lpn"] = max(due["lpn"] + 0.02, t - 0.02)
                 self.conn.mav.local_position_ned_send(int(t * 1000), *self.pos, *self.vel)
             if t >= due["ess"]:
                 due["ess"] = t + 0.5
@@ -551,6 +550,9 @@ def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     check_frames(msgs, "fly")
     # fly is a component of the vehicle's system: system 1, the onboard computer's id.
     assert {(m.get_srcSystem(), m.get_srcComponent()) for m in msgs} == {(1, 191)}
+    sent = {m.get_type() for m in msgs}
+    wanted = {"COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED", "GIMBAL_MANAGER_SET_PITCHYAW", "NAMED_VALUE_INT", "TIMESYNC"}
+    assert wanted <= sent, f"fly never sent {sorted(wanted - sent)}"
 
     # Arm, take off, then OFFBOARD, in that order.
     cmds = [(t, m) for t, m in received if m.get_type() == "COMMAND_LONG"]
@@ -566,13 +568,16 @@ def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     assert arm < takeoff < offboard
     # The takeoff altitude is AMSL: home's 488 m plus a few metres.
     assert 489.0 < cmds[takeoff][1].param7 < 500.0, cmds[takeoff][1].param7
-    last_mode = [m for _, m in cmds if m.command == mavlink2.MAV_CMD_DO_SET_MODE][-1]
+    set_modes = [m for _, m in cmds if m.command == mavlink2.MAV_CMD_DO_SET_MODE]
+    # PX4 reads param2/param3 as its own main/sub mode only with the custom-mode flag.
+    assert all(int(m.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED for m in set_modes)
+    last_mode = set_modes[-1]
     assert (int(last_mode.param2), int(last_mode.param3)) == (PX4_AUTO, PX4_LOITER), "the last mode asked for is not HOLD"
     assert vehicle.mode() == (PX4_AUTO, PX4_LOITER)
     assert not [w for _, _, w in vehicle.modes if w == "failsafe"], vehicle.modes
 
     # Filming: from our OFFBOARD until fly's HOLD command; setpoints at 20 Hz of our clock.
-    t_off = next(t for t, mode, _ in vehicle.modes if px4_mode(mode) == (PX4_OFFBOARD, 0))
+    t_off = [t for t, mode, _ in vehicle.modes if px4_mode(mode) == (PX4_OFFBOARD, 0)][0]
     t_hold = [t for t, m in cmds if m.command == mavlink2.MAV_CMD_DO_SET_MODE and int(m.param2) == PX4_AUTO][0]
     sps = [(t, m) for t, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     filming = [(t, m) for t, m in sps if t_off <= t <= t_hold]
@@ -589,15 +594,26 @@ def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     assert gimbal and all(m.target_system == 1 for m in gimbal)
     # The camera looks down at the actor (pitch negative, radians).
     assert all(-math.pi / 2 <= m.pitch < 0 for m in gimbal)
+    # The back shot of `--policy back`, announced by name ("shot", the shot's index).
+    shots = [m for m in msgs if m.get_type() == "NAMED_VALUE_INT"]
+    assert all(m.name == "shot" for m in shots) and len({m.value for m in shots}) == 1, [(m.name, m.value) for m in shots]
+
+    # Where it filmed from: behind the actor walking north (south of it, on the path, a few
+    # metres up). A north/east or up/down mix-up in fly's frames would put it elsewhere.
+    n, e, d = vehicle.target  # held since fly's HOLD
+    x, y, z = home_world[0] + e, home_world[1] + n, home_world[2] - d
+    actor_x, actor_y = vehicle.actor_world(t_hold)
+    assert abs(x - actor_x) < 1.5 and 3.0 < actor_y - y < 15.0 and 1.5 < z < 10.0, ((x, y, z), (actor_x, actor_y))
 
     rows = [json.loads(line) for line in (log_dir / "flight.jsonl").read_text().splitlines()]
     film = [r for r in rows if r["phase"] == "film"]
     assert len(film) > 100, f"{len(film)} film rows"
-    # fly placed the vehicle and the actor where we did: both ends' geodesy agree.
+    # fly placed the vehicle and the actor where we did: both ends' geodesy agree (a
+    # spherical-earth conversion would already be ~7 cm off at home).
     first_row = rows[0]
-    assert math.dist(first_row["pos"], home_world) < 0.3, first_row["pos"]
-    ax, ay = vehicle.actor_world(first_row["vehicle_t"])
-    assert math.dist(first_row["actor_fix"], (ax, ay)) < 0.5, (first_row["actor_fix"], (ax, ay))
+    assert math.dist(first_row["pos"], home_world) < 0.05, first_row["pos"]
+    ax, ay = vehicle.actor_world(first_row["vehicle_t"] - first_row["fix_age_s"])
+    assert math.dist(first_row["actor_fix"], (ax, ay)) < 0.15, (first_row["actor_fix"], (ax, ay))
 
 
 # --- 4. the pilot takes the vehicle back --------------------------------------------------

@@ -529,7 +529,20 @@ impl Fly<'_> {
             let h = map.height_at(d.pos.truncate());
             if h.is_finite() { h } else { f64::INFINITY }
         };
-        let landed = self.veh.landed.unwrap_or(!self.veh.armed) && d.pos.z < surface + r + 0.5;
+        let on_ground = self.veh.landed.unwrap_or(!self.veh.armed);
+        // A vehicle on the ground stands on the map's surface: that ties the vertical, which
+        // GPS and the world's [geo] altitude know only to metres.
+        // (Only over bare ground: a vehicle that GPS puts on a roof or in a tree is refused
+        // below, not lifted onto it.)
+        let bare = map.cell_of(d.pos.truncate()).is_some_and(|(r, c)| matches!(map.class(r, c), cinedrone_world::ObjectClass::Ground | cinedrone_world::ObjectClass::Road));
+        if on_ground && !self.opts.no_arm && surface.is_finite() && bare {
+            let dz = surface + r - d.pos.z;
+            if let Some(f) = &mut self.frame {
+                f.origin.z += dz;
+            }
+        }
+        let d = self.drone().expect("a position");
+        let landed = on_ground && d.pos.z < surface + r + 0.5;
         if self.opts.no_arm {
             if landed {
                 return Err(FlightError::Refused("--no-arm takes over a vehicle already hovering, this one is on the ground".into()));

@@ -21,6 +21,7 @@ mod lidar;
 mod raster;
 mod routes;
 mod units;
+pub mod georef;
 
 #[cfg(test)]
 mod tests;
@@ -232,7 +233,7 @@ fn resolve_units(path: &Path, forced: Option<Units>, stated: Result<Option<State
 fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: &mut dyn FnMut(u64, u64)) -> Result<Imported, ImportError> {
     check_options(path, opts)?;
     let mut warnings = vec![];
-    let (samples, origin, kh, units, source, points): (Samples, DVec2, f64, (Units, Units, String), String, Option<u64>) = match format {
+    let (samples, origin, kh, units, source, points, epsg, z_ref): (Samples, DVec2, f64, (Units, Units, String), String, Option<u64>, Option<georef::Crs>, f64) = match format {
         SourceFormat::Las => {
             let cloud = lidar::read_cloud(path, progress)?;
             if cloud.dropped > 0 {
@@ -241,7 +242,7 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
             let units = resolve_units(path, opts.units, cloud.units.clone(), &mut warnings)?;
             let (kh, kv) = (units.0.metres(), units.1.metres());
             let (samples, origin) = cloud.grid(path, opts.cell, kh, kv, opts.max_cells.min(cinedrone_world::limits::MAX_CELLS))?;
-            (samples, origin, kh, units, cloud.what.clone(), Some(cloud.len() as u64))
+            (samples, origin, kh, units, cloud.what.clone(), Some(cloud.len() as u64), cloud.crs.clone(), cloud.reference_z() * kv)
         }
         SourceFormat::GeoTiff | SourceFormat::AsciiGrid => {
             progress(0, 1);
@@ -251,10 +252,16 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
             let (kh, kv) = (units.0.metres(), units.1.metres());
             let (samples, origin) = r.resample(path, opts.cell, kh, kv, opts.max_cells.min(cinedrone_world::limits::MAX_CELLS))?;
             progress(1, 1);
-            (samples, origin, kh, units, r.what.clone(), None)
+            (samples, origin, kh, units, r.what.clone(), None, r.crs.clone(), 0.0)
         }
     };
     let params = FinishParams { ground_radius_m: opts.ground_window_m, max_fill_cells: opts.max_fill_cells };
+    // The median ground elevation (m), taken before the grid is turned into heights above it.
+    let median_low = {
+        let mut low: Vec<f64> = samples.low.iter().copied().filter(|v| v.is_finite()).collect();
+        low.sort_by(f64::total_cmp);
+        low.get(low.len() / 2).copied().unwrap_or(0.0) + z_ref
+    };
     let done = finish(samples, &params).map_err(|e| match e {
         FinishError::TooHigh { row, col, height } => ImportError::OutOfLimits {
             path: path.to_path_buf(),
@@ -279,7 +286,22 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
     let (hu, vu, units_from) = units;
     let description =
         format!("imported from {file_name} ({source}{}), {hu} ({units_from}), {}; south-west corner at ({:.3}, {:.3}) in the source coordinates", points.map(|p| format!(", {p} points")).unwrap_or_default(), done.ground, origin.x, origin.y);
-    let world = World { name, description, map, routes, geo: opts.origin };
+    // Where the world lies on Earth: `--origin`, else the source's projected CRS with height 0
+    // at the median ground elevation (the map's heights are above the local ground).
+    let geo = match (opts.origin, &epsg) {
+        (Some(g), _) => Some(g),
+        (None, Some(crs)) => {
+            match georef::georef(crs, origin.x, origin.y, median_low) {
+                Ok(g) => Some(g),
+                Err(e) => {
+                    warnings.push(format!("no geodetic reference ([geo]) written: {e}; pass --origin LAT,LON,ALT"));
+                    None
+                }
+            }
+        }
+        (None, None) => None,
+    };
+    let world = World { name, description, map, routes, geo };
     let report = ImportReport { format, source, units: hu, vertical_units: vu, units_from, origin, points, ground: done.ground, filled_cells: done.filled_cells, off_map_cells: done.off_map_cells, warnings };
     Ok(Imported { world, report })
 }

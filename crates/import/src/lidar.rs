@@ -57,6 +57,8 @@ pub(crate) struct Cloud {
     /// Units the file's CRS records state: `Ok(None)` when they say nothing, an error (the
     /// reason) when they state something unusable.
     pub units: Result<Option<StatedUnits>, String>,
+    /// The coordinate system the header's records state, if any.
+    pub crs: Option<crate::georef::Crs>,
 }
 
 /// What the importer needs of the fixed part of a LAS header (LAS 1.0–1.4, §2.2 of the spec).
@@ -225,17 +227,7 @@ pub(crate) fn read_cloud(path: &Path, progress: &mut dyn FnMut(u64, u64)) -> Res
 /// Units stated by the CRS records of a LAS header: GeoTIFF keys first (the LAS 1.0–1.3
 /// way), then WKT (LAS 1.4; some writers add both).
 fn header_units(header: &las::Header) -> Result<Option<StatedUnits>, String> {
-    let (mut keys, mut doubles, mut wkt) = (None, vec![], None);
-    for v in header.all_vlrs() {
-        let proj = v.user_id.trim_end_matches('\0').eq_ignore_ascii_case("LASF_Projection");
-        match v.record_id {
-            34735 if proj => keys = Some(v.data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect::<Vec<u16>>()),
-            34736 if proj => doubles = v.data.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect(),
-            // WKT: LASF_Projection in LAS 1.4, other user ids (liblas) in older files.
-            2112 => wkt = wkt.or_else(|| Some(String::from_utf8_lossy(&v.data).trim_end_matches('\0').to_string())),
-            _ => {}
-        }
-    }
+    let (keys, doubles, wkt) = crs_records(header);
     if let Some(k) = &keys {
         if geokeys_geographic(k, &doubles) {
             return Err("the coordinate system is geographic (latitude/longitude in degrees); reproject it to a projected CRS in metres or feet".into());
@@ -250,10 +242,33 @@ fn header_units(header: &las::Header) -> Result<Option<StatedUnits>, String> {
     }
 }
 
+/// The coordinate system of a LAS header's records: GeoKeys first, then WKT.
+fn header_crs(header: &las::Header) -> Option<crate::georef::Crs> {
+    let (keys, doubles, wkt) = crs_records(header);
+    crate::units::crs_of(keys.as_deref().map(|k| (k, doubles.as_slice())), wkt.as_deref())
+}
+
+/// The CRS records of a LAS header: the GeoKeyDirectory, its doubles, and WKT.
+fn crs_records(header: &las::Header) -> (Option<Vec<u16>>, Vec<f64>, Option<String>) {
+    let (mut keys, mut doubles, mut wkt) = (None, vec![], None);
+    for v in header.all_vlrs() {
+        let proj = v.user_id.trim_end_matches('\0').eq_ignore_ascii_case("LASF_Projection");
+        match v.record_id {
+            34735 if proj => keys = Some(v.data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect::<Vec<u16>>()),
+            34736 if proj => doubles = v.data.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect(),
+            // WKT: LASF_Projection in LAS 1.4, other user ids (liblas) in older files.
+            2112 => wkt = wkt.or_else(|| Some(String::from_utf8_lossy(&v.data).trim_end_matches('\0').to_string())),
+            _ => {}
+        }
+    }
+    (keys, doubles, wkt)
+}
+
 fn read_points(path: &Path, file: File, raw: &RawHeader, progress: &mut dyn FnMut(u64, u64)) -> Result<Cloud, ImportError> {
     let mut reader = las::Reader::new(BufReader::new(file)).map_err(|e| ImportError::corrupt(path, format!("not a readable LAS file: {e}")))?;
     let header = reader.header().clone();
     let units = header_units(&header);
+    let crs = header_crs(&header);
     let total = header.number_of_points();
     if total == 0 {
         return Err(ImportError::empty(path, "the point cloud has no points"));
@@ -290,7 +305,7 @@ fn read_points(path: &Path, file: File, raw: &RawHeader, progress: &mut dyn FnMu
         return Err(ImportError::empty(path, format!("all {total} points are noise (class 7 or 18) or withheld")));
     }
     let what = format!("LAS {}.{}, point format {}{}", raw.version.0, raw.version.1, raw.format, if raw.compressed { " (LAZ)" } else { "" });
-    Ok(Cloud { reference: reference.expect("points were kept"), points, what, total, dropped, class2, units })
+    Ok(Cloud { reference: reference.expect("points were kept"), points, what, total, dropped, class2, units, crs })
 }
 
 impl Cloud {
@@ -303,6 +318,11 @@ impl Cloud {
     /// cloud, or a few stray ground points would be interpolated over everything.
     pub fn classified(&self) -> bool {
         self.class2 > 0 && self.class2 * 100 >= self.points.len() as u64
+    }
+
+    /// Elevation of the reference point in source units (the points' z are relative to it).
+    pub fn reference_z(&self) -> f64 {
+        self.reference[2]
     }
 
     /// Extent of the cloud in source units: (min x, min y, max x, max y), relative to the reference.

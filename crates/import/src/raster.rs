@@ -36,6 +36,8 @@ pub(crate) struct SourceRaster {
     pub py: f64,
     /// Units the file (or its `.prj`) states, as for [`crate::lidar::Cloud::units`].
     pub units: Result<Option<StatedUnits>, String>,
+    /// The coordinate system the file (or its `.prj`) states, if any.
+    pub crs: Option<crate::georef::Crs>,
     /// `GeoTIFF, 200 × 100 pixels`.
     pub what: String,
     pub warnings: Vec<String>,
@@ -117,7 +119,8 @@ pub(crate) fn read_geotiff(path: &Path) -> Result<SourceRaster, ImportError> {
     };
     let mut values = r.values;
     mark_nodata(&mut values, r.nodata);
-    let raster = SourceRaster { rows: r.rows, cols: r.cols, values, west, south: north - r.rows as f64 * py, px, py, units, what: format!("GeoTIFF, {} × {} pixels", r.cols, r.rows), warnings };
+    let crs = crate::units::crs_of(Some((&tags.keys, &tags.doubles)), None);
+    let raster = SourceRaster { rows: r.rows, cols: r.cols, values, west, south: north - r.rows as f64 * py, px, py, units, crs, what: format!("GeoTIFF, {} × {} pixels", r.cols, r.rows), warnings };
     if raster.valid() == 0 {
         let nd = r.nodata.map(|v| format!(" (GDAL_NODATA {v})")).unwrap_or_default();
         return Err(ImportError::empty(path, format!("every one of the {} pixels is no data{nd}", r.rows * r.cols)));
@@ -189,11 +192,13 @@ pub(crate) fn read_ascii_grid(path: &Path) -> Result<SourceRaster, ImportError> 
     let west = if x_center { x - 0.5 * px } else { x };
     let south = if y_center { y - 0.5 * py } else { y };
     let prj = path.with_extension("prj");
-    let units = match std::fs::read_to_string(&prj) {
-        Ok(wkt) => units_from_wkt(&wkt).map_err(|e| format!("{}: {e}", prj.display())),
-        Err(_) => Ok(None),
+    let wkt = std::fs::read_to_string(&prj).ok();
+    let units = match &wkt {
+        Some(wkt) => units_from_wkt(wkt).map_err(|e| format!("{}: {e}", prj.display())),
+        None => Ok(None),
     };
-    let raster = SourceRaster { rows: nrows, cols: ncols, values, west, south, px, py, units, what: format!("ESRI ASCII grid, {ncols} × {nrows} cells"), warnings: vec![] };
+    let crs = crate::units::crs_of(None, wkt.as_deref());
+    let raster = SourceRaster { rows: nrows, cols: ncols, values, west, south, px, py, units, crs, what: format!("ESRI ASCII grid, {ncols} × {nrows} cells"), warnings: vec![] };
     if raster.valid() == 0 {
         let nd = nodata.map(|v| format!(" (NODATA_value {v})")).unwrap_or_default();
         return Err(ImportError::empty(path, format!("every one of the {n} cells is no data{nd}")));

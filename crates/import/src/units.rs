@@ -118,6 +118,35 @@ pub(crate) fn geokeys_pixel_is_point(dir: &[u16], doubles: &[f64]) -> bool {
     geokey(dir, doubles, 1025) == Some(2.0)
 }
 
+/// The EPSG code of the projected CRS a GeoKeyDirectory names (ProjectedCSTypeGeoKey), if
+/// it names one from the registry (not user-defined).
+pub(crate) fn epsg_from_geokeys(dir: &[u16], doubles: &[f64]) -> Option<u32> {
+    geokey(dir, doubles, 3072).filter(|c| *c > 0.0 && *c < 32767.0).map(|c| c as u32)
+}
+
+/// The EPSG code of a WKT coordinate system: its own (outermost, so last) `AUTHORITY["EPSG",
+/// "N"]` (WKT1) or `ID["EPSG",N]` (WKT2).
+pub(crate) fn epsg_from_wkt(wkt: &str) -> Option<u32> {
+    let upper = wkt.trim().to_ascii_uppercase();
+    let at = ["AUTHORITY[\"EPSG\",", "ID[\"EPSG\","].iter().filter_map(|k| upper.rfind(k).map(|i| i + k.len())).max()?;
+    let rest = &upper[at..];
+    let digits: String = rest.chars().skip_while(|c| *c == '"' || c.is_whitespace()).take_while(|c| c.is_ascii_digit()).collect();
+    // Only the root's own code: after it come the closing brackets of the authority and the
+    // root, nothing else (a unit's or a datum's code is followed by more of the definition).
+    let tail: String = rest.chars().filter(|c| !c.is_whitespace()).collect();
+    let closing = tail.trim_start_matches(|c: char| c == '"' || c.is_ascii_digit());
+    if closing != "]]" {
+        return None;
+    }
+    digits.parse().ok()
+}
+
+/// The coordinate system of a GeoKeyDirectory or a WKT definition, for the geodetic reference.
+pub(crate) fn crs_of(keys: Option<(&[u16], &[f64])>, wkt: Option<&str>) -> Option<crate::georef::Crs> {
+    use crate::georef::Crs;
+    keys.and_then(|(k, d)| epsg_from_geokeys(k, d)).map(Crs::Epsg).or_else(|| wkt.map(|w| epsg_from_wkt(w).map_or_else(|| Crs::Wkt(w.to_string()), Crs::Epsg)))
+}
+
 /// Units from GeoKeys: `Ok(None)` when the directory does not state a linear unit, an error
 /// (the reason) when it states one that is not metre or foot.
 pub(crate) fn units_from_geokeys(dir: &[u16], doubles: &[f64]) -> Result<Option<StatedUnits>, String> {
@@ -214,6 +243,19 @@ pub(crate) fn units_from_wkt(wkt: &str) -> Result<Option<StatedUnits>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn epsg_codes_come_from_geokeys_and_wkt() {
+        let dir = [1, 1, 0, 2, 1024, 0, 1, 1, 3072, 0, 1, 2994];
+        assert_eq!(epsg_from_geokeys(&dir, &[]), Some(2994));
+        assert_eq!(epsg_from_geokeys(&[1, 1, 0, 1, 3072, 0, 1, 32767], &[]), None);
+        let wkt = r#"PROJCS["NAD83(HARN) / Oregon GIC Lambert (ft)",GEOGCS["NAD83(HARN)",AUTHORITY["EPSG","4152"]],UNIT["foot",0.3048,AUTHORITY["EPSG","9002"]],AUTHORITY["EPSG","2994"]]"#;
+        assert_eq!(epsg_from_wkt(wkt), Some(2994));
+        // A unit's code at the end is not the system's.
+        assert_eq!(epsg_from_wkt(r#"PROJCS["x",UNIT["foot",0.3048,AUTHORITY["EPSG","9002"]]]"#), None);
+        assert_eq!(epsg_from_wkt(r#"PROJCRS["x",ID["EPSG",32610]]"#), Some(32610));
+        assert_eq!(epsg_from_wkt("LOCAL_CS[\"x\"]"), None);
+    }
 
     #[test]
     fn parses_unit_names() {
