@@ -16,12 +16,12 @@
 //! ```
 
 mod error;
+pub mod georef;
 mod grid;
 mod lidar;
 mod raster;
 mod routes;
 mod units;
-pub mod georef;
 
 #[cfg(test)]
 mod tests;
@@ -290,15 +290,13 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
     // at the median ground elevation (the map's heights are above the local ground).
     let geo = match (opts.origin, &epsg) {
         (Some(g), _) => Some(g),
-        (None, Some(crs)) => {
-            match georef::georef(crs, origin.x, origin.y, median_low) {
-                Ok(g) => Some(g),
-                Err(e) => {
-                    warnings.push(format!("no geodetic reference ([geo]) written: {e}; pass --origin LAT,LON,ALT"));
-                    None
-                }
+        (None, Some(crs)) => match georef::georef(crs, origin.x, origin.y, median_low) {
+            Ok(g) => Some(g),
+            Err(e) => {
+                warnings.push(format!("no geodetic reference ([geo]) written: {e}; pass --origin LAT,LON,ALT"));
+                None
             }
-        }
+        },
         (None, None) => None,
     };
     let world = World { name, description, map, routes, geo };

@@ -545,3 +545,31 @@ fn f16_and_u64_tiffs_import() {
     let w = import_geotiff(&p, &o).unwrap();
     assert_eq!((w.map.rows(), w.map.cols()), (12, 20));
 }
+
+#[test]
+fn a_projected_crs_gives_the_world_its_place_on_earth() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("utm.las");
+    // UTM zone 32N (EPSG:32632): easting 500,000 m is the zone's central meridian, 9° E; the
+    // scene's ground lies at 100 m.
+    let keys: [u16; 16] = [1, 1, 0, 3, 1024, 0, 1, 1, 3072, 0, 1, 32632, 3076, 0, 1, 9001];
+    let vlr = Vlr { user_id: "LASF_Projection".into(), record_id: 34735, description: "GeoKeyDirectoryTag".into(), data: keys.iter().flat_map(|k| k.to_le_bytes()).collect() };
+    write_las(&p, &scene(true), vec![vlr]);
+    let imp = import(&p, &ImportOptions::default()).unwrap();
+    let g = imp.world.geo.expect("a [geo] reference");
+    assert!((g.lon - 9.0).abs() < 1e-6, "{g:?}");
+    // Northing 1,000,000 m is about 9.04° N on the central meridian.
+    assert!((g.lat - 9.043).abs() < 0.01, "{g:?}");
+    assert!((g.alt - 100.0).abs() < 1e-6, "{g:?}");
+    // Saved and loaded with the world; --origin overrides it.
+    let out = dir.path().join("w/utm.world.toml");
+    cinedrone_world::file::save(&imp.world, &out).unwrap();
+    assert_eq!(cinedrone_world::file::load(&out).unwrap().geo, Some(g));
+    let given = cinedrone_world::GeoRef { lat: 47.0, lon: 8.0, alt: 400.0 };
+    let imp = import(&p, &ImportOptions { origin: Some(given), ..Default::default() }).unwrap();
+    assert_eq!(imp.world.geo, Some(given));
+    // Without a stated CRS there is no reference.
+    let q = dir.path().join("plain.las");
+    write_las(&q, &scene(true), vec![units_vlr(9001)]);
+    assert_eq!(import(&q, &ImportOptions::default()).unwrap().world.geo, None);
+}
