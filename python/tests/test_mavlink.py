@@ -517,8 +517,10 @@ class PyMavlinkPx4(threading.Thread):
 def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     port = free_udp_port()
     # Home on the walking path's centre line (x = 32 m), south of the actor; the nearest
-    # block (x 18-29 m, y 44-55 m) stays 3 m off the path the drone films along.
-    home_world, actor_start = (32.0, 40.0, 0.0), (32.0, 48.0)
+    # block (x 18-29 m, y 44-55 m) stays 3 m off the path the drone films along. Its GPS
+    # altitude agrees with the map: the body's centre one radius (0.5 m) above the ground,
+    # where sitl puts a landed vehicle too.
+    home_world, actor_start = (32.0, 40.0, 0.5), (32.0, 48.0)
     log_dir = tmp_path / "log"
     fly = vehicle = None
     try:
@@ -566,8 +568,13 @@ def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     takeoff = first(lambda m: m.command == mavlink2.MAV_CMD_NAV_TAKEOFF, "takeoff")
     offboard = first(lambda m: m.command == mavlink2.MAV_CMD_DO_SET_MODE and int(m.param2) == PX4_OFFBOARD, "DO_SET_MODE OFFBOARD")
     assert arm < takeoff < offboard
-    # The takeoff altitude is AMSL: home's 488 m plus a few metres.
-    assert 489.0 < cmds[takeoff][1].param7 < 500.0, cmds[takeoff][1].param7
+    # The takeoff altitude is AMSL: the ground's 488 m plus a few metres.
+    climb = cmds[takeoff][1].param7 - vehicle.home_geo[2]
+    assert 1.0 < climb < 12.0, cmds[takeoff][1].param7
+    # fly waited for the vehicle to get there: its first (hover) setpoint is at that height
+    # in the vehicle's own frame.
+    hover = [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][0]
+    assert abs(-hover.z - climb) < 0.35, (hover.z, climb)
     set_modes = [m for _, m in cmds if m.command == mavlink2.MAV_CMD_DO_SET_MODE]
     # PX4 reads param2/param3 as its own main/sub mode only with the custom-mode flag.
     assert all(int(m.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED for m in set_modes)
@@ -612,6 +619,7 @@ def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     # spherical-earth conversion would already be ~7 cm off at home).
     first_row = rows[0]
     assert math.dist(first_row["pos"], home_world) < 0.05, first_row["pos"]
+    assert all(math.hypot(r["pos"][0] - 32.0, r["pos"][1] - 40.0) < 0.05 for r in rows if r["phase"] == "stream")
     ax, ay = vehicle.actor_world(first_row["vehicle_t"] - first_row["fix_age_s"])
     assert math.dist(first_row["actor_fix"], (ax, ay)) < 0.15, (first_row["actor_fix"], (ax, ay))
 

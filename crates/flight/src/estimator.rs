@@ -11,7 +11,9 @@ use cinedrone_world::DVec2;
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
     /// Standard deviation of the actor's acceleration, the process noise, in m/s² (default
-    /// 1.0: a walker starting, stopping and turning).
+    /// 0.3: a walker's starts, stops and turns. Chosen on the validation map blockworld-val,
+    /// seeds 700-702, 2 m / 1 Hz fixes with 5 % loss and 50 ms latency: 1.0 gave 0.197 reward
+    /// per step, 0.3 gave 0.449, 0.1 gave 0.457, within noise of 0.3 and slower in turns).
     pub accel_sigma: f64,
     /// Standard deviation of a fix, in m, when the fix does not state its own (default 2.0;
     /// FOLLOW_TARGET's `position_cov` is used when it is positive).
@@ -20,7 +22,7 @@ pub struct EstimatorConfig {
 
 impl Default for EstimatorConfig {
     fn default() -> Self {
-        EstimatorConfig { accel_sigma: 1.0, fix_sigma_m: 2.0 }
+        EstimatorConfig { accel_sigma: 0.3, fix_sigma_m: 2.0 }
     }
 }
 

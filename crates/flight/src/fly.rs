@@ -324,11 +324,7 @@ impl Fly<'_> {
             MavMessage::EXTENDED_SYS_STATE(s) if from_vehicle => {
                 self.veh.landed = Some(s.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND);
             }
-            MavMessage::FOLLOW_TARGET(ft) => {
-                let w = self.opts.geo.to_world(ft.lat as f64 / 1e7, ft.lon as f64 / 1e7, ft.alt as f64).truncate();
-                let sigma = (ft.position_cov[0] > 0.0).then(|| (ft.position_cov[0] as f64).sqrt());
-                self.take_fix(w, sigma);
-            }
+            MavMessage::FOLLOW_TARGET(ft) => self.follow_target(&ft),
             // A tracker the actor carries: another system's position.
             MavMessage::GLOBAL_POSITION_INT(g) if h.system_id != VEHICLE_SYSID as u32 => {
                 let w = self.opts.geo.to_world(g.lat as f64 / 1e7, g.lon as f64 / 1e7, g.alt as f64 / 1000.0).truncate();
@@ -340,8 +336,22 @@ impl Fly<'_> {
         Ok(moved)
     }
 
+    /// A FOLLOW_TARGET fix: stamped with its own time when that is on the vehicle's clock
+    /// (within a second of it), else with its arrival.
+    fn follow_target(&mut self, ft: &FOLLOW_TARGET_DATA) {
+        let w = self.opts.geo.to_world(ft.lat as f64 / 1e7, ft.lon as f64 / 1e7, ft.alt as f64).truncate();
+        let sigma = (ft.position_cov[0] > 0.0).then(|| (ft.position_cov[0] as f64).sqrt());
+        let stamped = ft.timestamp as f64 / 1000.0;
+        let t = if (stamped - self.veh.t).abs() < 1.0 { stamped } else { self.veh.t };
+        self.take_fix_at(t, w, sigma);
+    }
+
     fn take_fix(&mut self, w: DVec2, sigma: Option<f64>) {
         let t = self.veh.t;
+        self.take_fix_at(t, w, sigma);
+    }
+
+    fn take_fix_at(&mut self, t: f64, w: DVec2, sigma: Option<f64>) {
         if w.is_finite() {
             self.est.fix(t, w, sigma);
             self.fix = Some((t, w));
@@ -406,9 +416,8 @@ impl Fly<'_> {
                     }
                 }
                 MavMessage::FOLLOW_TARGET(ft) => {
-                    let w = self.opts.geo.to_world(ft.lat as f64 / 1e7, ft.lon as f64 / 1e7, ft.alt as f64).truncate();
-                    let sigma = (ft.position_cov[0] > 0.0).then(|| (ft.position_cov[0] as f64).sqrt());
-                    self.take_fix(w, sigma);
+                    let ft = ft.clone();
+                    self.follow_target(&ft);
                 }
                 _ => {}
             }

@@ -871,8 +871,9 @@ impl Sitl<'_> {
             }
             return;
         }
-        let mut p = actor.pos;
         let vel = if t_ep.is_some() { actor.vel } else { DVec2::ZERO };
+        // Where the actor is now, between physics ticks (as a GPS fix is of the present).
+        let mut p = actor.pos + vel * (now_v - self.tv).clamp(0.0, 0.2);
         let sigma = self.opts.actor_noise_m;
         if sigma > 0.0 {
             let n = Normal::new(0.0, sigma).expect("a valid sigma");
