@@ -619,7 +619,8 @@ def test_fly_against_a_pymavlink_vehicle(cli, tmp_path):
     # spherical-earth conversion would already be ~7 cm off at home).
     first_row = rows[0]
     assert math.dist(first_row["pos"], home_world) < 0.05, first_row["pos"]
-    assert all(math.hypot(r["pos"][0] - 32.0, r["pos"][1] - 40.0) < 0.05 for r in rows if r["phase"] == "stream")
+    # (Horizontally until filming moves it: the hover before OFFBOARD is over home.)
+    assert all(math.dist(r["pos"][:2], home_world[:2]) < 0.05 for r in rows if r["phase"] == "stream")
     ax, ay = vehicle.actor_world(first_row["vehicle_t"] - first_row["fix_age_s"])
     assert math.dist(first_row["actor_fix"], (ax, ay)) < 0.15, (first_row["actor_fix"], (ax, ay))
 

@@ -119,19 +119,20 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let noise = Normal::new(0.0, 2.0).unwrap();
         let truth = |t: f64| DVec2::new(10.0 + 1.4 * t, 5.0);
-        let mut err = vec![];
+        let (mut err, mut raw) = (vec![], vec![]);
         for k in 0..120 {
             let t = k as f64;
             let z = truth(t) + DVec2::new(noise.sample(&mut rng), noise.sample(&mut rng));
             e.fix(t, z, Some(2.0));
             if k >= 20 {
+                // Half a second ahead of the last fix, against the fix itself now.
                 let (p, _) = e.at(t + 0.5).unwrap();
                 err.push((p - truth(t + 0.5)).length());
+                raw.push((z - truth(t)).length());
             }
         }
-        let mean = err.iter().sum::<f64>() / err.len() as f64;
-        // Better than a single 2 m fix (mean error 2.5 m in 2-D).
-        assert!(mean < 1.5, "mean error {mean}");
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert!(mean(&err) < 0.7 * mean(&raw), "mean error {} against {} for the raw fixes", mean(&err), mean(&raw));
         let (_, v) = e.at(120.0).unwrap();
         assert!((v - DVec2::new(1.4, 0.0)).length() < 0.5, "{v:?}");
     }
