@@ -227,6 +227,8 @@ struct Fly<'a> {
     plans: Vec<f64>,
     stop: &'a AtomicBool,
     last_timesync: Instant,
+    /// Metres the local frame was raised to put a landed vehicle on the map's ground.
+    tie_dz: f64,
 }
 
 /// Flies `policy` with `env`'s world and config over `opts.connect`, logging to `log_dir`.
@@ -261,6 +263,7 @@ pub fn run(env: Env, policy: Box<dyn Policy>, opts: &FlyOptions, log_dir: Option
         plans: vec![],
         stop,
         last_timesync: Instant::now(),
+        tie_dz: 0.0,
     };
     let result = f.fly();
     f.report.decision_us = median_p99(&f.decisions);
@@ -293,6 +296,16 @@ impl Fly<'_> {
         if self.last_timesync.elapsed() > Duration::from_secs(1) {
             self.last_timesync = Instant::now();
             self.link.timesync()?;
+            // Every MAVLink component announces itself at 1 Hz; routers and the autopilot's
+            // onboard-computer-lost check rely on it.
+            self.link.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }))?;
         }
         let Some((h, m, at)) = self.link.recv(timeout)? else {
             return self.check_link().map(|_| false);
@@ -319,7 +332,10 @@ impl Fly<'_> {
             MavMessage::HOME_POSITION(hp) if from_vehicle => {
                 let home = (hp.latitude as f64 / 1e7, hp.longitude as f64 / 1e7, hp.altitude as f64 / 1000.0, DVec3::new(hp.x as f64, hp.y as f64, hp.z as f64));
                 self.veh.home = Some(home);
-                self.frame = Some(LocalFrame::from_home(&self.opts.geo, home.0, home.1, home.2, home.3));
+                let mut frame = LocalFrame::from_home(&self.opts.geo, home.0, home.1, home.2, home.3);
+                // The ground tie made at preflight outlives the home updates that follow.
+                frame.origin.z += self.tie_dz;
+                self.frame = Some(frame);
             }
             MavMessage::EXTENDED_SYS_STATE(s) if from_vehicle => {
                 self.veh.landed = Some(s.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND);
@@ -546,6 +562,7 @@ impl Fly<'_> {
         let bare = map.cell_of(d.pos.truncate()).is_some_and(|(r, c)| matches!(map.class(r, c), cinedrone_world::ObjectClass::Ground | cinedrone_world::ObjectClass::Road));
         if on_ground && !self.opts.no_arm && surface.is_finite() && bare {
             let dz = surface + r - d.pos.z;
+            self.tie_dz += dz;
             if let Some(f) = &mut self.frame {
                 f.origin.z += dz;
             }
@@ -591,7 +608,11 @@ impl Fly<'_> {
                 MavResult::MAV_RESULT_ACCEPTED => {}
                 r => return Err(FlightError::Vehicle(format!("arming refused ({r:?})"))),
             }
-            let amsl = (z + self.opts.geo.alt) as f32;
+            // PX4 takes the takeoff altitude above mean sea level: home's, plus the climb from
+            // home in the (ground-tied) world frame.
+            let (_, _, home_amsl, home_local) = self.veh.home.expect("a home position");
+            let home_z = self.frame.expect("a frame").to_world(home_local).z;
+            let amsl = (home_amsl + (z - home_z)) as f32;
             match self.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl])? {
                 MavResult::MAV_RESULT_ACCEPTED => {}
                 r => return Err(FlightError::Vehicle(format!("takeoff refused ({r:?})"))),
