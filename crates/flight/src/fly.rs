@@ -595,6 +595,7 @@ impl Fly<'_> {
             }
         };
         // 3. Arm and take off, or take over.
+        let mut takeoff_target = None;
         if !self.opts.no_arm {
             let h0 = heading(self, actor, d.pos);
             let start = self.env.start_position_for(actor, h0);
@@ -622,6 +623,7 @@ impl Fly<'_> {
                 self.pump(Duration::from_millis(50))?;
                 let d = self.drone().expect("a position");
                 if (d.pos.z - z).abs() < 0.3 && d.vel.length() < 0.3 {
+                    takeoff_target = Some(DVec3::new(d.pos.x, d.pos.y, z));
                     break;
                 }
                 if self.veh.t - t_start > cfg.takeoff_timeout_s {
@@ -629,8 +631,9 @@ impl Fly<'_> {
                 }
             }
         }
-        // Streams hover setpoints, then asks for the offboard mode.
-        let hover = self.drone().expect("a position").pos;
+        // Streams hover setpoints (at the takeoff's target, so the vehicle settles exactly where
+        // `eval`'s episode starts the drone), then asks for the offboard mode.
+        let hover = takeoff_target.unwrap_or(self.drone().expect("a position").pos);
         let dt_sp = 1.0 / cfg.setpoint_hz;
         let yaw0 = yaw_of_heading((actor - hover.truncate()).y.atan2((actor - hover.truncate()).x));
         let (mut last_sp, mut asked) = (f64::NEG_INFINITY, None::<f64>);
