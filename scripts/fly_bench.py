@@ -4,7 +4,10 @@ and compares each flown episode with `cinedrone eval` of the same episode (same 
 policy and seed): reward per step, collisions, shots, and fly's decision and plan times.
 
     scripts/fly_bench.py --world blockworld-test1 --route path --policy DIR --seeds 6060-6069 \
-        [--speed 5] [--noise 2 --rate 1 --loss 0.05 --latency 50] [--out rows.jsonl]
+        [--speed 5] [--noise 2 --rate 1 --loss 0.05 --latency 50] [--config FILE] [--out rows.jsonl]
+
+--config goes to fly and to eval alike (fly raises `[planner] safety_margin_m` to `[fly]
+safety_margin_m`, 0.5 m by default, so give eval the same margin to compare like with like).
 
 Prints one JSON object per episode, then a summary line. Needs the release binary
 (target/release/cinedrone, or CINEDRONE_BIN).
@@ -51,7 +54,7 @@ def fly_one(a, seed, tmp):
     s = subprocess.Popen(sitl, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     time.sleep(0.3)
     f = subprocess.run([BIN, "fly", "--connect", f"udpout:127.0.0.1:{port}", "--world", a.world, "--policy", a.policy, "--log", str(log),
-                        "--duration", "30.5", "--seed", str(seed)], capture_output=True, text=True, timeout=300)
+                        "--duration", "30.5", "--seed", str(seed)] + a.config_args, capture_output=True, text=True, timeout=300)
     try:
         s.wait(timeout=120)
     finally:
@@ -60,7 +63,7 @@ def fly_one(a, seed, tmp):
         return {"seed": seed, "error": f.stderr.strip() or "no record"}
     flown = json.loads(rec.read_text())
     ev = json.loads(subprocess.run([BIN, "eval", "--world", a.world, "--route", a.route, "--policy", a.policy, "--episodes", "1",
-                                    "--seed", str(seed), "--json"], capture_output=True, text=True, check=True).stdout)
+                                    "--seed", str(seed), "--json"] + a.config_args, capture_output=True, text=True, check=True).stdout)
     summary = json.loads((log / "summary.json").read_text())["report"]
     return {
         "seed": seed,
@@ -91,8 +94,10 @@ def main():
     p.add_argument("--rate", type=float, default=10.0)
     p.add_argument("--loss", type=float, default=0.0)
     p.add_argument("--latency", type=float, default=0.0)
+    p.add_argument("--config")
     p.add_argument("--out")
     a = p.parse_args()
+    a.config_args = ["--config", a.config] if a.config else []
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds(a.seeds):
@@ -102,7 +107,7 @@ def main():
     ok = [r for r in rows if "error" not in r]
     summary = {
         "world": a.world, "route": a.route, "policy": a.policy, "episodes": len(rows), "failed": len(rows) - len(ok),
-        "speed": a.speed, "noise_m": a.noise, "rate_hz": a.rate, "loss": a.loss, "latency_ms": a.latency,
+        "speed": a.speed, "config": a.config, "noise_m": a.noise, "rate_hz": a.rate, "loss": a.loss, "latency_ms": a.latency,
         "flown_mean": statistics.mean(r["flown"] for r in ok) if ok else None,
         "eval_mean": statistics.mean(r["eval"] for r in ok) if ok else None,
         "max_abs_diff": max((abs(r["diff"]) for r in ok), default=None),

@@ -179,7 +179,8 @@ pub fn fly(a: FlyArgs) -> Result<()> {
     }
     let world = load_world(&a.world)?;
     let geo = a.origin.or(world.geo).unwrap_or(DEFAULT_ORIGIN);
-    let (cfg, fly_cfg) = load_configs(a.config.as_ref())?;
+    let (mut cfg, fly_cfg) = load_configs(a.config.as_ref())?;
+    cfg.planner.safety_margin_m = cfg.planner.safety_margin_m.max(fly_cfg.safety_margin_m);
     let policy = policy_factory(&a.policy)?();
     let env = make_env(world, cfg, Some("roam"))?;
     let opts = FlyOptions { connect: a.connect.clone(), duration_s: a.duration, takeoff_alt: a.takeoff_alt, no_arm: a.no_arm, seed: a.seed, geo, cfg: fly_cfg };

@@ -195,3 +195,43 @@ fn a_lost_vehicle_link_ends_fly_with_exit_3() {
     let summary = read_json(&log.join("summary.json"));
     assert!(summary["error"].as_str().unwrap().contains("vehicle link"), "{summary}");
 }
+
+#[test]
+fn ardupilot_flies_in_guided_and_a_lost_actor_lands_when_configured() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let cfg = dir.path().join("fly.toml");
+    std::fs::write(&cfg, "[fly]\non_actor_lost = \"land\"\nactor_timeout_s = 1.0\nactor_lost_hover_s = 0.5\n").unwrap();
+    let s = sitl(port, &["--speed", "3", "--autopilot", "ardupilot", "--actor-feed-until", "4", "--record", rec.to_str().unwrap()]);
+    let f = fly(port, &log, &["--config", cfg.to_str().unwrap()]).wait_output(Duration::from_secs(60));
+    assert!(f.status.success(), "fly: {}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: ActorLost"), "{}", text(&f.stdout));
+    drop(s.wait_output(Duration::from_secs(40)));
+    let ev = events(&read_json(&rec));
+    // GUIDED is ArduPilot's offboard mode; the lost actor ends in LAND, then on the ground.
+    assert!(ev.iter().any(|e| e.1 == "mode" && e.2.starts_with("Offboard by system 1 component 191")), "{ev:?}");
+    assert!(ev.iter().any(|e| e.1 == "mode" && e.2.starts_with("Land by system 1 component 191")), "{ev:?}");
+    assert!(ev.iter().any(|e| e.1 == "disarmed" && e.2 == "landed"), "{ev:?}");
+}
+
+#[test]
+fn no_arm_takes_over_a_hovering_vehicle_and_refuses_a_landed_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port, log) = (free_port(), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "3"]);
+    // Landed: --no-arm is refused before anything is commanded.
+    let f = fly(port, &log, &["--no-arm", "--duration", "3"]).wait_output(Duration::from_secs(30));
+    assert_eq!(f.status.code(), Some(2), "{}", text(&f.stderr));
+    assert!(text(&f.stderr).contains("already hovering"), "{}", text(&f.stderr));
+    // A first flight takes off and leaves the vehicle hovering in HOLD ...
+    let f = fly(port, &log, &["--duration", "3"]).wait_output(Duration::from_secs(40));
+    assert!(f.status.success(), "{}", text(&f.stderr));
+    // ... which a second one takes over without arming or taking off.
+    let log2 = dir.path().join("log2");
+    let f = fly(port, &log2, &["--no-arm", "--duration", "3"]).wait_output(Duration::from_secs(40));
+    assert!(f.status.success(), "{}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
+    let rows = std::fs::read_to_string(log2.join("flight.jsonl")).unwrap();
+    assert!(!rows.contains("\"phase\":\"takeoff\"") && rows.contains("\"phase\":\"film\""));
+    drop(s);
+}

@@ -86,6 +86,12 @@ pub struct FlyConfig {
     pub wait_s: f64,
     /// Simulated seconds the takeoff may take (default 30; valid [5, 600]).
     pub takeoff_timeout_s: f64,
+    /// The safety layer's margin in flight, in m (default 0.5; valid [0, 2]): `cinedrone fly`
+    /// raises `[planner] safety_margin_m` to it. The check simulates the simulator's tracker,
+    /// whose error it contains; a real vehicle adds its own position error and the link's
+    /// latency and lost setpoints (one collision in 30 noisy flights with the simulator's
+    /// 0.1 m, neighborhood `test`, seed 6067, 2 m / 1 Hz fixes, 5 % loss, 50 ms latency).
+    pub safety_margin_m: f64,
     /// Our MAVLink system id (default 1, the vehicle's: a companion computer is a component
     /// of the vehicle's system; valid 1-255).
     pub system_id: u8,
@@ -108,6 +114,7 @@ impl Default for FlyConfig {
             max_altitude_m: 60.0,
             wait_s: 10.0,
             takeoff_timeout_s: 30.0,
+            safety_margin_m: 0.5,
             system_id: 1,
             component_id: 191,
             estimator: EstimatorConfig::default(),
@@ -127,6 +134,7 @@ impl FlyConfig {
             ("max_altitude_m", self.max_altitude_m, self.min_altitude_m + 1.0, 2000.0),
             ("wait_s", self.wait_s, 1.0, 600.0),
             ("takeoff_timeout_s", self.takeoff_timeout_s, 5.0, 600.0),
+            ("safety_margin_m", self.safety_margin_m, 0.0, 2.0),
             ("estimator.accel_sigma", self.estimator.accel_sigma, 0.01, 50.0),
             ("estimator.fix_sigma_m", self.estimator.fix_sigma_m, 0.001, 100.0),
         ] {
@@ -310,6 +318,14 @@ impl Fly<'_> {
         let Some((h, m, at)) = self.link.recv(timeout)? else {
             return self.check_link().map(|_| false);
         };
+        let moved = self.handle(&h, &m, at);
+        self.check_link()?;
+        Ok(moved)
+    }
+
+    /// Takes what a message says about the vehicle or the actor; true when it is a new vehicle
+    /// position.
+    fn handle(&mut self, h: &mavlink::MavHeader, m: &MavMessage, at: Instant) -> bool {
         let from_vehicle = h.system_id == VEHICLE_SYSID as u32 && h.component_id != self.opts.cfg.component_id;
         if from_vehicle {
             self.veh.last_msg = Some(at);
@@ -340,7 +356,7 @@ impl Fly<'_> {
             MavMessage::EXTENDED_SYS_STATE(s) if from_vehicle => {
                 self.veh.landed = Some(s.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND);
             }
-            MavMessage::FOLLOW_TARGET(ft) => self.follow_target(&ft),
+            MavMessage::FOLLOW_TARGET(ft) => self.follow_target(ft),
             // A tracker the actor carries: another system's position.
             MavMessage::GLOBAL_POSITION_INT(g) if h.system_id != VEHICLE_SYSID as u32 => {
                 let w = self.opts.geo.to_world(g.lat as f64 / 1e7, g.lon as f64 / 1e7, g.alt as f64 / 1000.0).truncate();
@@ -348,8 +364,7 @@ impl Fly<'_> {
             }
             _ => {}
         }
-        self.check_link()?;
-        Ok(moved)
+        moved
     }
 
     /// A FOLLOW_TARGET fix: stamped with its own time when that is on the vehicle's clock
@@ -411,32 +426,11 @@ impl Fly<'_> {
         Err(FlightError::Vehicle(format!("no COMMAND_ACK for {command:?}")))
     }
 
-    /// Like `pump`, but hands back the message too.
+    /// Like `pump`, but hands back the message too (for the acks of commands).
     fn recv_any(&mut self, timeout: Duration) -> Result<Option<crate::link::Received>, FlightError> {
-        // Commands are rare; their acks are looked at here and the rest handled as usual.
         let got = self.link.recv(timeout)?;
         if let Some((h, m, at)) = &got {
-            if h.system_id == VEHICLE_SYSID as u32 && h.component_id != self.opts.cfg.component_id {
-                self.veh.last_msg = Some(*at);
-            }
-            match m {
-                MavMessage::HEARTBEAT(hb) if h.system_id == VEHICLE_SYSID as u32 && hb.mavtype != MavType::MAV_TYPE_GCS => {
-                    self.veh.custom_mode = Some(hb.custom_mode);
-                    self.veh.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                }
-                MavMessage::LOCAL_POSITION_NED(p) if h.system_id == VEHICLE_SYSID as u32 => {
-                    let t = p.time_boot_ms as f64 / 1000.0;
-                    if t >= self.veh.t {
-                        self.veh.t = t;
-                        self.veh.local = Some((DVec3::new(p.x as f64, p.y as f64, p.z as f64), DVec3::new(p.vx as f64, p.vy as f64, p.vz as f64)));
-                    }
-                }
-                MavMessage::FOLLOW_TARGET(ft) => {
-                    let ft = ft.clone();
-                    self.follow_target(&ft);
-                }
-                _ => {}
-            }
+            self.handle(h, m, *at);
         }
         self.check_link()?;
         Ok(got)
