@@ -237,6 +237,8 @@ struct Fly<'a> {
     last_timesync: Instant,
     /// Metres the local frame was raised to put a landed vehicle on the map's ground.
     tie_dz: f64,
+    /// The way the actor faces, from the beacon's attitude (ENU heading, rad), if it says.
+    beacon_heading: Option<f64>,
 }
 
 /// Flies `policy` with `env`'s world and config over `opts.connect`, logging to `log_dir`.
@@ -272,6 +274,7 @@ pub fn run(env: Env, policy: Box<dyn Policy>, opts: &FlyOptions, log_dir: Option
         stop,
         last_timesync: Instant::now(),
         tie_dz: 0.0,
+        beacon_heading: None,
     };
     let result = f.fly();
     f.report.decision_us = median_p99(&f.decisions);
@@ -375,6 +378,14 @@ impl Fly<'_> {
         let stamped = ft.timestamp as f64 / 1000.0;
         let t = if (stamped - self.veh.t).abs() < 1.0 { stamped } else { self.veh.t };
         self.take_fix_at(t, w, sigma);
+        // Bit 2: the beacon states its attitude; its yaw is the way the actor faces.
+        if ft.est_capabilities & 0b100 != 0 {
+            let [qw, qx, qy, qz] = ft.attitude_q.map(|v| v as f64);
+            let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
+            if yaw.is_finite() && (qw * qw + qx * qx + qy * qy + qz * qz - 1.0).abs() < 0.1 {
+                self.beacon_heading = Some(std::f64::consts::FRAC_PI_2 - yaw);
+            }
+        }
     }
 
     fn take_fix(&mut self, w: DVec2, sigma: Option<f64>) {
@@ -436,9 +447,34 @@ impl Fly<'_> {
         Ok(got)
     }
 
+    /// Asks for `mode`; a HEARTBEAT in that mode counts as the answer when the ack is lost.
     fn set_mode(&mut self, mode: Mode) -> Result<MavResult, FlightError> {
         let (main, sub) = self.autopilot().set_mode_params(mode);
-        self.command(MavCmd::MAV_CMD_DO_SET_MODE, [MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0])
+        for attempt in 0..5u8 {
+            let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                param2: main as f32,
+                param3: sub as f32,
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                target_system: VEHICLE_SYSID,
+                target_component: 1,
+                confirmation: attempt,
+                ..Default::default()
+            });
+            self.link.send(&msg)?;
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_millis(700) {
+                if self.mode() == Some(mode) {
+                    return Ok(MavResult::MAV_RESULT_ACCEPTED);
+                }
+                if let Some((_, MavMessage::COMMAND_ACK(a), _)) = self.recv_any(Duration::from_millis(50))?
+                    && a.command == MavCmd::MAV_CMD_DO_SET_MODE
+                {
+                    return Ok(a.result);
+                }
+            }
+        }
+        Err(FlightError::Vehicle(format!("the vehicle did not enter {mode:?} (no acknowledgement, no heartbeat in that mode)")))
     }
 
     fn request_interval(&mut self, id: u32, hz: f64) -> Result<(), FlightError> {
@@ -578,16 +614,9 @@ impl Fly<'_> {
         if !inside(actor) {
             return Err(FlightError::Refused(format!("the actor is at world ({:.1}, {:.1}) m, outside the map", actor.x, actor.y)));
         }
-        // A standing actor is taken to face away from the drone: the first shot is the back shot.
-        let heading = |f: &Fly, actor: DVec2, drone: DVec3| {
-            let v = f.est.at(f.veh.t).map_or(DVec2::ZERO, |e| e.1);
-            if v.length() > 0.3 {
-                v.y.atan2(v.x)
-            } else {
-                let d = actor - drone.truncate();
-                if d.length() > 1e-6 { d.y.atan2(d.x) } else { 0.0 }
-            }
-        };
+        // A standing actor faces the way its beacon says, else away from the drone (so the
+        // first shot is the back shot).
+        let heading = |f: &Fly, actor: DVec2, drone: DVec3| f.actor_heading(actor, drone);
         // 3. Arm and take off, or take over.
         let mut takeoff_target = None;
         if !self.opts.no_arm {
@@ -665,8 +694,7 @@ impl Fly<'_> {
         let t0 = self.veh.t;
         let (actor, _) = self.est.at(t0).expect("a fix");
         let drone = self.drone().expect("a position");
-        let v = self.est.at(t0).map_or(DVec2::ZERO, |e| e.1);
-        let heading = if v.length() > 0.3 { v.y.atan2(v.x) } else { (actor - drone.pos.truncate()).y.atan2((actor - drone.pos.truncate()).x) };
+        let heading = self.actor_heading(actor, drone.pos);
         self.env.begin_flight(actor, heading, drone);
         self.policy.reset(cinedrone_sim::eval::policy_seed(self.opts.seed, 0));
         let (dt_sp, step_s, plan_every) = (1.0 / cfg.setpoint_hz, sim.time.step_s, 1.0 / sim.planner.replan_hz);
@@ -779,6 +807,20 @@ impl Fly<'_> {
             row.geofenced = fenced;
             self.log.push(row)?;
         }
+    }
+
+    /// The actor's heading (ENU, rad) at the start: of its motion when it walks, else the
+    /// way its beacon says it faces, else away from the drone at `drone`.
+    fn actor_heading(&self, actor: DVec2, drone: DVec3) -> f64 {
+        let v = self.est.at(self.veh.t).map_or(DVec2::ZERO, |e| e.1);
+        if v.length() > 0.3 {
+            return v.y.atan2(v.x);
+        }
+        if let Some(h) = self.beacon_heading {
+            return h;
+        }
+        let d = actor - drone.truncate();
+        if d.length() > 1e-6 { d.y.atan2(d.x) } else { 0.0 }
     }
 
     /// Announces the shot (NAMED_VALUE_INT, for the log on the ground and `sitl`'s score).

@@ -892,8 +892,14 @@ impl Sitl<'_> {
             lon: (lon * 1e7).round() as i32,
             alt: alt as f32,
             vel: [vel.y as f32, vel.x as f32, 0.0],
+            // The heading as the phone's compass gives it (NED yaw as a quaternion), which
+            // tells which way a standing actor faces.
+            attitude_q: {
+                let yaw = yaw_of_heading(actor.heading);
+                [(yaw * 0.5).cos() as f32, 0.0, 0.0, (yaw * 0.5).sin() as f32]
+            },
             position_cov: [var, var, var],
-            est_capabilities: 0b11,
+            est_capabilities: 0b111,
             ..Default::default()
         });
         self.send(&msg, true);
