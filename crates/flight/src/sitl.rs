@@ -415,18 +415,14 @@ impl Sitl<'_> {
                 }
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => self.setpoint(&sp),
-            MavMessage::NAMED_VALUE_INT(nv) => {
-                if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(SHOT_VALUE_NAME) && (0..4).contains(&nv.value) {
-                    let stamped = nv.time_boot_ms as f64 / 1000.0;
-                    let t = if nv.time_boot_ms > 0 && (stamped - self.tv).abs() < 2.0 { stamped } else { self.tv };
-                    self.announced.push((t, Shot::from_index(nv.value as usize)));
-                }
+            MavMessage::NAMED_VALUE_INT(nv) if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(SHOT_VALUE_NAME) && (0..4).contains(&nv.value) => {
+                let stamped = nv.time_boot_ms as f64 / 1000.0;
+                let t = if nv.time_boot_ms > 0 && (stamped - self.tv).abs() < 2.0 { stamped } else { self.tv };
+                self.announced.push((t, Shot::from_index(nv.value as usize)));
             }
-            MavMessage::TIMESYNC(t) => {
-                if t.tc1 == 0 {
-                    let tc1 = (self.tv * 1e9) as i64;
-                    self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: t.ts1 }), false);
-                }
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
+                let tc1 = (self.tv * 1e9) as i64;
+                self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: t.ts1 }), false);
             }
             MavMessage::GIMBAL_MANAGER_SET_PITCHYAW(g) => self.gimbal = Some((g.pitch as f64, g.yaw as f64)),
             _ => {}

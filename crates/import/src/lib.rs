@@ -230,10 +230,15 @@ fn resolve_units(path: &Path, forced: Option<Units>, stated: Result<Option<State
     }
 }
 
+/// What a source gives the grid: samples, the south-west corner in source units, metres per
+/// horizontal unit, the units and where they were stated, a description, the point count,
+/// the CRS, and the elevation (m) the samples' elevations are relative to.
+type Loaded = (Samples, DVec2, f64, (Units, Units, String), String, Option<u64>, Option<georef::Crs>, f64);
+
 fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: &mut dyn FnMut(u64, u64)) -> Result<Imported, ImportError> {
     check_options(path, opts)?;
     let mut warnings = vec![];
-    let (samples, origin, kh, units, source, points, epsg, z_ref): (Samples, DVec2, f64, (Units, Units, String), String, Option<u64>, Option<georef::Crs>, f64) = match format {
+    let (samples, origin, kh, units, source, points, epsg, z_ref): Loaded = match format {
         SourceFormat::Las => {
             let cloud = lidar::read_cloud(path, progress)?;
             if cloud.dropped > 0 {
