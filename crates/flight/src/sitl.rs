@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use cinedrone_reward::step_reward;
-use cinedrone_sim::drone::{Drone, collides};
+use cinedrone_sim::drone::Drone;
 use cinedrone_sim::eval::{episode_seed, summarize};
 use cinedrone_sim::{Env, FrameRecord, Shot, StepInfo};
 use cinedrone_world::{DVec2, DVec3, GeoRef};
@@ -181,10 +181,6 @@ struct Vehicle {
     setpoints: u64,
 }
 
-struct Peer {
-    addr: SocketAddr,
-}
-
 struct Sitl<'a> {
     env: Env,
     opts: &'a SitlOptions,
@@ -196,7 +192,8 @@ struct Sitl<'a> {
     announced: Vec<(f64, Shot)>,
     tv: f64,
     socket: UdpSocket,
-    peers: Vec<Peer>,
+    /// Everyone who has sent us a packet (answered as a MAVLink router does).
+    peers: Vec<SocketAddr>,
     rng: ChaCha8Rng,
     inbox: VecDeque<(Instant, Vec<u8>)>,
     outbox: VecDeque<(Instant, SocketAddr, Vec<u8>)>,
@@ -314,8 +311,8 @@ impl Sitl<'_> {
             loop {
                 match self.socket.recv_from(&mut buf) {
                     Ok((n, from)) => {
-                        if !self.peers.iter().any(|p| p.addr == from) {
-                            self.peers.push(Peer { addr: from });
+                        if !self.peers.contains(&from) {
+                            self.peers.push(from);
                         }
                         if self.opts.loss > 0.0 && self.rng.random::<f64>() < self.opts.loss {
                             continue;
@@ -368,7 +365,7 @@ impl Sitl<'_> {
             if self.opts.loss > 0.0 && self.rng.random::<f64>() < self.opts.loss {
                 continue;
             }
-            self.outbox.push_back((due, self.peers[i].addr, bytes.clone()));
+            self.outbox.push_back((due, self.peers[i], bytes.clone()));
         }
     }
 
@@ -900,9 +897,4 @@ impl Sitl<'_> {
         });
         self.send(&msg, true);
     }
-}
-
-/// Whether a body at `p` collides in the world of `env` (re-exported for tests).
-pub fn vehicle_collides(env: &Env, p: DVec3) -> bool {
-    collides(&env.geometry().world.map, p, env.config().drone.radius)
 }
