@@ -9,8 +9,13 @@ and evaluation calling the Rust DQN and evaluator.
     obs, info = env.reset(seed=3)          # episode 0 of `cinedrone eval --seed 3`
     obs, reward, terminated, truncated, info = env.step(1)   # 0 back, 1 front, 2 left, 3 right
 
-The built-in worlds are registered with Gymnasium as ``cinedrone/WORLD-ROUTE-v0``
-(see :data:`ENV_IDS`).
+The built-in worlds are registered with Gymnasium as ``cinedrone/WORLD-ROUTE-v0`` (see
+:data:`ENV_IDS`), with :class:`VectorEnv` as their vector entry point. A name is first a
+world, then ``WORLD-ROUTE`` split at the last dash: ``blockworld-train`` is a world (route
+``path``), ``neighborhood-train`` is world ``neighborhood``, route ``train``. In a fresh
+interpreter that has not imported cinedrone (a spawned worker), write the id
+``"cinedrone:cinedrone/WORLD-ROUTE-v0"`` so Gymnasium imports the package first; an env
+object (picklable) or ``gymnasium.make_vec`` needs nothing.
 """
 
 from ._cinedrone import CinedroneError, __version__, builtin_worlds, run_cli
@@ -32,7 +37,7 @@ def _register():
         for r in routes:
             env_id = f"cinedrone/{w}-{r}-v0"
             if env_id not in gymnasium.registry:
-                gymnasium.register(id=env_id, entry_point="cinedrone.env:CinedroneEnv", kwargs={"world": w, "route": r})
+                gymnasium.register(id=env_id, entry_point="cinedrone.env:CinedroneEnv", vector_entry_point="cinedrone.vector:VectorEnv", kwargs={"world": w, "route": r})
 
 
 _register()

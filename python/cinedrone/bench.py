@@ -58,6 +58,8 @@ def main():
     rust = rust_steps_per_s(cli, a.episodes) if cli else None
     if rust:
         print(f"{'rust bench sim (1 thread)':<28} {rust:>9.1f}")
+    else:
+        print(f"{'rust bench sim (1 thread)':<28} {'skipped':>9}  (no cinedrone binary: build it with `cargo build --release` or pass --cli PATH)")
     for n in [1, 2, 4]:
         sps = python_steps_per_s(n, a.episodes, world, route)
         ratio = f"  {sps / rust:.2f}x of rust" if rust else ""

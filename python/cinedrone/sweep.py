@@ -62,6 +62,10 @@ def run_cell(train_world: str, route: Optional[str], gamma: float, seed: int, ep
     }
 
 
+class RayMissing(RuntimeError):
+    """The sweep needs Ray, which is an optional extra."""
+
+
 def grid(worlds: Iterable[str], gammas: Iterable[float], seeds: Iterable[int]) -> List[tuple]:
     """The cells (world, gamma, seed), in the order of the results table."""
     return list(itertools.product(worlds, gammas, seeds))
@@ -76,7 +80,10 @@ def run_sweep(*, worlds, gammas, seeds, route, episodes, eval_world, eval_seed, 
     if serial:
         rows = [run_cell(*a) for a in args]
     else:
-        import ray
+        try:
+            import ray
+        except ModuleNotFoundError as e:
+            raise RayMissing("Ray is not installed: install the package's [ray] extra (pip install './python[ray]' or pip install 'ray>=2.9'), or run the cells one after another with --serial") from e
 
         if not ray.is_initialized():
             ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
@@ -133,7 +140,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     try:
         rows = run_sweep(worlds=[w for w in a.worlds.split(",") if w], gammas=_floats(a.gammas), seeds=_ints(a.seeds), route=a.route, episodes=a.episodes, eval_world=a.eval_world, eval_seed=a.eval_seed, eval_episodes=a.eval_episodes, out=a.out, serial=a.serial, address=a.address, max_retries=a.max_retries)
-    except CinedroneError as e:
+    except (CinedroneError, RayMissing) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     with open(os.path.join(a.out, "results.md")) as f:

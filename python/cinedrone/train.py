@@ -9,8 +9,8 @@ import os
 import tempfile
 from typing import Any, Callable, Optional, Union
 
-from ._cinedrone import CinedroneError, config_to_toml, evaluate_callable, run_cli
-from .env import to_obs
+from ._cinedrone import CinedroneError, config_to_toml, evaluate_callable, evaluate_policies, run_cli
+from .env import observation_space, resolve_name, to_obs
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -32,7 +32,9 @@ def _config_file(config: Any, tmp: str) -> Optional[str]:
 
 def train(world: str, route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None) -> str:
     """Trains the DQN as ``cinedrone train`` does and returns the run directory (model,
-    resolved config, metrics.csv, reward curves)."""
+    resolved config, metrics.csv, reward curves). Ctrl-C stops it after the episode in
+    flight with its checkpoint saved (``resume=True`` continues it to the same model) and
+    raises KeyboardInterrupt."""
     with tempfile.TemporaryDirectory() as tmp:
         args = ["train", "--world", os.fspath(world), "--out", os.fspath(out), "--seed", str(int(seed))]
         if route is not None:
@@ -52,23 +54,28 @@ def train(world: str, route: Optional[str], out: PathLike, *, episodes: Optional
     return os.fspath(out)
 
 
-def evaluate(world: str, route: Optional[str], policy: Union[str, PathLike, Callable[[dict], int]], *, episodes: int = 20, seed: int = 0, config: Any = None, name: Optional[str] = None) -> dict:
-    """The evaluation record of ``cinedrone eval`` as a dict. ``policy`` is a built-in name
-    (random, back, front, left, right, oracle), a trained run directory or model file, or a
-    Python callable ``f(observation) -> action``, scored on the same episodes."""
-    if callable(policy):
-        wrapped = lambda m, s, c: policy(to_obs((m, s, c)))  # noqa: E731
-        label = name or getattr(policy, "__name__", "python")
-        with tempfile.TemporaryDirectory() as tmp:
-            return json.loads(evaluate_callable(os.fspath(world), route, wrapped, label, int(episodes), int(seed), _config_file(config, tmp)))
+def evaluate(world: str, route: Optional[str], policy: Union[str, PathLike, Callable[[Any], int]], *, episodes: int = 20, seed: int = 0, config: Any = None, name: Optional[str] = None, flatten: bool = False) -> dict:
+    """The evaluation record of ``cinedrone eval`` as a dict, printing nothing. ``policy`` is
+    a built-in name (random, back, front, left, right, oracle), a trained run directory or
+    model file, or a Python callable ``f(observation) -> action``, scored on the same
+    episodes. With ``flatten=True`` the callable gets the observation as learners do, the
+    flat float32 vector of ``gymnasium.spaces.flatten`` (map, then shot one-hot, then count;
+    581 values) instead of the dict."""
+    world, route = resolve_name(world, route)
     with tempfile.TemporaryDirectory() as tmp:
-        out = os.path.join(tmp, "record.json")
-        args = ["eval", "--world", os.fspath(world), "--policy", os.fspath(policy), "--episodes", str(int(episodes)), "--seed", str(int(seed)), "--out", out]
-        if route is not None:
-            args += ["--route", route]
         cfg = _config_file(config, tmp)
-        if cfg is not None:
-            args += ["--config", cfg]
-        run_cli(args)
-        with open(out) as f:
-            return json.load(f)
+        if callable(policy):
+            if flatten:
+                space = observation_space()
+                wrapped = lambda m, s, c: policy(gym_flatten(space, to_obs((m, s, c))))  # noqa: E731
+            else:
+                wrapped = lambda m, s, c: policy(to_obs((m, s, c)))  # noqa: E731
+            label = name or getattr(policy, "__name__", "python")
+            return json.loads(evaluate_callable(os.fspath(world), route, wrapped, label, int(episodes), int(seed), cfg))
+        return json.loads(evaluate_policies(os.fspath(world), route, os.fspath(policy), int(episodes), int(seed), cfg))
+
+
+def gym_flatten(space, obs):
+    from gymnasium.spaces import flatten
+
+    return flatten(space, obs).astype("float32")

@@ -41,7 +41,8 @@ def test_bad_config_file(cli, tmp_path):
 
 
 def test_bad_config_dict():
-    with pytest.raises(cinedrone.CinedroneError, match="drone.max_speed"):
+    # Named by the dict's keys, not by the TOML text the package checked it as.
+    with pytest.raises(cinedrone.CinedroneError, match=r"^config\['drone'\]\['max_speed'\]: must be in"):
         cinedrone.make("blockworld-train", config={"drone": {"max_speed": -3.0}})
     with pytest.raises(cinedrone.CinedroneError, match="unsupported value"):
         cinedrone.make("blockworld-train", config={"drone": {"max_speed": object()}})

@@ -37,6 +37,7 @@ def test_vector_env_autoresets_on_the_next_step():
     obs, rewards, term, trunc, info = venv.step([3, 3])
     assert rewards.tolist() == [0.0, 0.0] and not term.any() and not trunc.any()
     assert obs["shot"].tolist() == [[1, 0, 0, 0], [1, 0, 0, 0]] and obs["count"].ravel().tolist() == [0.0, 0.0]
-    assert info["steps"] == [None, None]
+    # ...and its info is the reset's: each env's episode seed.
+    assert set(info) == {"seed", "_seed"} and info["_seed"].tolist() == [True, True]
     obs, rewards, term, trunc, info = venv.step([3, 3])
     assert obs["shot"].tolist() == [[0, 0, 0, 1], [0, 0, 0, 1]]

@@ -44,6 +44,14 @@ pub enum AgentError {
         /// What happened.
         reason: String,
     },
+    /// The caller asked the run to stop (Ctrl-C in Python); its progress is saved.
+    #[error("stopped after {episodes} episodes; the checkpoint in {} continues the run (--resume)", out.display())]
+    Stopped {
+        /// Episodes done and saved.
+        episodes: u64,
+        /// The run directory.
+        out: PathBuf,
+    },
 }
 
 impl AgentError {

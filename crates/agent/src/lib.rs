@@ -38,4 +38,4 @@ pub use error::AgentError;
 pub use net::{NetShape, QNet, State};
 pub use policy::DqnPolicy;
 pub use reward_source::{Rated, RewardSource};
-pub use run::{SourceContext, TrainJob, TrainReport, train, train_with};
+pub use run::{SourceContext, TrainJob, TrainReport, train, train_stoppable, train_with};

@@ -178,6 +178,14 @@ pub fn remove_stale_scratch(out: &Path) -> usize {
 /// checkpoint until its last file is written, so two runs into one directory cannot both
 /// start fresh and overwrite each other: the second is refused.
 pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
+    train_stoppable(job, make_source, &|| false, on_episode)
+}
+
+/// [`train_with`] that asks `stop` after every episode: when it says yes the run writes its
+/// progress (model, metrics, checkpoint) and ends with [`AgentError::Stopped`], so `--resume`
+/// continues it to the same model as an uninterrupted run. The Python package stops here on
+/// Ctrl-C.
+pub fn train_stoppable<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, stop: &dyn Fn() -> bool, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
     let out = job.out.clone();
     if out.exists() && !out.is_dir() {
         return Err(AgentError::io(&out, std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists and is not a directory (--out names the run's directory)")));
@@ -185,7 +193,7 @@ pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_epi
     let existed = out.exists();
     let lock = lock_run_dir(&out)?;
     let stale = remove_stale_scratch(&out);
-    let mut result = train_locked(job, make_source, on_episode);
+    let mut result = train_locked(job, make_source, stop, on_episode);
     if let Ok(report) = &mut result
         && stale > 0
     {
@@ -202,7 +210,7 @@ pub fn train_with<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_epi
 }
 
 /// [`train_with`] once the directory is locked.
-fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
+fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, stop: &dyn Fn() -> bool, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
     let out = job.out.clone();
     let ckpt = out.join(files::CHECKPOINT);
     let world_name = job.world.name.clone();
@@ -252,6 +260,10 @@ fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, on_episo
     while dqn.episode < job.episodes {
         let log = dqn.run_episode_with(&mut env, source.as_mut())?;
         on_episode(&log, &dqn);
+        if dqn.episode < job.episodes && stop() {
+            write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
+            return Err(AgentError::Stopped { episodes: dqn.episode, out: out.clone() });
+        }
         if dqn.episode.is_multiple_of(every) && dqn.episode < job.episodes {
             write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
         }

@@ -39,7 +39,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "planner" => bench_planner(&a),
         "render" => crate::film::bench_render(),
         "agent" => bench_agent(),
+        #[cfg(feature = "web")]
         "rate" => crate::rate::bench_rate(a.raters.max(1), a.ratings.max(1)),
+        #[cfg(not(feature = "web"))]
+        "rate" => bail!("`bench rate` is not in this build (it needs the 'web' feature); run it with the cinedrone binary"),
         "oracle" => bench_oracle(&a),
         other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent, rate, oracle)"),
     }

@@ -35,22 +35,10 @@ pub struct EvalArgs {
 pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes >= 1, "--episodes: must be at least 1");
     let world = load_world(&a.scene.world)?;
-    let world_name = world.name.clone();
     let cfg = a.scene.config()?;
     let config_toml = cfg.to_toml();
-    let env = make_env(world, cfg, a.scene.route.as_deref())?;
     let policies = policy_list(&a.policy)?;
-    let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
-    let mut records = vec![];
-    let mut secs = vec![];
-    for (name, make) in policies.iter().zip(&factories) {
-        let pb = progress(a.episodes as u64, name);
-        let t = Instant::now();
-        let rec = evaluate(&env, &world_name, name, make.as_ref(), a.episodes, a.seed, &|| pb.inc(1));
-        pb.finish_and_clear();
-        secs.push(t.elapsed().as_secs_f64());
-        records.push(rec);
-    }
+    let (records, secs) = evaluate_policies(world, cfg, a.scene.route.as_deref(), &policies, a.episodes, a.seed, true)?;
     let json = if records.len() == 1 { serde_json::to_string(&records[0])? } else { serde_json::to_string(&serde_json::json!({ "records": records }))? };
     if let Some(out) = &a.out {
         // The record and its config as a unit: both files or neither.
@@ -66,6 +54,27 @@ pub fn run(a: EvalArgs) -> Result<()> {
         print_table(&records, &secs);
     }
     Ok(())
+}
+
+/// The evaluation records of `policies` on `world` and `route`, as `cinedrone eval` computes
+/// them (the Python package's `evaluate` calls this too), with each policy's wall seconds;
+/// `bars` draws a progress bar per policy.
+pub fn evaluate_policies(world: cinedrone_world::World, cfg: cinedrone_sim::Config, route: Option<&str>, policies: &[&str], episodes: usize, seed: u64, bars: bool) -> Result<(Vec<EvalRecord>, Vec<f64>)> {
+    anyhow::ensure!(episodes >= 1, "--episodes: must be at least 1");
+    let world_name = world.name.clone();
+    let env = make_env(world, cfg, route)?;
+    let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
+    let mut records = vec![];
+    let mut secs = vec![];
+    for (name, make) in policies.iter().zip(&factories) {
+        let pb = if bars { progress(episodes as u64, name) } else { indicatif::ProgressBar::hidden() };
+        let t = Instant::now();
+        let rec = evaluate(&env, &world_name, name, make.as_ref(), episodes, seed, &|| pb.inc(1));
+        pb.finish_and_clear();
+        secs.push(t.elapsed().as_secs_f64());
+        records.push(rec);
+    }
+    Ok((records, secs))
 }
 
 fn print_table(records: &[EvalRecord], secs: &[f64]) {
@@ -92,7 +101,7 @@ fn print_table(records: &[EvalRecord], secs: &[f64]) {
 
 /// The policies of `--policy A,B,...`: every entry non-empty (`back,,front` is a typo, not
 /// two policies) and none given twice (two records of one name could not be told apart).
-fn policy_list(arg: &str) -> Result<Vec<&str>> {
+pub fn policy_list(arg: &str) -> Result<Vec<&str>> {
     let list: Vec<&str> = arg.split(',').map(str::trim).collect();
     for (i, p) in list.iter().enumerate() {
         if p.is_empty() {

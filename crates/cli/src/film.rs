@@ -151,7 +151,7 @@ pub fn run(a: FilmArgs) -> Result<()> {
         _ => format!("creating {}", a.out.display()),
     })?;
     let (env, steps) = match &a.flight {
-        Some(dir) => crate::flight::flight_episode(load_world(&a.scene.world)?, cfg, dir)?,
+        Some(dir) => crate::flight_episode(load_world(&a.scene.world)?, cfg, dir)?,
         None => fly(&a.scene, &a.episode, cfg)?,
     };
     let timeline = Timeline::new(&steps)?;

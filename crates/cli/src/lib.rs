@@ -8,11 +8,15 @@ pub mod bench;
 pub mod common;
 pub mod eval;
 pub mod film;
+#[cfg(feature = "flight")]
 pub mod flight;
+#[cfg(feature = "import")]
 pub mod import;
 pub mod maps;
+#[cfg(feature = "web")]
 pub mod rate;
 pub mod reproduce;
+#[cfg(feature = "web")]
 pub mod study;
 pub mod train;
 pub mod worlds;
@@ -48,6 +52,7 @@ pub enum Cmd {
     /// Prints the page's URL with its token. Ratings go to DIR/ratings.sqlite, committed
     /// before they are acknowledged; the [rate] table of the config sets the closing window,
     /// the unattended timeout and its fallback.
+    #[cfg(feature = "web")]
     Rate(rate::RateArgs),
     /// Measure the speed of the simulator, the planner, the camera renderer or the DQN.
     Bench(bench::BenchArgs),
@@ -60,8 +65,10 @@ pub enum Cmd {
     /// The config's `[camera]` width, height and hfov_deg set the picture.
     Snapshot(film::SnapshotArgs),
     /// Import a LiDAR point cloud (LAS/LAZ) or an elevation raster (GeoTIFF, ESRI ASCII) as a world.
+    #[cfg(feature = "import")]
     Import(import::ImportArgs),
     /// The user study (paper §IV-C): make the clips, serve the ranking page, report Table IV.
+    #[cfg(feature = "web")]
     Study(study::StudyArgs),
     /// The paper's Tables I-III and Fig. 6 in one command, held out, cached, as a report:
     /// DIR/index.html, DIR/report.md, DIR/results.json.
@@ -76,44 +83,94 @@ pub enum Cmd {
     /// simulator's decision loop, and ends in HOLD (or lands). Exit 0 when filming ended
     /// (duration, actor feed ended, pilot took over), 2 when it refused to start, 3 when the
     /// vehicle link was lost.
+    #[cfg(feature = "flight")]
     Fly(flight::FlyArgs),
     /// A MAVLink vehicle (PX4's or ArduPilot's interface) running the simulator, to test `fly`,
     /// MAVSDK or a ground station on.
+    #[cfg(feature = "flight")]
     Sitl(flight::SitlArgs),
+    /// A command this build leaves out (the Python package's build has no servers, MAVLink
+    /// or importers): answered with where to find it rather than "unrecognized".
+    #[cfg(not(all(feature = "web", feature = "flight", feature = "import")))]
+    #[command(external_subcommand)]
+    Missing(Vec<String>),
 }
+
+/// The commands behind each optional feature, for the message of a build without it.
+#[cfg(not(all(feature = "web", feature = "flight", feature = "import")))]
+const OPTIONAL_COMMANDS: [(&str, &str); 5] = [("rate", "web"), ("study", "web"), ("fly", "flight"), ("sitl", "flight"), ("import", "import")];
 
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
+    run_with(cli, &|| false)
+}
+
+/// Runs one parsed command; a training run asks `stop` after every episode and, when it says
+/// yes, saves its checkpoint and ends with [`cinedrone_agent::AgentError::Stopped`] (the Python
+/// package stops there on Ctrl-C).
+pub fn run_with(cli: Cli, stop: &(dyn Fn() -> bool + Sync)) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Worlds(a) => worlds::run(a),
         Cmd::Export(a) => worlds::export(a),
         Cmd::Map(a) => maps::run(a),
         Cmd::Eval(a) => eval::run(a),
-        Cmd::Train(a) => train::run(a),
+        Cmd::Train(a) => train::run(a, stop),
+        #[cfg(feature = "web")]
         Cmd::Rate(a) => rate::run(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Film(a) => film::run(a),
         Cmd::Snapshot(a) => film::snapshot(a),
+        #[cfg(feature = "import")]
         Cmd::Import(a) => import::run(a),
+        #[cfg(feature = "web")]
         Cmd::Study(a) => study::run(a),
         Cmd::Reproduce(a) => reproduce::run(a),
+        #[cfg(feature = "flight")]
         Cmd::Fly(a) => flight::fly(a),
+        #[cfg(feature = "flight")]
         Cmd::Sitl(a) => flight::sitl(a),
+        #[cfg(not(all(feature = "web", feature = "flight", feature = "import")))]
+        Cmd::Missing(args) => {
+            let name = args.first().map(String::as_str).unwrap_or_default();
+            match OPTIONAL_COMMANDS.iter().find(|(c, _)| *c == name) {
+                Some((c, feature)) => anyhow::bail!("`cinedrone {c}` is not in this build (the Python package leaves out the '{feature}' feature to install fast); run it with the cinedrone binary: cargo install --path crates/cli"),
+                None => anyhow::bail!("unrecognized subcommand '{name}' (see --help)"),
+            }
+        }
     }
+}
+
+/// Parses `args` (without the program name) as the command line, as the binary does: help
+/// and version requests come back as clap errors of kind `DisplayHelp`/`DisplayVersion`.
+pub fn parse_args<I: IntoIterator<Item = String>>(args: I) -> Result<Cli, clap::Error> {
+    Cli::try_parse_from(std::iter::once("cinedrone".to_string()).chain(args))
 }
 
 /// Parses `args` (without the program name) as the command line and runs the command.
 pub fn run_args<I: IntoIterator<Item = String>>(args: I) -> anyhow::Result<()> {
-    let cli = Cli::try_parse_from(std::iter::once("cinedrone".to_string()).chain(args))?;
-    run(cli)
+    run(parse_args(args)?)
+}
+
+/// The simulator's episode of a real flight's log (`fly --log DIR`), for `map --flight` and
+/// `film --flight`.
+pub fn flight_episode(world: cinedrone_world::World, cfg: cinedrone_sim::Config, dir: &std::path::Path) -> anyhow::Result<(cinedrone_sim::Env, Vec<cinedrone_sim::StepInfo>)> {
+    #[cfg(feature = "flight")]
+    return flight::flight_episode(world, cfg, dir);
+    #[cfg(not(feature = "flight"))]
+    {
+        let _ = (world, cfg);
+        anyhow::bail!("--flight {}: reading flight logs is not in this build (the 'flight' feature); run it with the cinedrone binary", dir.display())
+    }
 }
 
 /// The exit code of a failed command: 3 when a flight lost its vehicle link, else 2.
 pub fn exit_code(e: &anyhow::Error) -> u8 {
-    match e.downcast_ref::<cinedrone_flight::FlightError>() {
-        Some(cinedrone_flight::FlightError::Link(_)) => 3,
-        _ => 2,
+    #[cfg(feature = "flight")]
+    if let Some(cinedrone_flight::FlightError::Link(_)) = e.downcast_ref::<cinedrone_flight::FlightError>() {
+        return 3;
     }
+    let _ = e;
+    2
 }
 
 /// An error as the binary prints it after `error: `: the outermost context first, then the

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 // mimalloc: burn allocates for every tensor operation, and the DQN forward pass runs ~1.4-1.8x faster with mimalloc than with the system allocator.
+#[cfg(feature = "mimalloc")]
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -50,7 +50,7 @@ pub fn run(a: MapArgs) -> Result<()> {
         steps = Some(s);
     }
     if let Some(dir) = &a.flight {
-        let (_, s) = crate::flight::flight_episode(world.clone(), cfg, dir)?;
+        let (_, s) = crate::flight_episode(world.clone(), cfg, dir)?;
         let total: f64 = s.iter().map(|x| x.reward.total).sum();
         let shots: Vec<&str> = s.iter().map(|x| x.shot.name()).collect();
         title = format!("{}: flight {}: {} -> {:.3} per step", world.name, dir.display(), shots.join(" "), total / s.len().max(1) as f64);

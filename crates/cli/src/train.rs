@@ -93,7 +93,7 @@ pub struct TrainArgs {
     reward: Option<String>,
 }
 
-pub fn run(args: TrainArgs) -> Result<()> {
+pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
     let reward = match &args.reward {
         Some(r) => match RewardSourceKind::parse(r).map_err(|e| anyhow::anyhow!("--reward: {e}"))? {
             RewardSourceKind::Human => anyhow::bail!("--reward human: live ratings need people watching; run `cinedrone rate`"),
@@ -107,7 +107,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     pb.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
     pb.set_prefix("train");
     let job = a.job(world, &route, config);
-    let report = cinedrone_agent::train(job, &mut |log, dqn| {
+    let report = cinedrone_agent::train_stoppable(job, &mut cinedrone_agent::run::builtin_source, stop, &mut |log, dqn| {
         if pb.position() == 0 && log.episode > 0 {
             pb.set_position(log.episode);
             pb.reset_eta();
