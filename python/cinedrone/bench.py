@@ -1,6 +1,6 @@
-"""Environment steps per second from Python (one env, and VectorEnv on every core) against
-the Rust simulator alone (`cinedrone bench sim`, one thread) in the same run: the binding's
-overhead.
+"""Environment steps per second from Python (one env; VectorEnv and Gymnasium's
+SyncVectorEnv of n envs) against the Rust simulator alone (`cinedrone bench sim`, one thread)
+in the same run: the binding's overhead and what stepping on threads gains.
 
     python -m cinedrone.bench [--episodes 40] [--cli target/release/cinedrone]
 """
@@ -17,9 +17,9 @@ import numpy as np
 import cinedrone
 
 
-def python_steps_per_s(n_envs: int, episodes: int, world: str, route: str) -> float:
+def python_steps_per_s(n_envs: int, episodes: int, world: str, route: str, kind: str = "vector") -> float:
     rng = np.random.default_rng(7)
-    if n_envs == 1:
+    if n_envs == 1 and kind == "vector":
         env = cinedrone.make(world, route)
         steps, t = 0, time.perf_counter()
         for i in range(episodes):
@@ -30,7 +30,12 @@ def python_steps_per_s(n_envs: int, episodes: int, world: str, route: str) -> fl
                 if term or trunc:
                     break
         return steps / (time.perf_counter() - t)
-    venv = cinedrone.VectorEnv(n_envs, world, route)
+    if kind == "vector":
+        venv = cinedrone.VectorEnv(n_envs, world, route)
+    else:
+        import gymnasium
+
+        venv = gymnasium.vector.SyncVectorEnv([lambda: cinedrone.make(world, route) for _ in range(n_envs)])
     venv.reset(seed=0)
     steps, t = 0, time.perf_counter()
     # The same number of decision steps in all (autoreset steps count: they reset an env).
@@ -60,10 +65,12 @@ def main():
         print(f"{'rust bench sim (1 thread)':<28} {rust:>9.1f}")
     else:
         print(f"{'rust bench sim (1 thread)':<28} {'skipped':>9}  (no cinedrone binary: build it with `cargo build --release` or pass --cli PATH)")
-    for n in [1, 2, 4]:
-        sps = python_steps_per_s(n, a.episodes, world, route)
+    one = None
+    for label, n, kind in [("python env", 1, "vector"), ("python VectorEnv(2)", 2, "vector"), ("python SyncVectorEnv(2)", 2, "sync"), ("python VectorEnv(4)", 4, "vector")]:
+        sps = python_steps_per_s(n, a.episodes, world, route, kind)
+        one = one or sps
         ratio = f"  {sps / rust:.2f}x of rust" if rust else ""
-        print(f"{('python env' if n == 1 else f'python VectorEnv({n})'):<28} {sps:>9.1f}{ratio}")
+        print(f"{label:<28} {sps:>9.1f}  {sps / one:.2f}x one env{ratio}")
 
 
 if __name__ == "__main__":

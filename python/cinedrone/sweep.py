@@ -82,7 +82,7 @@ def run_sweep(*, worlds, gammas, seeds, route, episodes, eval_world, eval_seed, 
     else:
         try:
             import ray
-        except ModuleNotFoundError as e:
+        except ImportError as e:
             raise RayMissing("Ray is not installed: install the package's [ray] extra (pip install './python[ray]' or pip install 'ray>=2.9'), or run the cells one after another with --serial") from e
 
         if not ray.is_initialized():

@@ -357,6 +357,12 @@ fn stepped_tuple<'py>(py: Python<'py>, s: &Stepped) -> PyResult<Bound<'py, PyAny
     (obs_tuple(py, &s.obs)?, s.reward, s.terminated, s.truncated, info_json(&s.info)?).into_pyobject(py).map(|t| t.into_any())
 }
 
+/// What one env of a vector step did: stepped (with its info as JSON), or reset.
+enum Outcome {
+    Stepped(Box<Stepped>, String),
+    Reset(Box<Observation>),
+}
+
 /// The pickled history of each env: (seed or None, actions as bytes).
 type History = Vec<(Option<u64>, Vec<u8>)>;
 
@@ -581,15 +587,21 @@ impl VecSim {
         if actions.len() != n || resets.len() != n {
             return Err(CinedroneError::new_err(format!("actions: expected {n} actions and {n} resets, got {} and {}", actions.len(), resets.len())));
         }
-        let results: Vec<Result<Stepped, Observation>> = with_state(py, &self.state, |s| {
+        // The info's JSON is written on the worker threads too: it is the step's largest
+        // serial cost after the simulation.
+        let results: Vec<Outcome> = with_state(py, &self.state, |s| {
             let shots = s.cores.iter().zip(&actions).zip(&resets).enumerate().map(|(i, ((c, &a), r))| if r.is_some() { Ok(None) } else { c.check(a).map(Some).map_err(|e| e.context(format!("env {i}"))) }).collect::<anyhow::Result<Vec<_>>>()?;
             Ok(s.cores
                 .par_iter_mut()
                 .zip(shots)
                 .zip(resets.par_iter())
                 .map(|((c, shot), r)| match (r, shot) {
-                    (Some(seed), _) => Err(c.reset(*seed)),
-                    (None, Some(shot)) => Ok(c.step(shot)),
+                    (Some(seed), _) => Outcome::Reset(Box::new(c.reset(*seed))),
+                    (None, Some(shot)) => {
+                        let st = c.step(shot);
+                        let text = serde_json::to_string(&st.info).expect("a step record serialises");
+                        Outcome::Stepped(Box::new(st), text)
+                    }
                     (None, None) => unreachable!("checked above"),
                 })
                 .collect())
@@ -599,19 +611,19 @@ impl VecSim {
         let infos = PyList::empty(py);
         for r in results {
             match r {
-                Ok(s) => {
+                Outcome::Stepped(s, text) => {
                     rewards.push(s.reward);
                     terms.push(s.terminated);
                     truncs.push(s.truncated);
-                    infos.append(info_json(&s.info)?)?;
+                    infos.append(text)?;
                     obs.push(s.obs);
                 }
-                Err(o) => {
+                Outcome::Reset(o) => {
                     rewards.push(0.0);
                     terms.push(false);
                     truncs.push(false);
                     infos.append(py.None())?;
-                    obs.push(o);
+                    obs.push(*o);
                 }
             }
         }

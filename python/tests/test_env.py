@@ -85,3 +85,19 @@ def test_unseeded_reset_is_reproducible_after_a_seeded_one():
     env.reset(seed=9)
     b, _ = env.reset()
     np.testing.assert_array_equal(a["map"], b["map"])
+
+
+@pytest.mark.parametrize("mode", ["rgb_array", "rgb_array_list"])
+def test_check_env_with_rendering(mode):
+    # Through gymnasium.make, so the checker also tries the other render modes.
+    env = gymnasium.make("cinedrone/blockworld-train-path-v0", render_mode=mode).unwrapped
+    check_env(env)
+
+
+def test_a_pickled_env_matches_the_original():
+    import pickle
+
+    from gymnasium.utils.env_match import check_environments_match
+
+    env = cinedrone.make("blockworld-test1", "path")
+    check_environments_match(env, pickle.loads(pickle.dumps(env)), num_steps=12, seed=21)

@@ -83,3 +83,24 @@ def test_unknown_policy_name(cli):
     with pytest.raises(cinedrone.CinedroneError) as e:
         cinedrone.evaluate("blockworld-train", "path", "genius", episodes=1)
     assert str(e.value) == msg
+
+
+def test_sweep_without_ray_names_the_extra(tmp_path):
+    import sys
+
+    code = "import sys; sys.modules['ray'] = None; from cinedrone.sweep import main; sys.exit(main(['--out', sys.argv[1], '--seeds', '1', '--gammas', '0.9', '--episodes', '1']))"
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "sweep")], capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr
+    assert "Ray is not installed" in p.stderr and "[ray]" in p.stderr and "--serial" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_bench_says_when_it_has_no_rust_row(tmp_path):
+    import os
+    import sys
+
+    env = dict(os.environ, CARGO_TARGET_DIR=str(tmp_path), PATH=os.path.dirname(sys.executable))
+    p = subprocess.run([sys.executable, "-m", "cinedrone.bench", "--episodes", "2"], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "skipped" in p.stdout and "no cinedrone binary" in p.stdout
+    assert "SyncVectorEnv(2)" in p.stdout

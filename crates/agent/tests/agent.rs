@@ -136,3 +136,23 @@ fn a_checkpoint_continues_the_run_exactly() {
     let e = cinedrone_agent::train(job(&parts, 8, Some(other), true), &mut |_, _| {}).unwrap_err().to_string();
     assert!(e.contains("another config"), "{e}");
 }
+
+#[test]
+fn a_stopped_run_saves_its_checkpoint_and_resumes_to_the_same_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let whole = tmp.path().join("whole");
+    let stopped = tmp.path().join("stopped");
+    cinedrone_agent::train(job(&whole, 6, Some(small()), false), &mut |_, _| {}).unwrap();
+    // Stop after episode 3: not a checkpoint episode (every 2), so the stop itself saves.
+    let done = std::cell::Cell::new(0u64);
+    let e = cinedrone_agent::train_stoppable(job(&stopped, 6, Some(small()), false), &mut cinedrone_agent::run::builtin_source, &|| done.get() >= 3, &mut |_, _| done.set(done.get() + 1)).unwrap_err();
+    assert!(matches!(e, AgentError::Stopped { episodes: 3, .. }), "{e}");
+    assert!(e.to_string().contains("--resume"), "{e}");
+    let (info, _, _) = checkpoint::load(&stopped.join(files::CHECKPOINT)).unwrap();
+    assert_eq!(info.episodes_done, 3);
+    let r = cinedrone_agent::train(job(&stopped, 6, None, true), &mut |_, _| {}).unwrap();
+    assert_eq!(r.resumed_from, Some(3));
+    for f in [files::MODEL, files::METRICS] {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(stopped.join(f)).unwrap(), "{f} differs");
+    }
+}
