@@ -366,8 +366,20 @@ enum Outcome {
 /// The pickled history of each env: (seed or None, actions as bytes).
 type History = Vec<(Option<u64>, Vec<u8>)>;
 
-fn history(state: &State) -> History {
-    state.cores.iter().map(|c| (c.seed, c.actions.clone())).collect()
+/// Each env's history, for `__reduce__`; a closed env has none to give.
+fn pickled_history(py: Python<'_>, m: &Mutex<Option<State>>) -> PyResult<History> {
+    with_state(py, m, |s| Ok(s.cores.iter().map(|c| (c.seed, c.actions.clone())).collect())).map_err(|_| CinedroneError::new_err("a closed environment cannot be pickled"))
+}
+
+/// Renders the poses `pick` chooses from the state, in parallel: RGB bytes each.
+fn render_poses<'py>(py: Python<'py>, m: &Mutex<Option<State>>, pick: impl FnOnce(&State) -> Vec<Pose> + Send) -> PyResult<Vec<Bound<'py, PyBytes>>> {
+    let frames = with_state(py, m, |s| {
+        let poses = pick(s);
+        let cfg = s.cores[0].env.config().clone();
+        let r = s.renderer()?;
+        Ok(poses.par_iter().map(|p| r.frame(p, &cfg)).collect::<Vec<_>>())
+    })?;
+    Ok(frames.iter().map(|f| PyBytes::new(py, f)).collect())
 }
 
 /// One cinedrone environment: `Sim(world, route=None, config=None)`.
@@ -467,13 +479,7 @@ impl Sim {
         if stride == 0 {
             return Err(CinedroneError::new_err("stride: must be at least 1"));
         }
-        let frames = with_state(py, &self.state, |s| {
-            let poses = s.cores[0].step_poses(stride);
-            let cfg = s.cores[0].env.config().clone();
-            let r = s.renderer()?;
-            Ok(poses.par_iter().map(|p| r.frame(p, &cfg)).collect::<Vec<_>>())
-        })?;
-        Ok(frames.iter().map(|f| PyBytes::new(py, f)).collect())
+        render_poses(py, &self.state, |s| s.cores[0].step_poses(stride))
     }
 
     /// Frees the simulator; every later call but pickling's refusal raises.
@@ -484,7 +490,7 @@ impl Sim {
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
         let py = slf.py();
         let me = slf.borrow();
-        let h = with_state(py, &me.state, |s| Ok(history(s))).map_err(|_| CinedroneError::new_err("a closed environment cannot be pickled"))?;
+        let h = pickled_history(py, &me.state)?;
         let restore = py.import("cinedrone._cinedrone")?.getattr("_restore_sim")?;
         let (seed, actions) = h.into_iter().next().expect("one core");
         let r = &me.recipe;
@@ -534,11 +540,6 @@ impl VecSim {
     #[getter]
     fn num_envs(&self) -> usize {
         self.n
-    }
-    /// World name.
-    #[getter]
-    fn world(&self) -> String {
-        self.meta.world.clone()
     }
     /// Route name.
     #[getter]
@@ -633,13 +634,7 @@ impl VecSim {
     /// Every env's current camera frame, RGB bytes each (height × width × 3), rendered in
     /// parallel.
     fn render<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyBytes>>> {
-        let frames = with_state(py, &self.state, |s| {
-            let poses: Vec<Pose> = s.cores.iter().map(Core::pose_now).collect();
-            let cfg = s.cores[0].env.config().clone();
-            let r = s.renderer()?;
-            Ok(poses.par_iter().map(|p| r.frame(p, &cfg)).collect::<Vec<_>>())
-        })?;
-        Ok(frames.iter().map(|f| PyBytes::new(py, f)).collect())
+        render_poses(py, &self.state, |s| s.cores.iter().map(Core::pose_now).collect())
     }
 
     /// Frees the simulators; every later call raises.
@@ -650,7 +645,7 @@ impl VecSim {
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
         let py = slf.py();
         let me = slf.borrow();
-        let h = with_state(py, &me.state, |s| Ok(history(s))).map_err(|_| CinedroneError::new_err("a closed environment cannot be pickled"))?;
+        let h = pickled_history(py, &me.state)?;
         let restore = py.import("cinedrone._cinedrone")?.getattr("_restore_vec_sim")?;
         let h: Vec<(Option<u64>, Bound<'py, PyBytes>)> = h.into_iter().map(|(s, a)| (s, PyBytes::new(py, &a))).collect();
         let r = &me.recipe;
