@@ -12,6 +12,7 @@ use clap::Parser;
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
+    quiet_on_closed_pipe();
     let cli = cinedrone_cli::Cli::parse();
     match cinedrone_cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -20,4 +21,20 @@ fn main() -> ExitCode {
             ExitCode::from(cinedrone_cli::exit_code(&e))
         }
     }
+}
+
+/// A reader that stops early (`cinedrone worlds | head`) ends the process quietly, exit 0, as
+/// it does ripgrep. Rust ignores SIGPIPE, so a print to a closed pipe panics ("failed
+/// printing to stdout: Broken pipe"); this hook turns exactly that panic into the quiet exit
+/// and leaves every other panic (a bug) to the default hook. SIGPIPE itself stays ignored,
+/// so the servers and MAVLink links still see a closed socket as an error, not a kill.
+fn quiet_on_closed_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info.payload_as_str().unwrap_or_default();
+        if msg.starts_with("failed printing to std") && msg.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default(info)
+    }));
 }

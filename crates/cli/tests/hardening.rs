@@ -350,3 +350,23 @@ fn absurd_config_values_are_refused_by_name() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn a_closed_pipe_ends_the_command_quietly() {
+    // The reader is gone before the command prints (`cinedrone eval ... | head -0`): no panic,
+    // no message, exit 0. The table and the JSON record both go to the closed pipe.
+    for extra in [&[][..], &["--json"][..]] {
+        let mut child = Command::new(BIN)
+            .args(["eval", "--world", "blockworld-train", "--route", "path", "--episodes", "2", "--policy", "back,front"])
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("binary runs");
+        drop(child.stdout.take());
+        let out = child.wait_with_output().expect("binary ends");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{:?}: {err}", out.status);
+        assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
+    }
+}
