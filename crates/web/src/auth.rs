@@ -20,6 +20,19 @@ pub fn random_token() -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Creates `path` readable and writable by its owner only (mode 600) unless it exists, so a
+/// database that will hold tokens, names and ratings is never readable by other users of
+/// the machine, not even for a moment. SQLite gives its `-wal` and `-shm` files the mode of
+/// the database, so they are private too.
+pub fn create_private_file(path: &std::path::Path) -> std::io::Result<()> {
+    use std::os::unix::fs::OpenOptionsExt;
+    match std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(path) {
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(e) => Err(e),
+    }
+}
+
 /// Checks a token given on the command line: 8–128 characters of `[A-Za-z0-9_-]`, so that it
 /// survives a URL unescaped.
 pub fn validate_token(token: &str) -> Result<(), String> {

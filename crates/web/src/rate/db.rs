@@ -113,6 +113,7 @@ pub struct Db {
 impl Db {
     /// Opens (creating) the database at `path`.
     pub fn open(path: &Path) -> Result<Db, RateError> {
+        crate::auth::create_private_file(path).map_err(|e| RateError::db(path, e))?;
         let conn = Connection::open(path).map_err(|e| RateError::db(path, e))?;
         let db = Db { conn, path: path.to_path_buf() };
         db.conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(|e| db.err(e))?;

@@ -153,6 +153,7 @@ impl Db {
     pub fn open(path: &Path) -> Result<Db, DbError> {
         let name = path.display().to_string();
         let e = |x: rusqlite::Error| DbError { path: name.clone(), reason: x.to_string() };
+        crate::auth::create_private_file(path).map_err(|x| DbError { path: name.clone(), reason: x.to_string() })?;
         let conn = Connection::open(path).map_err(e)?;
         conn.pragma_update(None, "journal_mode", "WAL").map_err(e)?;
         conn.pragma_update(None, "synchronous", "FULL").map_err(e)?;
