@@ -26,6 +26,12 @@ fn the_api_needs_the_token_everywhere() {
     let (code, page) = http(&host, "GET", "/", Some(TOKEN), None);
     assert_eq!(code, 200);
     assert!(page.contains("rate the shots") && page.contains("/api/ratings"), "{page}");
+    // The page's URL holds the token: no Referer to other sites, no cached copy (issue 22,
+    // item 12).
+    let (code, raw) = raw_http(&host, format!("GET /?token={TOKEN} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes());
+    assert_eq!(code, 200);
+    let head = raw.split("\r\n\r\n").next().unwrap().to_ascii_lowercase();
+    assert!(head.contains("referrer-policy: no-referrer") && head.contains("cache-control: no-store"), "{head}");
     // Finish the run so the test ends cleanly.
     let id = run.next_open(0);
     assert_eq!(run.rate(id, 3, "closer").0, 200);

@@ -48,8 +48,13 @@ pub fn router(hub: Arc<Hub>, token: &str) -> Router {
         .with_state(hub)
 }
 
-async fn page() -> Html<&'static str> {
-    Html(PAGE)
+async fn page() -> Response {
+    let mut r = Html(PAGE).into_response();
+    // The page carries the token in its URL: keep it out of other sites' Referer headers and
+    // out of caches, as the study's page does.
+    r.headers_mut().insert(header::REFERRER_POLICY, header::HeaderValue::from_static("no-referrer"));
+    r.headers_mut().insert(header::CACHE_CONTROL, header::HeaderValue::from_static("no-store"));
+    r
 }
 
 #[derive(Deserialize)]
