@@ -19,12 +19,12 @@ object (picklable) or ``gymnasium.make_vec`` needs nothing.
 """
 
 from ._cinedrone import CinedroneError, __version__, builtin_worlds, run_cli
-from .env import SHOTS, CinedroneEnv, make
+from .env import SHOTS, CinedroneEnv, builtin_routes, make
 from .vector import VectorEnv
 from .train import evaluate, train
 
 #: (world, [routes]) of every built-in world, as `cinedrone worlds` lists them.
-BUILTIN_ROUTES = builtin_worlds()
+BUILTIN_ROUTES = list(builtin_routes().items())
 
 #: Gymnasium ids of the built-in worlds: ``cinedrone/WORLD-ROUTE-v0``.
 ENV_IDS = [f"cinedrone/{w}-{r}-v0" for w, routes in BUILTIN_ROUTES for r in routes]

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ._cinedrone import CinedroneError, Sim, builtin_worlds
+from ._cinedrone import Sim, builtin_worlds
 
 #: Shot names by action index.
 SHOTS = ("back", "front", "left", "right")

@@ -138,12 +138,14 @@ class VectorEnv(gym.vector.VectorEnv):
         for i, a in enumerate(acts):
             if not self._autoreset[i] and not 0 <= a <= 3:
                 raise ValueError(f"env {i}: action: must be 0-3 (0 back, 1 front, 2 left, 3 right), got {a}")
-        saved = self._save_generators()
+        # Generators move only where an env autoresets: save them only then.
+        saved = self._save_generators() if self._autoreset.any() else None
         resets = [self._draw(i) if self._autoreset[i] else None for i in range(n)]
         try:
             raw, rewards, terminated, truncated, texts = self._sim.step(acts, resets)
         except Exception:
-            self._restore_generators(saved)
+            if saved is not None:
+                self._restore_generators(saved)
             raise
         terminated = np.asarray(terminated, dtype=bool)
         truncated = np.asarray(truncated, dtype=bool)
