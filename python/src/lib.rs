@@ -159,8 +159,8 @@ fn map_bytes(obs: &Observation) -> Vec<u8> {
 }
 
 fn shot_of(action: i64) -> anyhow::Result<Shot> {
-    anyhow::ensure!((0..4).contains(&action), "action: must be 0-3 (0 back, 1 front, 2 left, 3 right), got {action}");
-    Ok(Shot::from_index(action as usize))
+    let bad = || anyhow::anyhow!("action: must be 0-3 (0 back, 1 front, 2 left, 3 right), got {action}");
+    usize::try_from(action).ok().and_then(|i| Shot::try_from(i).ok()).ok_or_else(bad)
 }
 
 /// What one step returns, before it is handed to Python.
@@ -231,10 +231,9 @@ impl Core {
     fn step(&mut self, shot: Shot) -> Stepped {
         let out = self.env.step(shot);
         self.actions.push(shot.index() as u8);
-        let collided = out.info.reward.collided;
         self.last = Some(out.info.clone());
         self.obs = Some(out.obs.clone());
-        Stepped { obs: out.obs, reward: out.reward, terminated: out.done && collided, truncated: out.done && !collided, info: out.info }
+        Stepped { obs: out.obs, reward: out.reward, terminated: out.terminated, truncated: out.truncated, info: out.info }
     }
 
     /// Plays a pickled history on this fresh env.
@@ -287,22 +286,15 @@ fn build(world: &str, route: Option<&str>, config: &ConfigSource) -> anyhow::Res
     Ok((env, recipe, meta))
 }
 
-/// The renderer's scene of one world, built on first use: the height map lives in the
-/// geometry's `Arc`, held beside the scene.
+/// The renderer's scene of one world, built on first use; it shares the world's map.
 struct Renderer {
-    // Field order matters: the scene borrows the geometry's map, so it is dropped first.
-    scene: Scene<'static>,
-    _geometry: Arc<Geometry>,
+    scene: Scene,
 }
 
 impl Renderer {
-    fn new(geometry: &Arc<Geometry>) -> anyhow::Result<Renderer> {
-        let geometry = geometry.clone();
-        // SAFETY: the map lives inside the `Arc` allocation held in `_geometry`, which never
-        // moves and outlives the scene (dropped first, by field order).
-        let map: &'static cinedrone_world::HeightMap = unsafe { &*(&geometry.world.map as *const _) };
-        let scene = Scene::new(map, &RenderConfig::default()).map_err(|e| anyhow::anyhow!("render: {e}"))?;
-        Ok(Renderer { scene, _geometry: geometry })
+    fn new(geometry: &Geometry) -> anyhow::Result<Renderer> {
+        let scene = Scene::new(geometry.world.map.clone(), &RenderConfig::default()).map_err(|e| anyhow::anyhow!("render: {e}"))?;
+        Ok(Renderer { scene })
     }
 
     fn frame(&self, pose: &Pose, cfg: &Config) -> Vec<u8> {

@@ -182,7 +182,7 @@ impl Dqn {
         let (mut steps, mut rated, mut total, mut handcrafted, mut collided) = (0u32, 0u32, 0.0f64, 0.0f64, false);
         loop {
             // act: ε-greedy (one uniform draw always, a second when exploring).
-            let a = if self.rng.random::<f64>() < epsilon { Shot::from_index(self.rng.random_range(0..ACTIONS)) } else { greedy(&actor.q_values(&s)) };
+            let a = if self.rng.random::<f64>() < epsilon { Shot::ALL[self.rng.random_range(0..ACTIONS)] } else { greedy(&actor.q_values(&s)) };
             // step
             let out = env.step(a);
             let s2 = State::from(&out.obs);
@@ -191,7 +191,9 @@ impl Dqn {
             collided |= out.info.reward.collided;
             // rate, then store
             if let Rated::Reward(r) = source.reward(i, &out)? {
-                let t = Transition { s, a: a.index() as u8, r: r as f32, s2, done: out.done };
+                // Both ends stop the TD target's bootstrap, as in the paper's DQN: a truncated
+                // episode counts as terminal too.
+                let t = Transition { s, a: a.index() as u8, r: r as f32, s2, done: out.done() };
                 self.replay.push(t);
                 if self.cfg.mirror_replay {
                     self.replay.push(t.mirrored());
@@ -200,7 +202,7 @@ impl Dqn {
                 total += r;
             }
             s = s2;
-            if out.done {
+            if out.done() {
                 break;
             }
         }

@@ -51,9 +51,9 @@ impl State {
 
 /// The action that mirrors `a` left–right: left ↔ right, back and front unchanged.
 pub fn mirror_action(a: u8) -> u8 {
-    match Shot::from_index(a as usize) {
-        Shot::Left => Shot::Right.index() as u8,
-        Shot::Right => Shot::Left.index() as u8,
+    match Shot::try_from(a as usize) {
+        Ok(Shot::Left) => Shot::Right.index() as u8,
+        Ok(Shot::Right) => Shot::Left.index() as u8,
         _ => a,
     }
 }
@@ -317,7 +317,7 @@ pub fn greedy(q: &[f32]) -> Shot {
             best = k;
         }
     }
-    Shot::from_index(best)
+    Shot::ALL[best]
 }
 
 #[cfg(test)]

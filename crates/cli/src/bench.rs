@@ -148,7 +148,7 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
                 let obs = env.observe();
                 let shot: Shot = cinedrone_sim::Policy::act(&mut policy, &obs);
                 let out = env.step(shot);
-                if out.done {
+                if out.done() {
                     break;
                 }
                 captured.push((env.planner().clone(), env.plan_request()));

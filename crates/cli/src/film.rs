@@ -134,8 +134,8 @@ fn label(env: &Env, episode: &EpisodeArgs) -> String {
     format!("{} / {}   {}   seed {}", env.geometry().world.name, env.route_name(), episode.policy.as_deref().unwrap_or("flight"), episode.seed)
 }
 
-fn scene<'a>(env: &'a Env) -> Result<Scene<'a>> {
-    Ok(Scene::new(&env.geometry().world.map, &RenderConfig::default())?)
+fn scene(env: &Env) -> Result<Scene> {
+    Ok(Scene::new(env.geometry().world.map.clone(), &RenderConfig::default())?)
 }
 
 /// `cinedrone film`.

@@ -412,10 +412,13 @@ impl Sitl<'_> {
                 }
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => self.setpoint(&sp),
-            MavMessage::NAMED_VALUE_INT(nv) if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(SHOT_VALUE_NAME) && (0..4).contains(&nv.value) => {
-                let stamped = nv.time_boot_ms as f64 / 1000.0;
-                let t = if nv.time_boot_ms > 0 && (stamped - self.tv).abs() < 2.0 { stamped } else { self.tv };
-                self.announced.push((t, Shot::from_index(nv.value as usize)));
+            MavMessage::NAMED_VALUE_INT(nv) if nv.name.to_str().map(|s| s.trim_end_matches('\0')) == Ok(SHOT_VALUE_NAME) => {
+                // A value that names no shot is a peer's mistake: not announced, not fatal.
+                if let Some(shot) = usize::try_from(nv.value).ok().and_then(|i| Shot::try_from(i).ok()) {
+                    let stamped = nv.time_boot_ms as f64 / 1000.0;
+                    let t = if nv.time_boot_ms > 0 && (stamped - self.tv).abs() < 2.0 { stamped } else { self.tv };
+                    self.announced.push((t, shot));
+                }
             }
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
                 let tc1 = (self.tv * 1e9) as i64;

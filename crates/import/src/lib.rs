@@ -304,7 +304,7 @@ fn import_as(path: &Path, format: SourceFormat, opts: &ImportOptions, progress: 
         },
         (None, None) => None,
     };
-    let world = World { name, description, map, routes, geo };
+    let world = World { name, description, map: std::sync::Arc::new(map), routes, geo };
     let report = ImportReport { format, source, units: hu, vertical_units: vu, units_from, origin, points, ground: done.ground, filled_cells: done.filled_cells, off_map_cells: done.off_map_cells, warnings };
     Ok(Imported { world, report })
 }

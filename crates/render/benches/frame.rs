@@ -18,9 +18,9 @@ fn frame(c: &mut Criterion) {
         let feet = p.extend(0.0);
         // The ideal back shot: 8 m behind, 20° above the actor's centre.
         let drone = feet + (-heading * 8.0).extend(0.9 + 8.0 * 20f64.to_radians().tan());
-        let scene = Scene::new(&w.map, &RenderConfig::default()).expect("default render config");
+        let scene = Scene::new(w.map.clone(), &RenderConfig::default()).expect("default render config");
         // Preparing the scene (pyramid, shadow heights, top-face light) happens once a clip.
-        c.bench_function(&format!("scene {world}"), |b| b.iter(|| Scene::new(&w.map, &RenderConfig::default()).expect("valid")));
+        c.bench_function(&format!("scene {world}"), |b| b.iter(|| Scene::new(w.map.clone(), &RenderConfig::default()).expect("valid")));
         let view = View::gimbal(drone, feet, &actor, &camera);
         let fig = Figure::actor(feet, &actor);
         let mut out = scene.render(&view, Some(&fig));

@@ -88,10 +88,6 @@ impl Shot {
     /// All shots, by action index.
     pub const ALL: [Shot; 4] = [Shot::Back, Shot::Front, Shot::Left, Shot::Right];
 
-    /// The shot of an action index (0–3).
-    pub fn from_index(i: usize) -> Shot {
-        Shot::ALL[i % 4]
-    }
     /// Action index.
     pub fn index(self) -> usize {
         self as usize
@@ -186,10 +182,21 @@ pub struct StepOutcome {
     pub obs: Observation,
     /// The step's reward R.
     pub reward: f64,
-    /// Whether the episode ended (collision or last step).
-    pub done: bool,
+    /// Whether the episode ended in a terminal state: the drone collided (Gymnasium's
+    /// `terminated`).
+    pub terminated: bool,
+    /// Whether the episode was cut off by its length, `steps_per_episode` steps, without a
+    /// collision (Gymnasium's `truncated`).
+    pub truncated: bool,
     /// Details.
     pub info: StepInfo,
+}
+
+impl StepOutcome {
+    /// Whether the episode is over, either way.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -203,12 +210,29 @@ struct State {
     plan: Plan,
     shot: Shot,
     count: u32,
-    done: bool,
+    /// The episode ended by a collision.
+    terminated: bool,
+    /// The episode ended by its length.
+    truncated: bool,
     /// Azimuth (rad, world frame) of the shot target around the actor, turned toward the
     /// selected shot's azimuth no faster than `planner.target_speed_fraction` allows.
     az: f64,
     /// Plans rejected by the safety layer in the current step.
     interventions: u32,
+}
+
+/// An action index that names no shot (the shots are 0–3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("action {0} is not a shot: must be 0-3 (0 back, 1 front, 2 left, 3 right)")]
+pub struct NotAShot(pub usize);
+
+impl TryFrom<usize> for Shot {
+    type Error = NotAShot;
+
+    /// The shot of an action index: 0 back, 1 front, 2 left, 3 right.
+    fn try_from(i: usize) -> Result<Shot, NotAShot> {
+        Shot::ALL.get(i).copied().ok_or(NotAShot(i))
+    }
 }
 
 /// The environment. Clone it to branch a simulation.
@@ -243,7 +267,9 @@ impl Env {
             plan: Plan { t0: 0.0, dt: 1.0, points: vec![DVec3::ZERO] },
             shot: Shot::Back,
             count: 0,
-            done: true,
+            // Not started: the episode counts as over until `reset`.
+            terminated: false,
+            truncated: true,
             az: 0.0,
             interventions: 0,
         };
@@ -273,7 +299,7 @@ impl Env {
     }
     /// Whether the episode has ended.
     pub fn done(&self) -> bool {
-        self.st.done
+        self.st.terminated || self.st.truncated
     }
     /// Current drone position.
     pub fn drone_pos(&self) -> DVec3 {
@@ -336,8 +362,21 @@ impl Env {
         let pos = start_position(&cfg, &self.target_rules(), actor.pos, actor.heading);
         let mut planner = AnyPlanner::from_config(&cfg.planner);
         planner.reset();
-        self.st =
-            State { t: 0.0, tick: 0, step: 0, actor, drone: Drone { pos, vel: DVec3::ZERO }, planner, plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![pos, pos] }, shot: Shot::Back, count: 0, done: false, az: 0.0, interventions: 0 };
+        self.st = State {
+            t: 0.0,
+            tick: 0,
+            step: 0,
+            actor,
+            drone: Drone { pos, vel: DVec3::ZERO },
+            planner,
+            plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![pos, pos] },
+            shot: Shot::Back,
+            count: 0,
+            terminated: false,
+            truncated: false,
+            az: 0.0,
+            interventions: 0,
+        };
         self.st.az = self.st.actor.forecast_heading() + Shot::Back.azimuth_offset();
         self.observe()
     }
@@ -480,7 +519,21 @@ impl Env {
         let mut planner = AnyPlanner::from_config(&cfg.planner);
         planner.reset();
         let actor = Actor::observed(feet, heading, 0.0);
-        self.st = State { t: 0.0, tick: 0, step: 0, actor, drone, planner, plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![drone.pos, drone.pos] }, shot: Shot::Back, count: 0, done: false, az: 0.0, interventions: 0 };
+        self.st = State {
+            t: 0.0,
+            tick: 0,
+            step: 0,
+            actor,
+            drone,
+            planner,
+            plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![drone.pos, drone.pos] },
+            shot: Shot::Back,
+            count: 0,
+            terminated: false,
+            truncated: false,
+            az: 0.0,
+            interventions: 0,
+        };
         self.st.az = heading + Shot::Back.azimuth_offset();
         self.observe()
     }
@@ -527,9 +580,9 @@ impl Env {
         let prev = self.st.shot;
         let switched = action != prev;
         let count = if action == prev { self.st.count + 1 } else { 1 };
-        if self.st.done {
+        if self.done() {
             let info = StepInfo { step: self.st.step, shot: prev, prev_shot: prev, count: self.st.count, switched: false, switch_180: false, reward: RewardBreakdown::default(), safety_interventions: 0, frames: vec![] };
-            return StepOutcome { obs: self.observe(), reward: 0.0, done: true, info };
+            return StepOutcome { obs: self.observe(), reward: 0.0, terminated: self.st.terminated, truncated: self.st.truncated, info };
         }
         self.decide(action);
         let dt = cfg.time.tick_s;
@@ -556,10 +609,10 @@ impl Env {
         }
         let metrics: Vec<FrameMetrics> = frames.iter().map(|f| f.metrics).collect();
         let reward = step_reward(&cfg.reward, &metrics, count);
-        let done = reward.collided || self.st.step >= cfg.time.steps_per_episode;
-        self.st.done = done;
+        self.st.terminated = reward.collided;
+        self.st.truncated = !reward.collided && self.st.step >= cfg.time.steps_per_episode;
         let info = StepInfo { step: self.st.step, shot: action, prev_shot: prev, count, switched, switch_180: switched && prev.opposite(action), reward, safety_interventions: self.st.interventions, frames };
-        StepOutcome { obs: self.observe(), reward: reward.total, done, info }
+        StepOutcome { obs: self.observe(), reward: reward.total, terminated: self.st.terminated, truncated: self.st.truncated, info }
     }
 }
 
@@ -780,7 +833,7 @@ mod tests {
         }
         let mut routes = BTreeMap::new();
         routes.insert("east".into(), Route { points: vec![DVec2::new(17.0, 20.0), DVec2::new(58.0, 20.0)] });
-        World { name: "edge".into(), description: String::new(), map, routes, geo: None }
+        World { name: "edge".into(), description: String::new(), map: std::sync::Arc::new(map), routes, geo: None }
     }
 
     #[test]

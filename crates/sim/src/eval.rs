@@ -37,9 +37,10 @@ pub fn run_episode(env: &mut Env, policy: &mut dyn Policy, seed: u64, policy_see
     loop {
         let a = policy.act(&obs);
         let out = env.step(a);
+        let done = out.done();
         obs = out.obs;
         steps.push(out.info);
-        if out.done {
+        if done {
             return steps;
         }
     }

@@ -53,7 +53,7 @@ impl Policy for RandomPolicy {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
     fn act(&mut self, _obs: &Observation) -> Shot {
-        Shot::from_index(self.rng.random_range(0..4))
+        Shot::ALL[self.rng.random_range(0..4)]
     }
 }
 
@@ -131,7 +131,7 @@ fn search(env: &Env, depth: usize) -> (f64, Vec<Shot>) {
     let branch = |shot: Shot| {
         let mut child = env.clone();
         let out = child.step(shot);
-        let (rest, mut seq) = if out.done { (0.0, vec![]) } else { search(&child, depth + 1) };
+        let (rest, mut seq) = if out.done() { (0.0, vec![]) } else { search(&child, depth + 1) };
         seq.insert(0, shot);
         (out.reward + rest, seq)
     };
@@ -217,10 +217,10 @@ impl Bnb {
             }
             let mut child = env.clone();
             let out = child.step(a);
-            if out.done {
+            if out.done() {
                 self.found(prefix + out.reward);
             }
-            Some((a, child, out.reward, out.done))
+            Some((a, child, out.reward, out.done()))
         };
         let mut kids: Vec<(Shot, Env, f64, bool)> = if depth == 0 { Shot::ALL.par_iter().filter_map(|&a| simulate(a)).collect() } else { Shot::ALL.iter().filter_map(|&a| simulate(a)).collect() };
         // Best bound first: the most promising branch sets the incumbent the others face.

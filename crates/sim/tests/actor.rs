@@ -47,7 +47,7 @@ fn the_actor_is_never_still_for_more_than_a_few_seconds() {
                         }
                         last = Some(f.actor);
                     }
-                    if out.done {
+                    if out.done() {
                         break;
                     }
                 }

@@ -37,12 +37,12 @@ fn every_flown_plan_passes_the_collision_rule_and_targets_are_free() {
                         assert!(!collides(map, t, r), "{name}/{route} seed {seed}: target inside an obstacle at {t:?}");
                         targets += 1;
                     }
-                    let out = env.step(Shot::from_index(rng.random_range(0..4)));
+                    let out = env.step(Shot::ALL[rng.random_range(0..4)]);
                     assert!(!out.info.reward.collided, "{name}/{route} seed {seed}: collided in step {}", out.info.step);
                     // The plan in flight, flown on from here, stays clear until the drone rests.
                     assert!(plan_is_clear(map, env.drone(), env.plan(), env.time(), dt, &cfg.drone, margin), "{name}/{route} seed {seed}: the plan in flight after step {} fails the check", out.info.step);
                     plans += 1;
-                    if out.done {
+                    if out.done() {
                         break;
                     }
                 }
@@ -69,7 +69,7 @@ fn without_the_safety_layer_the_same_check_can_fail() {
             if out.info.reward.collided || !plan_is_clear(map, env.drone(), env.plan(), env.time(), cfg.time.tick_s, &cfg.drone, cfg.planner.safety_margin_m) {
                 failures += 1;
             }
-            if out.done {
+            if out.done() {
                 break;
             }
         }

@@ -24,6 +24,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use tiff::decoder::{Decoder, DecodingResult, Limits};
@@ -359,7 +360,7 @@ pub fn load(path: &Path) -> Result<World, WorldError> {
         })?;
         routes.insert(name, route);
     }
-    Ok(World { name: doc.name, description: doc.description, map, routes, geo: doc.geo })
+    Ok(World { name: doc.name, description: doc.description, map: Arc::new(map), routes, geo: doc.geo })
 }
 
 #[cfg(test)]
@@ -372,7 +373,7 @@ mod tests {
         map.fill_rect(2.0, 20.0, 4.0, 22.0, 2.0, ObjectClass::Tree);
         let mut routes = BTreeMap::new();
         routes.insert("walk".into(), Route { points: vec![DVec2::new(5.0, 2.0), DVec2::new(8.0, 28.0)] });
-        World { name: "small".into(), description: "test".into(), map, routes, geo: None }
+        World { name: "small".into(), description: "test".into(), map: Arc::new(map), routes, geo: None }
     }
 
     #[test]
@@ -429,7 +430,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut w = small_world();
         w.routes.clear();
-        w.map = HeightMap::flat(1, 1, 1.0);
+        w.map = Arc::new(HeightMap::flat(1, 1, 1.0));
         let p = dir.path().join("tiny.world.toml");
         save(&w, &p).unwrap();
         let e = load(&p).unwrap_err().to_string();

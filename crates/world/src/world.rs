@@ -2,6 +2,7 @@
 //! implicit route [`ROAM`], the roaming actor, which needs no waypoints.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use crate::{DVec2, HeightMap, WorldError};
 
@@ -45,8 +46,9 @@ pub struct World {
     pub name: String,
     /// One line saying what the world is.
     pub description: String,
-    /// The terrain.
-    pub map: HeightMap,
+    /// The terrain, shared: the simulator's geometry, the renderer's scenes and a flight all
+    /// read this one map (cloning a `World` does not copy it).
+    pub map: Arc<HeightMap>,
     /// Named routes, without the implicit `roam`.
     pub routes: BTreeMap<String, Route>,
     /// Where the world lies on Earth, if known (a world file's `[geo]` table; `import` fills

@@ -34,6 +34,7 @@ mod tests;
 mod view;
 
 use std::ops::ControlFlow;
+use std::sync::Arc;
 
 use cinedrone_sim::config::{ActorConfig, CameraConfig};
 use cinedrone_world::raycast::traverse;
@@ -103,9 +104,12 @@ struct Hit {
 }
 
 /// A height map prepared for rendering: the pyramid of maximum heights, the shadow heights,
-/// the light on every top face and the colour tables. Build it once per world and light; it renders any number of frames.
-pub struct Scene<'a> {
-    map: &'a HeightMap,
+/// the light on every top face and the colour tables. Build it once per world and light; it
+/// renders any number of frames. It shares the world's map (an `Arc`, as parry's
+/// `SharedShape` shares a shape), so it can be kept beside the simulator for as long as
+/// frames are wanted, with no borrow to outlive.
+pub struct Scene {
+    map: Arc<HeightMap>,
     cfg: RenderConfig,
     sun: DVec3,
     tan_el: f64,
@@ -125,12 +129,14 @@ pub struct Scene<'a> {
     to_srgb: Vec<u8>,
 }
 
-impl<'a> Scene<'a> {
+impl Scene {
     /// Prepares `map` for rendering with `cfg`'s light. Computing the shadow heights costs
     /// one short grid walk per cell toward the sun (tens of milliseconds for the largest
     /// built-in world, in parallel).
-    pub fn new(map: &'a HeightMap, cfg: &RenderConfig) -> Result<Scene<'a>, RenderConfigError> {
+    pub fn new(map: Arc<HeightMap>, cfg: &RenderConfig) -> Result<Scene, RenderConfigError> {
         cfg.validate()?;
+        let map_arc = map;
+        let map = &*map_arc;
         let sun = cfg.sun_dir();
         let horiz = (sun.x * sun.x + sun.y * sun.y).sqrt();
         let tan_el = if horiz > 1e-9 { sun.z / horiz } else { f64::INFINITY };
@@ -148,12 +154,12 @@ impl<'a> Scene<'a> {
         // where a viewer expects it and the edge of the data is still visible.
         let outside_albedo = lin3([128, 138, 112]);
         let to_srgb = (0..SRGB_LUT).map(|i| linear_to_srgb(i as f64 / (SRGB_LUT - 1) as f64)).collect();
-        Ok(Scene { map, cfg: cfg.clone(), sun, tan_el, hmax, grid, shadow, top_light, top_albedo, wall_albedo, outside_albedo, zenith: lin3([78, 132, 204]), horizon: lin3([196, 216, 234]), to_srgb })
+        Ok(Scene { map: map_arc.clone(), cfg: cfg.clone(), sun, tan_el, hmax, grid, shadow, top_light, top_albedo, wall_albedo, outside_albedo, zenith: lin3([78, 132, 204]), horizon: lin3([196, 216, 234]), to_srgb })
     }
 
     /// The height map.
     pub fn map(&self) -> &HeightMap {
-        self.map
+        &self.map
     }
 
     /// The render settings.
@@ -282,7 +288,7 @@ impl<'a> Scene<'a> {
     }
 
     fn shade_terrain(&self, h: &Hit, caster: Option<&Figure>) -> [f32; 3] {
-        let map = self.map;
+        let map = &*self.map;
         let (r, c) = (h.r, h.c);
         let i = r * map.cols() + c;
         let class = map.class(r, c);

@@ -10,7 +10,7 @@ fn small_camera() -> CameraConfig {
 #[test]
 fn sky_above_the_horizon_when_looking_level() {
     let map = HeightMap::flat(100, 100, 1.0);
-    let scene = Scene::new(&map, &RenderConfig::default()).unwrap();
+    let scene = Scene::new(Arc::new(map.clone()), &RenderConfig::default()).unwrap();
     let cam = small_camera();
     let eye = DVec3::new(50.0, 20.0, 3.0);
     let view = View::look_at(eye, eye + DVec3::Y, &cam);
@@ -30,7 +30,7 @@ fn sky_above_the_horizon_when_looking_level() {
 #[test]
 fn unoccluded_actor_fills_the_image_centre() {
     let map = HeightMap::flat(100, 100, 1.0);
-    let scene = Scene::new(&map, &RenderConfig::default()).unwrap();
+    let scene = Scene::new(Arc::new(map.clone()), &RenderConfig::default()).unwrap();
     let (actor, cam) = (ActorConfig::default(), small_camera());
     let feet = DVec3::new(50.0, 50.0, 0.0);
     let drone = DVec3::new(50.0, 42.0, 0.9 + 8.0 * 20f64.to_radians().tan());
@@ -50,7 +50,7 @@ fn unoccluded_actor_fills_the_image_centre() {
 fn a_wall_between_actor_and_camera_removes_it_from_the_mask() {
     let mut map = HeightMap::flat(60, 60, 1.0);
     map.fill_rect(34.0, 20.0, 35.0, 40.0, 10.0, ObjectClass::Building);
-    let scene = Scene::new(&map, &RenderConfig::default()).unwrap();
+    let scene = Scene::new(Arc::new(map.clone()), &RenderConfig::default()).unwrap();
     let (actor, cam) = (ActorConfig::default(), small_camera());
     let feet = DVec3::new(30.0, 30.0, 0.0);
     let view = View::gimbal(DVec3::new(38.0, 30.0, 3.8), feet, &actor, &cam);
@@ -64,7 +64,7 @@ fn a_wall_between_actor_and_camera_removes_it_from_the_mask() {
 #[test]
 fn output_is_deterministic_and_independent_of_threads() {
     let world = cinedrone_world::generate::builtin("blockworld-train").unwrap();
-    let scene = Scene::new(&world.map, &RenderConfig::default()).unwrap();
+    let scene = Scene::new(world.map.clone(), &RenderConfig::default()).unwrap();
     let (actor, cam) = (ActorConfig::default(), small_camera());
     let route = &world.routes["path"];
     let feet = route.point_at(60.0).extend(0.0);
@@ -82,7 +82,7 @@ fn the_ray_walk_agrees_with_the_worlds_grid_ray_cast() {
     // The pyramid walk must find exactly what `raycast::first_hit` finds on the plain grid.
     let world = cinedrone_world::generate::builtin("neighborhood").unwrap();
     let map = &world.map;
-    let scene = Scene::new(map, &RenderConfig::default()).unwrap();
+    let scene = Scene::new(world.map.clone(), &RenderConfig::default()).unwrap();
     let mut state = 0x1234_5678_9abc_def0u64;
     let mut rnd = || {
         state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -123,7 +123,7 @@ fn shadows_fall_away_from_the_sun() {
     let mut map = HeightMap::flat(80, 80, 1.0);
     map.fill_rect(38.0, 38.0, 42.0, 42.0, 12.0, ObjectClass::Building);
     let cfg = RenderConfig::default();
-    let scene = Scene::new(&map, &cfg).unwrap();
+    let scene = Scene::new(Arc::new(map.clone()), &cfg).unwrap();
     let sun = cfg.sun_dir();
     let away = DVec2::new(-sun.x, -sun.y).normalize();
     let shade_at = |p: DVec2| {
@@ -164,7 +164,7 @@ pub(crate) fn presence_cases() -> Vec<(String, f64, f64)> {
     poses.push(("wall to the chest", &half_wall, DVec3::new(40.0, 30.0, 1.6)));
     poses.push(("wall hides the right half", &side_wall, DVec3::new(40.0, 30.0, 2.0)));
     for (label, map, cam) in poses {
-        let scene = Scene::new(map, &RenderConfig::default()).unwrap();
+        let scene = Scene::new(Arc::new(map.clone()), &RenderConfig::default()).unwrap();
         let feet = feet2.extend(0.0);
         let view = View::gimbal(cam, feet, &actor, &camera);
         let rendered = scene.render(&view, Some(&Figure::actor(feet, &actor))).presence();
@@ -202,7 +202,7 @@ fn episode_presence_agreement() {
         let w = cinedrone_world::generate::builtin(world).unwrap();
         let geo = Arc::new(cinedrone_sim::Geometry::new(w, &cfg));
         let mut env = cinedrone_sim::Env::new(geo.clone(), Arc::new(cfg.clone()), route).unwrap();
-        let scene = Scene::new(&geo.world.map, &RenderConfig::default()).unwrap();
+        let scene = Scene::new(geo.world.map.clone(), &RenderConfig::default()).unwrap();
         let (mut open, mut part, mut far_open) = (vec![], vec![], vec![]);
         for seed in 0..4u64 {
             let mut policy = cinedrone_sim::policy::RandomPolicy::default();

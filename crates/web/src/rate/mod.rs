@@ -339,6 +339,9 @@ pub struct HumanSource {
     geometry: Arc<Geometry>,
     sim: cinedrone_sim::Config,
     render: RenderConfig,
+    /// The world's scene, built on the first step that is played and kept for the run (the
+    /// shadow heights cost tens of milliseconds on the largest worlds).
+    scene: std::sync::OnceLock<Scene>,
     jpeg_quality: u8,
 }
 
@@ -353,7 +356,7 @@ fn db_err(e: RateError) -> AgentError {
 impl HumanSource {
     /// A source for the run of `ctx`, feeding `hub`.
     pub fn new(hub: Arc<Hub>, ctx: &SourceContext) -> HumanSource {
-        HumanSource { hub, geometry: ctx.geometry.clone(), sim: ctx.config.sim.clone(), render: RenderConfig::default(), jpeg_quality: ctx.config.rate.jpeg_quality }
+        HumanSource { hub, geometry: ctx.geometry.clone(), sim: ctx.config.sim.clone(), render: RenderConfig::default(), scene: std::sync::OnceLock::new(), jpeg_quality: ctx.config.rate.jpeg_quality }
     }
 
     fn frame_jpeg(&self, scene: &Scene, pose: &Pose, header: &serde_json::Value) -> Vec<u8> {
@@ -377,7 +380,13 @@ impl HumanSource {
         if frames.is_empty() {
             return Ok(());
         }
-        let scene = Scene::new(&self.geometry.world.map, &self.render).map_err(|e| AgentError::Interrupted { reason: e.to_string() })?;
+        let scene = match self.scene.get() {
+            Some(s) => s,
+            None => {
+                let s = Scene::new(self.geometry.world.map.clone(), &self.render).map_err(|e| AgentError::Interrupted { reason: e.to_string() })?;
+                self.scene.get_or_init(|| s)
+            }
+        };
         let tick = self.sim.time.tick_s;
         let t0 = frames[0].t - tick;
         let sim_len = frames.last().unwrap().t - t0;

@@ -55,6 +55,7 @@ pub fn builtin(name: &str) -> Result<World, WorldError> {
         "neighborhood" => neighborhood::generate(&mut rng),
         _ => unreachable!("every BUILTINS entry has a generator"),
     };
+    let map = std::sync::Arc::new(map);
     let world = match seed {
         Some(seed) => World { name: name.to_string(), description: format!("{} generator with seed {seed} (a fresh layout)", b.name), map, routes, geo: None },
         None => World { name: b.name.to_string(), description: b.description.to_string(), map, routes, geo: None },
