@@ -26,9 +26,11 @@
 //! stop at an iteration cap or when the largest waypoint update is below a threshold, are
 //! kept inside the map, and are finally re-timed along their geometric path within a
 //! fraction of the drone's speed and acceleration limits (`retime`), so what the controller
-//! receives is flyable with authority to spare. Each segment also pays the obstacle cost at
-//! its stopping point, its braking distance ahead (speed-dependent clearance), and the distance field is read with its
-//! measured error against the exact geometry subtracted.
+//! receives is flyable with authority to spare (the re-timing and the map bounds are in
+//! `limits`, shared with the simulator's safety layer). With `braking_clearance` (off by
+//! default), each segment also pays the obstacle cost at its stopping point, its braking
+//! distance ahead. The distance field is read with its measured error against the exact
+//! geometry subtracted.
 
 use std::sync::Arc;
 
@@ -37,6 +39,7 @@ use cinedrone_world::distance::DF_OVERSTATEMENT;
 use serde::{Deserialize, Serialize};
 
 use crate::banded::{BandedCholesky, BandedSpd};
+use crate::limits::{plan_bounds, within_limits};
 use crate::{Plan, PlanRequest, Planner, Scene};
 
 /// CHOMP weights and limits (the `[planner.chomp]` table). Valid ranges: weights (λ, w, η)
@@ -159,7 +162,11 @@ impl ChompConfig {
     }
 }
 
-/// Bound on how fast the interpolated distance field changes per metre.
+/// Bound on how fast the interpolated distance field changes per metre, √3. The voxel
+/// samples are distances, so two neighbours differ by at most the voxel size; each partial
+/// derivative of the trilinear interpolant is a weighted mean of such differences over the
+/// voxel size, so at most 1 in size, and the gradient, three of them, at most √3 in length.
+/// The early exits below skip a sample only where this bound proves it clear of ε.
 const LIPSCHITZ: f64 = 1.7320508075688772;
 
 /// Slack (m) added to the distance in the early-exit bounds, for the rounding of a sample's
@@ -588,85 +595,6 @@ impl ChompPlanner {
             *p = p.clamp(b.lo, b.hi);
         }
     }
-}
-
-/// An axis-aligned box the drone's centre must stay in.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Bounds {
-    /// Lower corner.
-    pub lo: DVec3,
-    /// Upper corner.
-    pub hi: DVec3,
-}
-
-/// Re-times `x` (free waypoints after `pos`) so that its finite-difference speeds and
-/// accelerations, starting from velocity `vel`, stay within the limits and the drone stays
-/// inside `bounds`: each waypoint is approached as closely as the limits allow, and the speed
-/// toward a bound never exceeds what the drone can still brake from before reaching it.
-pub fn within_limits(pos: DVec3, vel: DVec3, x: &[DVec3], dt: f64, max_speed: f64, max_accel: f64, bounds: Bounds) -> Vec<DVec3> {
-    let mut out = Vec::with_capacity(x.len());
-    let (mut p, mut v) = (pos, vel.clamp_length_max(max_speed));
-    // Braking deceleration per axis: up to three axes may brake at once and share the
-    // vector limit.
-    let a_brake = max_accel * 0.5;
-    for target in x {
-        let mut v_want = (*target - p) / dt;
-        let mut braking = [false; 3];
-        // The fastest speed toward a bound from which the drone can still stop in time, and
-        // that never passes it within one step.
-        let cap = |axis: usize, toward_lo: bool| {
-            let room = (if toward_lo { p[axis] - bounds.lo[axis] } else { bounds.hi[axis] - p[axis] }).max(0.0);
-            // The discrete braking curve: v such that after one step at v the drone can
-            // still stop within the room left, v² = 2·a·(room − v·dt).
-            let ad = a_brake * dt;
-            (-ad + (ad * ad + 2.0 * a_brake * room).sqrt()).min(room / dt)
-        };
-        for axis in 0..3 {
-            let c = cap(axis, v_want[axis] < 0.0);
-            if v_want[axis].abs() > c {
-                v_want[axis] = c * v_want[axis].signum();
-            }
-            // Already too fast toward a bound: this axis must brake first.
-            if v[axis].abs() > cap(axis, v[axis] < 0.0) {
-                braking[axis] = true;
-            }
-        }
-        // Braking axes get their acceleration first; the others share what is left.
-        let a_all = (v_want - v) / dt;
-        let (mut a_brk, mut a_free) = (DVec3::ZERO, a_all);
-        for axis in 0..3 {
-            if braking[axis] {
-                a_brk[axis] = a_all[axis];
-                a_free[axis] = 0.0;
-            }
-        }
-        let a_brk = a_brk.clamp_length_max(max_accel);
-        let budget = (max_accel * max_accel - a_brk.length_squared()).max(0.0).sqrt();
-        let a = a_brk + a_free.clamp_length_max(budget);
-        // Clamping the speed after the acceleration is a projection onto the speed ball,
-        // which contains v, so the change in velocity (the acceleration) only shrinks.
-        v = (v + a * dt).clamp_length_max(max_speed);
-        let next = p + v * dt;
-        // The braking cap keeps the drone inside; this clamp only guards the rare case the
-        // drone starts outside (it then moves straight back in).
-        let clamped = next.clamp(bounds.lo, bounds.hi);
-        if clamped != next {
-            v = (clamped - p) / dt;
-        }
-        p = clamped;
-        out.push(p);
-    }
-    out
-}
-
-/// Where a plan may go: inside the map and above the ground with the body's radius and a
-/// 0.2 m margin to spare, and no higher than the distance field's top.
-pub fn plan_bounds(scene: &Scene, req: &PlanRequest) -> Bounds {
-    let m = req.limits.radius + 0.2;
-    let map = scene.map;
-    let lo = DVec3::splat(m);
-    let hi = DVec3::new(map.width_m() - m, map.depth_m() - m, scene.df.top().max(m + 1.0)).max(lo);
-    Bounds { lo, hi }
 }
 
 impl Planner for ChompPlanner {

@@ -7,6 +7,7 @@
 mod banded;
 pub mod chomp;
 mod direct;
+pub mod limits;
 pub mod retime;
 
 use cinedrone_world::{DVec3, DistanceField, HeightMap};

@@ -10,16 +10,19 @@ use std::sync::Arc;
 
 use cinedrone_planner::{AnyPlanner, Limits, Plan, PlanRequest, Planner, Scene};
 use cinedrone_reward::{FrameMetrics, RewardBreakdown, step_reward};
-use cinedrone_world::{DVec2, DVec3, DistanceField, Route, StateCrop, World, obstacle_distance, state_crop};
+use cinedrone_world::{DVec2, DVec3, Route, StateCrop, state_crop};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::actor::{Actor, Walkable};
+use crate::actor::Actor;
 use crate::camera::{Body, frame_metrics, occlusion};
 use crate::config::Config;
 use crate::drone::{Drone, collides};
+use crate::geometry::{Geometry, frame_clearance, local_top};
 use crate::safety::{brake_and_climb, plan_is_clear};
+use crate::shot::{Shot, ground_under, shot_at};
+use crate::target::{TargetRules, start_position, target_moves, turn_toward};
 
 /// A [`PlanRequest`] that owns its horizon, as [`Env::plan_request`] builds it.
 #[derive(Clone, Debug)]
@@ -44,80 +47,6 @@ impl OwnedPlanRequest {
     /// The borrowed request planners take.
     pub fn as_request(&self) -> PlanRequest<'_> {
         PlanRequest { t0: self.t0, dt: self.dt, pos: self.pos, vel: self.vel, shot: &self.shot, actor: &self.actor, limits: self.limits }
-    }
-}
-
-/// A world with everything derived from it once: distance field and walkable components.
-#[derive(Debug)]
-pub struct Geometry {
-    /// The world.
-    pub world: World,
-    /// Signed distance to obstacles.
-    pub df: DistanceField,
-    /// Walkable components for roaming.
-    pub walk: Walkable,
-}
-
-/// Metres of headroom the distance field stores above the tallest obstacle.
-const DF_HEADROOM_M: f64 = 10.0;
-
-impl Geometry {
-    /// Derives the geometry of `world` for actors configured by `cfg`.
-    pub fn new(world: World, cfg: &Config) -> Geometry {
-        let df = DistanceField::new(&world.map, DF_HEADROOM_M);
-        let walk = Walkable::new(&world.map, cfg.actor.walkable_max_height);
-        Geometry { world, df, walk }
-    }
-}
-
-/// The four shot modes (the action space), in action-index order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Shot {
-    /// Behind the actor (azimuth ψ + π).
-    Back = 0,
-    /// In front of the actor (azimuth ψ).
-    Front = 1,
-    /// On the actor's left (azimuth ψ + π/2).
-    Left = 2,
-    /// On the actor's right (azimuth ψ − π/2).
-    Right = 3,
-}
-
-impl Shot {
-    /// All shots, by action index.
-    pub const ALL: [Shot; 4] = [Shot::Back, Shot::Front, Shot::Left, Shot::Right];
-
-    /// Action index.
-    pub fn index(self) -> usize {
-        self as usize
-    }
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Shot::Back => "back",
-            Shot::Front => "front",
-            Shot::Left => "left",
-            Shot::Right => "right",
-        }
-    }
-    /// Parses a name.
-    pub fn parse(s: &str) -> Option<Shot> {
-        Shot::ALL.into_iter().find(|x| x.name() == s)
-    }
-    /// Azimuth of the camera around the actor relative to its heading (radians).
-    pub fn azimuth_offset(self) -> f64 {
-        use std::f64::consts::{FRAC_PI_2, PI};
-        match self {
-            Shot::Back => PI,
-            Shot::Front => 0.0,
-            Shot::Left => FRAC_PI_2,
-            Shot::Right => -FRAC_PI_2,
-        }
-    }
-    /// Whether switching between the two is a 180° switch.
-    pub fn opposite(self, other: Shot) -> bool {
-        matches!((self, other), (Shot::Back, Shot::Front) | (Shot::Front, Shot::Back) | (Shot::Left, Shot::Right) | (Shot::Right, Shot::Left))
     }
 }
 
@@ -219,20 +148,6 @@ struct State {
     az: f64,
     /// Plans rejected by the safety layer in the current step.
     interventions: u32,
-}
-
-/// An action index that names no shot (the shots are 0–3).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("action {0} is not a shot: must be 0-3 (0 back, 1 front, 2 left, 3 right)")]
-pub struct NotAShot(pub usize);
-
-impl TryFrom<usize> for Shot {
-    type Error = NotAShot;
-
-    /// The shot of an action index: 0 back, 1 front, 2 left, 3 right.
-    fn try_from(i: usize) -> Result<Shot, NotAShot> {
-        Shot::ALL.get(i).copied().ok_or(NotAShot(i))
-    }
 }
 
 /// The environment. Clone it to branch a simulation.
@@ -477,7 +392,7 @@ impl Env {
             let p = self.st.drone.pos;
             let f = cfg.planner.chomp.limit_fraction;
             let z_safe = local_top(map, p, 6.0) + cfg.drone.radius + margin + 2.0;
-            let bounds = cinedrone_planner::chomp::plan_bounds(&scene, &req.as_request());
+            let bounds = cinedrone_planner::limits::plan_bounds(&scene, &req.as_request());
             let climb = brake_and_climb(p, self.st.drone.vel, z_safe, self.st.t, req.dt, req.shot.len() - 1, cfg.drone.max_speed * f, cfg.drone.max_accel * f, bounds);
             if plan_is_clear(map, self.st.drone, &climb, self.st.t, dt, &cfg.drone, margin) {
                 self.st.plan = climb;
@@ -616,209 +531,10 @@ impl Env {
     }
 }
 
-/// Where the drone starts: the back shot's target by `rules` (the ideal back shot, or a
-/// place near it with room and a view of the actor) where the body has room there with the
-/// safety margin; else the ideal back shot raised until it is clear of obstacles. Where
-/// that is impossible (over off-map cells, which are walls of unbounded height, or inside a
-/// tree row), the nearest clear place on the way from there toward the actor, then the same
-/// for the other shots; the raised back shot if nothing is clear.
-fn start_position(cfg: &Config, rules: &TargetRules, feet: DVec2, heading: f64) -> DVec3 {
-    let map = rules.map;
-    // With the safety layer the start must pass its check (radius plus margin) too.
-    let r = cfg.drone.radius + if cfg.planner.safety { cfg.planner.safety_margin_m } else { 0.0 };
-    // The drone starts where the back shot's targets will be, so that the first frames film
-    // the actor. (Raising the ideal alone could park it on a roof edge that hides the
-    // actor until it has flown to its first target.)
-    let centre = ideal_shot(cfg, map, feet, heading, Shot::Back);
-    let body = Body { feet, base: ground_under(map, feet) };
-    let target = rules.target(&body, |p| occlusion(map, p, &body, &cfg.actor, &cfg.camera), centre, heading + Shot::Back.azimuth_offset());
-    let fits = |v: f64, size: f64| v >= r + 0.1 && v <= size - r - 0.1;
-    if fits(target.x, map.width_m()) && fits(target.y, map.depth_m()) && !collides(map, target, r) {
-        return target;
-    }
-    let ceiling = map.max_height() + 10.0;
-    let raised = |mut p: DVec3| {
-        // Inside the map by the body's radius where the map is wide enough; its middle
-        // where it is not (the collision rule then ends the episode at once).
-        let inside = |v: f64, size: f64| if size > 2.0 * (r + 0.1) { v.clamp(r + 0.1, size - r - 0.1) } else { size * 0.5 };
-        p.x = inside(p.x, map.width_m());
-        p.y = inside(p.y, map.depth_m());
-        while collides(map, p, r) && p.z < ceiling {
-            p.z += 0.5;
-        }
-        p
-    };
-    let first = raised(centre);
-    if !collides(map, first, r) {
-        return first;
-    }
-    for shot in [Shot::Back, Shot::Left, Shot::Right, Shot::Front] {
-        let ideal = ideal_shot(cfg, map, feet, heading, shot);
-        for frac in [1.0, 0.8, 0.6, 0.45] {
-            let p = raised(DVec3::new(feet.x + (ideal.x - feet.x) * frac, feet.y + (ideal.y - feet.y) * frac, ideal.z));
-            if !collides(map, p, r) {
-                return p;
-            }
-        }
-    }
-    first
-}
-
-/// Height of the walkable surface under a point (0 off the map).
-fn ground_under(map: &cinedrone_world::HeightMap, p: DVec2) -> f64 {
-    let h = map.height_at(p);
-    if h.is_finite() { h } else { 0.0 }
-}
-
-/// `from` turned toward `to` (radians) by at most `max`, the short way round.
-pub fn turn_toward(from: f64, to: f64, max: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let diff = (to - from + PI).rem_euclid(TAU) - PI;
-    let out = if diff.abs() <= max { from + diff } else { from + max * diff.signum() };
-    // Keep the angle bounded so long episodes do not lose precision.
-    (out + PI).rem_euclid(TAU) - PI
-}
-
-/// The camera position at azimuth `az` around an actor with feet at `feet`: at the shot
-/// distance horizontally, at elevation θ_opt above the actor's centre.
-fn shot_at(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, az: f64) -> DVec3 {
-    let d = cfg.shot.distance;
-    let centre_z = ground_under(map, feet) + cfg.actor.height * 0.5;
-    DVec3::new(feet.x + d * az.cos(), feet.y + d * az.sin(), centre_z + d * cfg.reward.theta_opt().tan())
-}
-
-/// How many metres of turn round the actor one metre of climb weighs in the order of a
-/// moved target's places. Climbing changes the tilt, which the reward scores, and a turn at
-/// the shot distance does not, so a turn is preferred: 1 m of climb weighs as much as 16 m
-/// of arc (115° at 8 m). (Ordering by plain displacement preferred climbing over a block to
-/// turning past it and cost the side shots a third of their in-bounds tilt on the block
-/// worlds. On the validation seed 777, `back` on neighborhood `roam`: weights 4 and 8 left
-/// more occluded frames than 16, 0.049 and 0.045 against 0.039, at about the same in-bounds
-/// tilt; a strict height-first order left fewer, 0.033, but lost 0.012 of in-bounds tilt.)
-const CLIMB_COST: f64 = 16.0;
-
-/// How many clear places the search for a moved target examines for the least occluded
-/// view (it stops early at a view with nothing hidden).
-const TARGET_VIEWS: usize = 24;
-
-/// Moves of a blocked target, nearest first: azimuth offsets every 7.5° round the actor at
-/// the shot distance `d`, and height offsets every 0.5 m up to `max_up`, ordered by the arc
-/// length of the turn plus `CLIMB_COST` times the climb.
-fn target_moves(max_up: f64, d: f64) -> Vec<(f64, f64)> {
-    let mut v = vec![];
-    let steps_up = (max_up / 0.5).ceil().max(0.0) as usize;
-    for j in -24i32..24 {
-        let daz = j as f64 * 7.5f64.to_radians();
-        for i in 0..=steps_up {
-            let dz = i as f64 * 0.5;
-            v.push((d * daz.abs() + CLIMB_COST * dz, dz, daz));
-        }
-    }
-    // A total order keeps the choice deterministic.
-    v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
-    v.into_iter().map(|(_, z, a)| (a, z)).collect()
-}
-
-/// Where shot targets go: the map, the candidate moves, and the rules a target must meet.
-struct TargetRules<'a> {
-    map: &'a cinedrone_world::HeightMap,
-    /// The candidate moves of `target_moves`.
-    moves: &'a [(f64, f64)],
-    /// Shot distance in m.
-    d: f64,
-    /// Room the drone must have at a target, in m (body radius plus the target clearance).
-    clear_r: f64,
-    /// Hidden fraction of the actor from which a frame counts as occluded.
-    occluded: f64,
-}
-
-impl TargetRules<'_> {
-    /// The shot target for the ideal place `ideal` (at azimuth `az` from the body's feet).
-    /// The ideal itself where the drone has `clear_r` of room and less than `occluded` of
-    /// the actor is hidden from it (`hidden` gives the hidden fraction of the camera's
-    /// visibility samples). Otherwise, of the first `TARGET_VIEWS` places with room at the
-    /// same distance or above on the map, in the order of `moves`, the first from which
-    /// nothing is hidden, else the one that hides least; a clear but occluded ideal is
-    /// kept unless one of them hides less. `ideal` itself if no place has room.
-    fn target(&self, body: &Body, hidden: impl Fn(DVec3) -> f64, ideal: DVec3, az: f64) -> DVec3 {
-        let (map, clear_r) = (self.map, self.clear_r);
-        let inside = |p: DVec3| p.x >= clear_r && p.y >= clear_r && p.x <= map.width_m() - clear_r && p.y <= map.depth_m() - clear_r;
-        let mut best: Option<(f64, DVec3)> = None;
-        if inside(ideal) && !collides(map, ideal, clear_r) {
-            let h = hidden(ideal);
-            if h < self.occluded {
-                return ideal;
-            }
-            best = Some((h, ideal));
-        }
-        // The search goes on past the first clear place for one that also sees the actor:
-        // a target turned round a corner behind another building films a wall. (The
-        // nearest clear place alone raised the occluded-frame rate of the roaming routes;
-        // looking for a view from a clear but occluded ideal too brought it below the rate
-        // before the targets were moved at all.)
-        let mut seen = 0;
-        for &(daz, dz) in self.moves {
-            let a = az + daz;
-            let p = DVec3::new(body.feet.x + self.d * a.cos(), body.feet.y + self.d * a.sin(), ideal.z + dz);
-            if inside(p) && !collides(map, p, clear_r) {
-                let h = hidden(p);
-                if h == 0.0 {
-                    return p;
-                }
-                if best.is_none_or(|(b, _)| h < b) {
-                    best = Some((h, p));
-                }
-                seen += 1;
-                if seen == TARGET_VIEWS {
-                    break;
-                }
-            }
-        }
-        best.map_or(ideal, |(_, p)| p)
-    }
-}
-
-/// The highest obstacle top within `radius` (m) of `p` horizontally (0 over bare ground).
-fn local_top(map: &cinedrone_world::HeightMap, p: DVec3, radius: f64) -> f64 {
-    let s = map.cell();
-    let (c0, c1) = (((p.x - radius) / s).floor().max(0.0) as usize, (((p.x + radius) / s).floor().max(0.0) as usize).min(map.cols() - 1));
-    let (y0, y1) = (((p.y - radius) / s).floor().max(0.0) as usize, (((p.y + radius) / s).floor().max(0.0) as usize).min(map.rows() - 1));
-    let mut top = 0.0f64;
-    for ys in y0..=y1 {
-        for c in c0..=c1 {
-            top = top.max(map.h(map.rows() - 1 - ys, c));
-        }
-    }
-    top
-}
-
-/// The exact clearance of the body at `p` from obstacles (ground and border excluded), in
-/// m. The search for the nearest column is bounded by the distance field (it understates the
-/// exact distance by less than two cells, a test in `distance.rs` holds it) and by 30 m;
-/// farther frames read the field's value.
-pub fn frame_clearance(map: &cinedrone_world::HeightMap, df: &DistanceField, p: DVec3, radius: f64) -> f64 {
-    const FAR_M: f64 = 30.0;
-    let approx = df.distance(p);
-    if approx > FAR_M {
-        return approx - radius;
-    }
-    let bound = (approx + 2.0 * map.cell()).clamp(map.cell(), FAR_M + 2.0 * map.cell());
-    obstacle_distance(map, p, bound) - radius
-}
-
-/// The ideal camera position of `shot` for an actor with feet at `feet` and heading
-/// `heading`: at the shot distance horizontally, at elevation θ_opt above the actor's centre.
-pub fn ideal_shot(cfg: &Config, map: &cinedrone_world::HeightMap, feet: DVec2, heading: f64, shot: Shot) -> DVec3 {
-    let az = heading + shot.azimuth_offset();
-    let d = cfg.shot.distance;
-    let centre_z = ground_under(map, feet) + cfg.actor.height * 0.5;
-    DVec3::new(feet.x + d * az.cos(), feet.y + d * az.sin(), centre_z + d * cfg.reward.theta_opt().tan())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cinedrone_world::{HeightMap, ObjectClass};
+    use cinedrone_world::{HeightMap, ObjectClass, World};
     use std::collections::BTreeMap;
 
     fn edge_world() -> World {
@@ -848,61 +564,6 @@ mod tests {
                 assert!(!collides(&geo.world.map, p, cfg.drone.radius), "{route} seed {seed}: starts in collision at {p:?}");
             }
         }
-    }
-
-    /// The target rules on a 40 m × 40 m flat map with `blocks` (x0, y0, x1, y1, height)
-    /// for an actor at (20, 20) filmed from the west (azimuth π): the ideal is (12, 20).
-    fn target_on(blocks: &[(f64, f64, f64, f64, f64)]) -> (HeightMap, DVec3, DVec3) {
-        let cfg = Config::default();
-        let mut map = HeightMap::flat(40, 40, 1.0);
-        for &(x0, y0, x1, y1, h) in blocks {
-            map.fill_rect(x0, y0, x1, y1, h, ObjectClass::Building);
-        }
-        let feet = DVec2::new(20.0, 20.0);
-        let az = std::f64::consts::PI;
-        let ideal = shot_at(&cfg, &map, feet, az);
-        let moves = target_moves(map.max_height() + 3.0, cfg.shot.distance);
-        let body = Body { feet, base: 0.0 };
-        let clear_r = cfg.drone.radius + cfg.planner.target_clearance_m;
-        let rules = TargetRules { map: &map, moves: &moves, d: cfg.shot.distance, clear_r, occluded: cfg.camera.occluded_threshold };
-        let target = rules.target(&body, |p| hidden(&map, p), ideal, az);
-        assert!(!collides(&map, target, clear_r), "target {target:?} has no room");
-        let horizontal = (target.truncate() - feet).length();
-        assert!((horizontal - cfg.shot.distance).abs() < 1e-9 && target.z >= ideal.z - 1e-9, "target {target:?} is not at the shot distance or above");
-        (map, ideal, target)
-    }
-
-    /// The hidden fraction of the actor at (20, 20) from `p`.
-    fn hidden(map: &HeightMap, p: DVec3) -> f64 {
-        let cfg = Config::default();
-        occlusion(map, p, &Body { feet: DVec2::new(20.0, 20.0), base: 0.0 }, &cfg.actor, &cfg.camera)
-    }
-
-    #[test]
-    fn a_clear_target_in_view_is_the_ideal_itself() {
-        let (_, ideal, target) = target_on(&[(30.0, 30.0, 34.0, 34.0, 6.0)]);
-        assert_eq!(target, ideal);
-    }
-
-    #[test]
-    fn a_clear_target_behind_a_wall_moves_to_a_view_of_the_actor() {
-        // A 4 m wall 3 m east of the ideal hides the actor from it, though the drone has room.
-        let (map, ideal, target) = target_on(&[(15.0, 17.0, 16.0, 23.0, 4.0)]);
-        assert!(hidden(&map, ideal) >= 0.5, "the test needs an occluded ideal");
-        assert_ne!(target, ideal);
-        assert_eq!(hidden(&map, target), 0.0, "target {target:?}");
-    }
-
-    #[test]
-    fn a_blocked_target_passes_a_clear_place_without_a_view_for_one_with_it() {
-        // A tall block covers the ideal. The nearest places with room are 30° either way;
-        // the northern one (first in the order) is hidden from the actor by a wall.
-        let blocks = [(9.0, 18.0, 15.0, 22.0, 30.0), (16.0, 21.0, 17.0, 25.0, 5.0)];
-        let (map, _, target) = target_on(&blocks);
-        let north = DVec3::new(20.0 + 8.0 * (std::f64::consts::PI - 30f64.to_radians()).cos(), 20.0 + 8.0 * (std::f64::consts::PI - 30f64.to_radians()).sin(), target.z);
-        assert!(!collides(&map, north, 1.5) && hidden(&map, north) >= 0.5, "the test needs a clear but occluded first place");
-        assert!(target.y < 20.0, "target {target:?} should be the southern place");
-        assert_eq!(hidden(&map, target), 0.0, "target {target:?}");
     }
 
     #[test]

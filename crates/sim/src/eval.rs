@@ -6,8 +6,9 @@
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::env::{Env, Shot, StepInfo};
+use crate::env::{Env, StepInfo};
 use crate::policy::Policy;
+use crate::shot::Shot;
 
 /// SplitMix64: decorrelates seeds derived from one another.
 pub fn mix_seed(mut x: u64) -> u64 {

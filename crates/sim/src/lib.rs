@@ -8,10 +8,15 @@ pub mod config;
 pub mod drone;
 pub mod env;
 pub mod eval;
+pub mod geometry;
 pub mod policy;
 pub mod safety;
+pub mod shot;
+mod target;
 
 pub use config::{Config, ConfigError};
-pub use env::{Env, FrameRecord, Geometry, Observation, OwnedPlanRequest, Shot, StepInfo, StepOutcome};
+pub use env::{Env, FrameRecord, Observation, OwnedPlanRequest, StepInfo, StepOutcome};
 pub use eval::{EvalRecord, evaluate, run_episode};
+pub use geometry::Geometry;
 pub use policy::{BUILTIN_POLICIES, Policy, builtin_policy};
+pub use shot::{NotAShot, Shot};

@@ -18,7 +18,8 @@ use std::sync::Mutex;
 use cinedrone_reward::alpha;
 use rayon::prelude::*;
 
-use crate::env::{Env, Observation, Shot};
+use crate::env::{Env, Observation};
+use crate::shot::Shot;
 
 /// Anything that picks a shot mode from an observation.
 pub trait Policy: Send {

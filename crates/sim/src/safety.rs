@@ -15,7 +15,7 @@
 //! it passes, else the drone keeps hovering where the last plan left it.
 
 use cinedrone_planner::Plan;
-use cinedrone_planner::chomp::{Bounds, within_limits};
+use cinedrone_planner::limits::{Bounds, within_limits};
 use cinedrone_world::{DVec3, HeightMap, collides};
 
 use crate::config::DroneConfig;
