@@ -4,6 +4,7 @@ keys, `evaluate` prints nothing and can hand a callable the flat observation, na
 ids' WORLD-ROUTE form, and real-time video frames."""
 
 import copy
+import json
 import os
 import pickle
 import signal
@@ -284,3 +285,16 @@ def test_rgb_array_list_frames_make_a_real_time_clip(tmp_path):
     moviepy.ImageSequenceClip(frames, fps=env.metadata["render_fps"]).write_videofile(str(path), logger=None)
     # 151 frames at 5 fps: the episode's 30 s (and the first frame's fifth of a second).
     assert abs(duration_s(path) - 30.2) < 0.3
+
+
+def test_reproduce_under_python_runs_its_jobs_with_the_binary_not_the_interpreter(cli, tmp_path, monkeypatch):
+    # This process is the Python interpreter; re-running it with `train ...` would fail.
+    monkeypatch.delenv("CINEDRONE_BIN", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    with pytest.raises(cinedrone.CinedroneError, match="CINEDRONE_BIN"):
+        cinedrone.run_cli(["reproduce", "--smoke", "--out", str(tmp_path / "none")])
+    monkeypatch.setenv("CINEDRONE_BIN", cli)
+    out = tmp_path / "rep"
+    cinedrone.run_cli(["reproduce", "--smoke", "--out", str(out)])
+    results = json.loads((out / "results.json").read_text())
+    assert results["table1"] and results["meta"]["code_version"].startswith(cinedrone.__version__)

@@ -16,8 +16,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
-use crate::dqn::{Dqn, EpisodeLog, optimizer, train_device};
+use crate::dqn::{Dqn, optimizer, train_device};
 use crate::error::AgentError;
+use crate::log::EpisodeLog;
 use crate::net::{NetShape, QNet};
 use crate::replay::Replay;
 use crate::weights;

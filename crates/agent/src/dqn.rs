@@ -35,6 +35,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::{AgentConfig, TrainConfig};
 use crate::error::AgentError;
+use crate::log::EpisodeLog;
 use crate::net::{ACTIONS, FastNet, NetShape, QNet, State, greedy};
 use crate::replay::{Replay, Transition};
 use crate::reward_source::{Handcrafted, Rated, RewardSource};
@@ -77,41 +78,6 @@ pub fn huber_loss(predictions: &[f32], targets: &[f32], delta: f32) -> f32 {
     let p = Tensor::<1>::from_data(TensorData::new(predictions.to_vec(), [n]), &dev);
     let t = Tensor::<1>::from_data(TensorData::new(targets.to_vec(), [n]), &dev);
     HuberLossConfig::new(delta).init().forward(p, t, Reduction::Mean).into_scalar::<f32>()
-}
-
-/// What one training episode gave.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EpisodeLog {
-    /// Episode index, from 0.
-    pub episode: u64,
-    /// Decisions taken.
-    pub steps: u32,
-    /// Sum of the step rewards from the run's reward source, over the rated steps.
-    pub total_reward: f64,
-    /// Decisions whose transition was stored (all of them unless a reward source skipped some).
-    pub rated_steps: u32,
-    /// Sum of the hand-crafted rewards of all decisions (equal to `total_reward` when the
-    /// source is the hand-crafted reward), for comparing runs across sources.
-    pub handcrafted_total: f64,
-    /// ε used in the episode.
-    pub epsilon: f64,
-    /// Mean Huber loss of the update round after the episode, if there was one.
-    pub loss: Option<f64>,
-    /// Minibatch updates in that round.
-    pub updates: u32,
-    /// Whether the drone collided.
-    pub collided: bool,
-}
-
-impl EpisodeLog {
-    /// The source's reward per rated step.
-    pub fn mean_reward_per_step(&self) -> f64 {
-        if self.rated_steps == 0 { 0.0 } else { self.total_reward / self.rated_steps as f64 }
-    }
-    /// The hand-crafted reward per decision.
-    pub fn mean_handcrafted_per_step(&self) -> f64 {
-        if self.steps == 0 { 0.0 } else { self.handcrafted_total / self.steps as f64 }
-    }
 }
 
 /// The learner's whole state: everything a checkpoint keeps.

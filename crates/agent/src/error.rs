@@ -26,6 +26,14 @@ pub enum AgentError {
         /// What is wrong.
         reason: String,
     },
+    /// A training run's `metrics.csv` that cannot be read back.
+    #[error("{}: {reason}", path.display())]
+    Metrics {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (the csv reader's message names the record and field).
+        reason: String,
+    },
     /// A file that could not be read or written.
     #[error("{}: {cause}", path.display())]
     Io {

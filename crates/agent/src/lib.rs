@@ -12,6 +12,7 @@
 //! - [`policy`]: [`DqnPolicy`], the trained greedy policy for `cinedrone eval`;
 //! - [`reward_source`]: where step rewards come from (hand-crafted, synthetic raters, or
 //!   people through `cinedrone rate`);
+//! - [`log`]: what each episode gave, `metrics.csv` and the reward curve's points;
 //! - [`run`]: a whole training run in a directory, as `cinedrone train` does it;
 //! - [`plot`]: the reward curve;
 //! - [`denormals`]: flush-to-zero while training, so Adam's tiny moments cost nothing.
@@ -23,6 +24,7 @@ pub mod config;
 pub mod denormals;
 pub mod dqn;
 pub mod error;
+pub mod log;
 pub mod net;
 pub mod plot;
 pub mod policy;
@@ -33,8 +35,9 @@ pub mod speed;
 pub mod weights;
 
 pub use config::{AgentConfig, TrainConfig};
-pub use dqn::{Dqn, EpisodeLog};
+pub use dqn::Dqn;
 pub use error::AgentError;
+pub use log::EpisodeLog;
 pub use net::{NetShape, QNet, State};
 pub use policy::DqnPolicy;
 pub use reward_source::{Rated, RewardSource};

@@ -6,21 +6,8 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::dqn::EpisodeLog;
 use crate::error::AgentError;
-
-/// The curve's points: (last episode of the group, counting from 1; mean reward per step).
-/// A last, incomplete group makes a point too.
-pub fn curve_points(log: &[EpisodeLog], per_point: u64) -> Vec<(f64, f64)> {
-    log.chunks(per_point.max(1) as usize)
-        .map(|g| {
-            let steps: u32 = g.iter().map(|e| e.steps).sum();
-            let total: f64 = g.iter().map(|e| e.total_reward).sum();
-            let last = g.last().map(|e| e.episode + 1).unwrap_or(0);
-            (last as f64, if steps == 0 { 0.0 } else { total / steps as f64 })
-        })
-        .collect()
-}
+use crate::log::{EpisodeLog, curve_points};
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, points: &[(f64, f64)], title: &str, per_point: u64) -> Result<(), String>
 where

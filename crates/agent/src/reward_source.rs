@@ -12,15 +12,15 @@
 //! trained from the formula can be compared on one metric.
 
 use cinedrone_reward::raters::{StepView, stars};
-use cinedrone_reward::{RewardConfig, stars_to_reward};
+use cinedrone_reward::{RewardConfig, mean_rating_reward};
 use cinedrone_sim::StepOutcome;
 use cinedrone_sim::eval::mix_seed;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::RatersConfig;
-use crate::dqn::EpisodeLog;
 use crate::error::AgentError;
+use crate::log::EpisodeLog;
 
 /// A source's verdict on one step.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -99,34 +99,19 @@ fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     cinedrone_reward::raters::box_muller(rng.random::<f64>(), rng.random::<f64>())
 }
 
-/// The reward of a set of star ratings: the mean of their mapped values (SPEC "Human reward").
-pub fn mean_rating_reward(stars: &[u8]) -> Option<f64> {
-    if stars.is_empty() {
-        return None;
-    }
-    let sum: f64 = stars.iter().map(|&s| stars_to_reward(s as i64).expect("ratings are 0-5")).sum();
-    Some(sum / stars.len() as f64)
-}
-
 impl RewardSource for SyntheticRaters {
     fn name(&self) -> String {
         format!("raters (synthetic, {})", self.cfg.count)
     }
     fn reward(&mut self, episode: u64, out: &StepOutcome) -> Result<Rated, AgentError> {
-        Ok(Rated::Reward(mean_rating_reward(&self.ratings(episode, out)).expect("at least one rater")))
+        // The panel draws 0-5 stars from at least one rater (its config is validated).
+        Ok(Rated::Reward(mean_rating_reward(&self.ratings(episode, out)).ok().flatten().expect("at least one rater, 0-5 stars")))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn mean_of_mapped_ratings() {
-        // 5 → 1.0, 3 → 0.25, 0 → −1.0: mean 0.25/3.
-        assert!((mean_rating_reward(&[5, 3, 0]).unwrap() - 0.25 / 3.0).abs() < 1e-12);
-        assert_eq!(mean_rating_reward(&[]), None);
-    }
 
     #[test]
     fn normal_draws_look_standard() {

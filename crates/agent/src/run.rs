@@ -9,7 +9,6 @@
 //! A resumed run loads the checkpoint and continues; since the checkpoint holds the whole
 //! learner state, it ends with the same model, byte for byte, as a run never interrupted.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -19,8 +18,9 @@ use cinedrone_world::World;
 
 use crate::checkpoint;
 use crate::config::{RewardSourceKind, TrainConfig, files};
-use crate::dqn::{Dqn, EpisodeLog};
+use crate::dqn::Dqn;
 use crate::error::AgentError;
+use crate::log::{self, EpisodeLog};
 use crate::plot;
 use crate::reward_source::{Handcrafted, RewardSource, SyntheticRaters};
 use crate::weights;
@@ -65,35 +65,6 @@ pub struct TrainReport {
     pub warnings: Vec<String>,
 }
 
-/// The `metrics.csv` text of a log.
-///
-/// `mean_reward_per_step` and `return` are the reward the agent learnt from (its source's:
-/// hand-crafted, synthetic raters or people) over the rated steps; `rated_steps` counts
-/// those; `mean_handcrafted_reward_per_step` is the paper's hand-crafted reward over all
-/// steps, whatever the source, so runs can be compared on one metric.
-pub fn metrics_csv(log: &[EpisodeLog]) -> String {
-    let mut s = String::from("episode,steps,mean_reward_per_step,return,epsilon,loss,updates,collided,rated_steps,mean_handcrafted_reward_per_step\n");
-    for e in log {
-        let loss = e.loss.map(|l| l.to_string()).unwrap_or_default();
-        let _ = writeln!(s, "{},{},{},{},{},{},{},{},{},{}", e.episode + 1, e.steps, e.mean_reward_per_step(), e.total_reward, e.epsilon, loss, e.updates, e.collided as u8, e.rated_steps, e.mean_handcrafted_per_step());
-    }
-    s
-}
-
-/// Mean reward per step of the last `n` episodes of `log`.
-pub fn recent_reward(log: &[EpisodeLog], n: usize) -> f64 {
-    let tail = &log[log.len().saturating_sub(n.max(1))..];
-    let steps: u32 = tail.iter().map(|e| e.rated_steps).sum();
-    if steps == 0 { 0.0 } else { tail.iter().map(|e| e.total_reward).sum::<f64>() / steps as f64 }
-}
-
-/// Mean hand-crafted reward per step of the last `n` episodes of `log`.
-pub fn recent_handcrafted(log: &[EpisodeLog], n: usize) -> f64 {
-    let tail = &log[log.len().saturating_sub(n.max(1))..];
-    let steps: u32 = tail.iter().map(|e| e.steps).sum();
-    if steps == 0 { 0.0 } else { tail.iter().map(|e| e.handcrafted_total).sum::<f64>() / steps as f64 }
-}
-
 /// What a run's reward source is built from, once the config is resolved and the world's
 /// geometry derived.
 pub struct SourceContext<'a> {
@@ -130,7 +101,7 @@ pub fn builtin_source(ctx: &SourceContext) -> Result<Box<dyn RewardSource>, Agen
 /// running or interrupted run), the metrics and the resumable checkpoint, each atomically.
 fn write_progress(out: &Path, dqn: &Dqn, cfg: &TrainConfig, world: &str, route: &str) -> Result<(), AgentError> {
     weights::save(&dqn.net, &out.join(files::MODEL))?;
-    weights::atomic_write(&out.join(files::METRICS), metrics_csv(&dqn.log).as_bytes())?;
+    weights::atomic_write(&out.join(files::METRICS), log::metrics_csv(&dqn.log).as_bytes())?;
     checkpoint::save(&out.join(files::CHECKPOINT), dqn, cfg, world, route)
 }
 
@@ -281,8 +252,8 @@ fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, stop: &d
     }
     drop(source);
     Ok(TrainReport {
-        final_reward_per_step: recent_reward(&dqn.log, per_point as usize),
-        final_handcrafted_per_step: recent_handcrafted(&dqn.log, per_point as usize),
+        final_reward_per_step: log::recent_reward(&dqn.log, per_point as usize),
+        final_handcrafted_per_step: log::recent_handcrafted(&dqn.log, per_point as usize),
         source: source_name,
         config: cfg,
         resumed_from,

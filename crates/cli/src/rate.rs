@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use cinedrone_agent::config::files;
-use cinedrone_agent::run::{recent_handcrafted, recent_reward};
+use cinedrone_agent::log::{recent_handcrafted, recent_reward};
 use cinedrone_agent::{TrainConfig, TrainJob};
 use cinedrone_web::rate::{RateOptions, Served};
 use clap::Args;

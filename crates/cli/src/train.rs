@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use cinedrone_agent::config::{RewardSourceKind, files};
-use cinedrone_agent::run::recent_reward;
+use cinedrone_agent::log::recent_reward;
 use cinedrone_agent::{TrainConfig, TrainJob};
 use cinedrone_planner::PlannerKind;
 use clap::Args;

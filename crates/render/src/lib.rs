@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod film;
+pub mod html;
 pub mod map;
 
 pub use camera::{Figure, Frame, RenderConfig, Scene, View};

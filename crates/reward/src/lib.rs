@@ -194,6 +194,19 @@ pub fn stars_to_reward(stars: i64) -> Result<f64, BadRating> {
     }
 }
 
+/// The reward of a step's star ratings: the mean of their mapped values (SPEC "Human
+/// reward"); `None` for no ratings, an error for a rating outside 0-5.
+pub fn mean_rating_reward(stars: &[u8]) -> Result<Option<f64>, BadRating> {
+    if stars.is_empty() {
+        return Ok(None);
+    }
+    let mut sum = 0.0;
+    for &s in stars {
+        sum += stars_to_reward(s as i64)?;
+    }
+    Ok(Some(sum / stars.len() as f64))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -293,6 +306,14 @@ mod tests {
         assert_eq!(stars_to_reward(5), Ok(1.0));
         assert!(stars_to_reward(6).is_err());
         assert!(stars_to_reward(-1).is_err());
+    }
+
+    #[test]
+    fn a_steps_reward_is_the_mean_of_its_mapped_ratings() {
+        // 5 → 1.0, 3 → 0.25, 0 → −1.0: mean 0.25/3.
+        assert!((mean_rating_reward(&[5, 3, 0]).unwrap().unwrap() - 0.25 / 3.0).abs() < 1e-12);
+        assert_eq!(mean_rating_reward(&[]), Ok(None));
+        assert_eq!(mean_rating_reward(&[4, 6]), Err(BadRating(6)));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! whatever the thread count.
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::env::{Env, StepInfo};
 use crate::policy::Policy;
@@ -47,8 +47,9 @@ pub fn run_episode(env: &mut Env, policy: &mut dyn Policy, seed: u64, policy_see
     }
 }
 
-/// The evaluation record printed by `cinedrone eval --json`.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+/// The evaluation record printed by `cinedrone eval --json` (and read back, typed, by
+/// `reproduce`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct EvalRecord {
     /// World name.
     pub world: String,
@@ -129,7 +130,8 @@ pub fn evaluate(template: &Env, world: &str, policy_name: &str, make_policy: &(d
     summarize(template, world, policy_name, &runs, seed)
 }
 
-fn mean_std(v: &[f64]) -> (f64, f64) {
+/// Mean and population standard deviation of `v`; (0, 0) for none.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
     if v.is_empty() {
         return (0.0, 0.0);
     }

@@ -24,9 +24,9 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use cinedrone_agent::config::{RateConfig, RateFallback, RewardSourceKind};
-use cinedrone_agent::reward_source::mean_rating_reward;
 use cinedrone_agent::{AgentError, EpisodeLog, Rated, RewardSource, SourceContext, TrainJob, TrainReport};
 use cinedrone_render::{Pose, RenderConfig, Scene, render_pose};
+use cinedrone_reward::mean_rating_reward;
 use cinedrone_reward::stars_to_reward;
 use cinedrone_sim::{Geometry, StepOutcome};
 use serde::Serialize;
@@ -518,7 +518,7 @@ impl RewardSource for HumanSource {
         let verdict = match (verdict, status) {
             (Rated::Skip, _) => Rated::Skip,
             (_, "fallback") => Rated::Reward(out.reward),
-            _ => Rated::Reward(mean_rating_reward(&stars).expect("closed steps have ratings")),
+            _ => Rated::Reward(mean_rating_reward(&stars).ok().flatten().expect("closed steps have 0-5 star ratings")),
         };
         let reward = match verdict {
             Rated::Reward(r) => Some(r),

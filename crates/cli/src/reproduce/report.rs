@@ -1,0 +1,188 @@
+//! The report of `reproduce`: `report.md` and a self-contained `index.html` (tables, the
+//! reward curves as inline SVG, maps and clips inlined as base64), from the typed results.
+
+use std::fmt::Write as _;
+
+use anyhow::{Context, Result};
+use base64::Engine;
+
+use super::FRESH_WORLD;
+use super::plan::Plan;
+use super::results::{Behaviour, Curve, Gap, Results, Row};
+use cinedrone_render::html::escape as html_escape;
+
+fn fmt(v: f64) -> String {
+    format!("{v:.3}")
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map(fmt).unwrap_or_else(|| "–".into())
+}
+
+/// Markdown of a table's rows: one line per (policy, planner), one column per (world, route).
+fn md_table(rows: &[Row]) -> String {
+    let mut cols: Vec<(&str, &str)> = vec![];
+    let mut lines: Vec<(&str, &str)> = vec![];
+    for r in rows {
+        let c = (r.world.as_str(), r.route.as_str());
+        if !cols.contains(&c) {
+            cols.push(c);
+        }
+        let l = (r.policy.as_str(), r.planner.as_str());
+        if !lines.contains(&l) {
+            lines.push(l);
+        }
+    }
+    let mut out = String::from("| policy | planner |");
+    for (w, r) in &cols {
+        let _ = write!(out, " {w} / {r} |");
+    }
+    out.push_str("\n|---|---|");
+    out.push_str(&"---|".repeat(cols.len()));
+    out.push('\n');
+    for (pol, planner) in &lines {
+        let _ = write!(out, "| {pol} | {planner} |");
+        for (w, r) in &cols {
+            match rows.iter().find(|x| x.policy == *pol && x.planner == *planner && x.world == *w && x.route == *r) {
+                Some(x) => {
+                    let paper = x.paper.map(|p| format!(" (paper {})", fmt(p))).unwrap_or_default();
+                    let std = if x.seeds.len() > 1 { format!(" ± {}", fmt(x.std)) } else { String::new() };
+                    let _ = write!(out, " {}{std} / {}{paper} |", fmt(x.mean), fmt(x.collision_rate));
+                }
+                None => out.push_str(" |"),
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
+fn md_gaps(gaps: &[Gap]) -> String {
+    let mut out = String::from("| world | route | planner | trained | oracle | trained / oracle |\n|---|---|---|---|---|---|\n");
+    for g in gaps {
+        let _ = writeln!(out, "| {} | {} | {} | {} | {} | {:.1} % |", g.world, g.route, g.planner, fmt(g.trained), fmt(g.oracle), g.ratio * 100.0);
+    }
+    out
+}
+
+fn md_behaviours(rows: &[Behaviour]) -> String {
+    let mut out = String::from("| world | route | planner | policy | reward / step | 180° share of switches | shot length (steps) | switch rate | collisions | over obstacles | occluded |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for b in rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            b.world,
+            b.route,
+            b.planner,
+            b.policy,
+            fmt(b.mean),
+            fmt_opt(b.switch_180_share),
+            fmt(b.mean_shot_length_steps),
+            fmt(b.switch_rate),
+            fmt(b.collision_rate),
+            fmt(b.over_obstacle_frame_rate),
+            fmt(b.occluded_frame_rate)
+        );
+    }
+    out
+}
+
+/// A reward-curve plot as inline SVG: one polyline per training run.
+fn curves_svg(curves: &[Curve]) -> String {
+    let (w, h, m) = (640.0, 300.0, 40.0);
+    let all: Vec<f64> = curves.iter().flat_map(|c| c.points.iter().copied()).filter(|x| x.is_finite()).collect();
+    let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (-1.0, 1.0) };
+    let colours = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"];
+    let mut svg = format!("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"11\"><rect width=\"{w}\" height=\"{h}\" fill=\"white\"/>");
+    let _ = write!(svg, "<line x1=\"{m}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"#888\"/><line x1=\"{m}\" y1=\"{m}\" x2=\"{m}\" y2=\"{}\" stroke=\"#888\"/>", h - m, w - m, h - m, h - m);
+    let _ = write!(svg, "<text x=\"4\" y=\"{}\">{lo:.2}</text><text x=\"4\" y=\"{}\">{hi:.2}</text><text x=\"{}\" y=\"{}\">training progress (points of the curve's bin) →</text>", h - m, m + 4.0, m + 4.0, h - 8.0);
+    for (i, c) in curves.iter().enumerate() {
+        let pts = &c.points;
+        if pts.is_empty() {
+            continue;
+        }
+        let label = format!("{}/{} s{}", c.world, c.route, c.seed);
+        let n = (pts.len() - 1).max(1) as f64;
+        let path: Vec<String> = pts.iter().enumerate().map(|(k, v)| format!("{:.1},{:.1}", m + (w - 2.0 * m) * k as f64 / n, (h - m) - (h - 2.0 * m) * (v - lo) / (hi - lo))).collect();
+        let colour = colours[i % colours.len()];
+        let _ = write!(svg, "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.5\" points=\"{}\"/><text x=\"{}\" y=\"{}\" fill=\"{colour}\">{}</text>", path.join(" "), w - m - 150.0, m + 12.0 * i as f64, html_escape(&label));
+    }
+    svg.push_str("</svg>");
+    svg
+}
+
+/// Markdown table → HTML table (the report's tables are the markdown's).
+fn md_to_html(md: &str) -> String {
+    let mut out = String::from("<table>");
+    for (i, line) in md.lines().filter(|l| l.starts_with('|')).enumerate() {
+        if i == 1 {
+            continue;
+        }
+        let tag = if i == 0 { "th" } else { "td" };
+        out.push_str("<tr>");
+        for cell in line.trim_matches('|').split('|') {
+            let _ = write!(out, "<{tag}>{}</{tag}>", html_escape(cell.trim()));
+        }
+        out.push_str("</tr>");
+    }
+    out.push_str("</table>");
+    out
+}
+
+/// `report.md` and `index.html` of a run's results.
+pub fn report(p: &Plan, results: &Results, wall_s: f64) -> Result<(String, String)> {
+    let meta = &results.meta;
+    let fig6 = &results.fig6;
+    let intro = format!(
+        "Code version {}; training seeds {} (Tables II and III: the first); evaluation seed {} ({} episodes a cell, the oracle on the first {}); {}. Cells: mean reward per step / collision rate, the paper's number in brackets.",
+        meta.code_version,
+        serde_json::to_string(&meta.seeds)?,
+        meta.eval_seed,
+        p.scale.eval,
+        p.scale.oracle,
+        if meta.smoke {
+            "SMOKE run (tiny episode counts: a test of the pipeline, not results)"
+        } else if meta.quick {
+            "QUICK run (few episodes, one seed: a check of the pipeline, not the paper's numbers)"
+        } else {
+            "full run"
+        }
+    );
+    let sections = [
+        ("Table I: block world", md_table(&results.table1)),
+        ("Table II: bigmap, one policy per route (and the `long` policy on every route)", md_table(&results.table2)),
+        ("Table III: neighborhood test route", md_table(&results.table3)),
+        ("Optimality gap: trained / oracle on the oracle's episodes", md_gaps(&results.oracle_gap)),
+        ("Fig. 6: behaviours", md_behaviours(&fig6.behaviours)),
+        (&*format!("Fig. 6: worlds no policy trained on ({FRESH_WORLD} roam, a fresh neighborhood layout; bigmap roam, whose routes some policies trained on; Autzen: {})", fig6.autzen), md_behaviours(&fig6.generalisation)),
+    ];
+    let mut md = format!("# cinedrone reproduce\n\n{intro}\n\nWall time of this run: {wall_s:.0} s.\n\n");
+    for (title, body) in &sections {
+        let _ = write!(md, "## {title}\n\n{body}\n");
+    }
+    md.push_str("## Reward curves\n\nIn `index.html` (inline SVG); the points are in `results.json` (`fig6.reward_curves`).\n");
+    let mut html = format!(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>cinedrone reproduce</title><style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}}table{{border-collapse:collapse;margin:1em 0;font-size:13px}}td,th{{border:1px solid #ccc;padding:3px 6px;text-align:left}}th{{background:#f3f3f3}}img,video{{max-width:100%}}</style></head><body><h1>cinedrone reproduce</h1><p>{}</p><p>Wall time of this run: {wall_s:.0} s.</p>",
+        html_escape(&intro)
+    );
+    for (title, body) in &sections {
+        let _ = write!(html, "<h2>{}</h2>{}", html_escape(title), md_to_html(body));
+    }
+    let _ = write!(html, "<h2>Fig. 6: reward curves</h2><p>Mean reward per step, {} episodes a point.</p>{}", p.scale.curve_bin, curves_svg(&fig6.reward_curves));
+    html.push_str("<h2>Maps with trajectories</h2>");
+    let b64 = base64::engine::general_purpose::STANDARD;
+    for (label, path) in &p.maps {
+        let bytes = std::fs::read(path).with_context(|| format!("{}: reading", path.display()))?;
+        let _ = write!(html, "<figure><img alt=\"{0}\" src=\"data:image/png;base64,{1}\"><figcaption>{0}</figcaption></figure>", html_escape(label), b64.encode(bytes));
+    }
+    if !p.clips.is_empty() {
+        html.push_str("<h2>Clips</h2>");
+    }
+    for (label, path) in &p.clips {
+        let bytes = std::fs::read(path).with_context(|| format!("{}: reading", path.display()))?;
+        let _ = write!(html, "<figure><video controls src=\"data:video/mp4;base64,{1}\"></video><figcaption>{0}</figcaption></figure>", html_escape(label), b64.encode(bytes));
+    }
+    html.push_str("</body></html>\n");
+    Ok((md, html))
+}
