@@ -9,6 +9,7 @@
 //! it know nothing of the web.
 
 pub mod auth;
+pub mod csv_out;
 pub mod http;
 pub mod rate;
 pub mod study;

@@ -161,6 +161,38 @@ fn the_window_closes_a_step_without_the_absent() {
 }
 
 #[test]
+fn ratings_csv_neutralises_rater_names_a_spreadsheet_would_run() {
+    // Issue 22, item 2: a rater named `=1+1` appeared as a formula in the export.
+    let cfg = quick_config(0.3);
+    let steps = cfg.sim.time.steps_per_episode;
+    let mut run = start(cfg, 1, 50.0);
+    let id = run.next_open(0);
+    let names = ["=1+1", "@SUM(A1)", "+cmd|' /C calc'!A0", "-2", "plain, \"quoted\""];
+    // All present, so that the step stays open until the last of them has rated.
+    for name in names {
+        run.hub.seen(name);
+    }
+    for (k, name) in names.iter().enumerate() {
+        assert_eq!(run.rate(id, 1 + k as u8, name).0, 200, "{name}");
+    }
+    let (code, csv) = run.get("/api/ratings.csv");
+    assert_eq!(code, 200);
+    let raters: Vec<String> = csv::Reader::from_reader(csv.as_bytes()).records().map(|r| r.unwrap()[5].to_string()).collect();
+    assert_eq!(raters, ["'=1+1", "'@SUM(A1)", "'+cmd|' /C calc'!A0", "'-2", "plain, \"quoted\""], "{csv}");
+    // The stored names are what the raters typed.
+    let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
+    let first: String = conn.query_row("SELECT rater FROM ratings ORDER BY id LIMIT 1", [], |r| r.get(0)).unwrap();
+    assert_eq!(first, "=1+1");
+    // The rest of the episode, one rating a step (each closes by the window).
+    let mut last = id;
+    for _ in 1..steps {
+        last = run.next_open(last);
+        assert_eq!(run.rate(last, 3, "=1+1").0, 200);
+    }
+    run.finish();
+}
+
+#[test]
 fn an_unattended_run_times_out_into_its_recorded_fallback() {
     let mut cfg = quick_config(1.0);
     cfg.rate.timeout_s = Some(0.2);

@@ -227,21 +227,16 @@ impl Db {
 
     /// Every rating as CSV, with its step's episode, step, shot and hand-crafted reward.
     pub fn ratings_csv(&self) -> Result<String, RateError> {
-        use std::fmt::Write as _;
-        let mut out = String::from("rating_id,step_id,episode,step,shot,rater,stars,reward,rated_at,handcrafted_reward\n");
+        use crate::csv_out::{Cell, CsvDoc, plain};
+        let mut out = CsvDoc::new(&["rating_id", "step_id", "episode", "step", "shot", "rater", "stars", "reward", "rated_at", "handcrafted_reward"]);
         let mut st = self.conn.prepare("SELECT r.id, r.step_id, s.episode, s.step, s.shot, r.rater, r.stars, r.reward, r.rated_at, s.handcrafted FROM ratings r JOIN steps s ON s.id = r.step_id ORDER BY r.id").map_err(|e| self.err(e))?;
         let mut rows = st.query([]).map_err(|e| self.err(e))?;
         while let Some(r) = rows.next().map_err(|e| self.err(e))? {
             let get = |i| r.get_ref(i).map(|v| v.as_i64().map(|x| x.to_string()).or_else(|_| v.as_f64().map(|x| x.to_string())).unwrap_or_default()).unwrap_or_default();
             let rater: String = r.get(5).map_err(|e| self.err(e))?;
             let shot: String = r.get(4).map_err(|e| self.err(e))?;
-            let _ = writeln!(out, "{},{},{},{},{},{},{},{},{},{}", get(0), get(1), get(2), get(3), shot, csv_field(&rater), get(6), get(7), get(8), get(9));
+            out.row(&[plain(get(0)), plain(get(1)), plain(get(2)), plain(get(3)), plain(shot), Cell::Typed(&rater), plain(get(6)), plain(get(7)), plain(get(8)), plain(get(9))]);
         }
-        Ok(out)
+        Ok(out.finish())
     }
-}
-
-/// A CSV field, quoted when it holds a comma, a quote or a line break.
-pub fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }

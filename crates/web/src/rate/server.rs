@@ -144,19 +144,6 @@ async fn ws(State(hub): State<Arc<Hub>>, up: WebSocketUpgrade) -> Response {
     up.on_upgrade(move |socket| stream(hub, socket))
 }
 
-/// The replay copy of a streamed frame: the same JPEG with `"replay": true` in its header.
-fn as_replay(msg: &[u8]) -> Option<Vec<u8>> {
-    let n = u32::from_le_bytes(msg.get(..4)?.try_into().ok()?) as usize;
-    let mut head: Value = serde_json::from_slice(msg.get(4..4 + n)?).ok()?;
-    head["replay"] = json!(true);
-    let head = head.to_string();
-    let mut out = Vec::with_capacity(msg.len() + 1);
-    out.extend_from_slice(&(head.len() as u32).to_le_bytes());
-    out.extend_from_slice(head.as_bytes());
-    out.extend_from_slice(&msg[4 + n..]);
-    Some(out)
-}
-
 async fn stream(hub: Arc<Hub>, mut socket: WebSocket) {
     let mut rx = hub.subscribe();
     if socket.send(Message::Text(hub.status_json().into())).await.is_err() {
@@ -200,7 +187,7 @@ async fn stream(hub: Arc<Hub>, mut socket: WebSocket) {
                 Some(Ok(_)) => {}
             },
             _ = tokio::time::sleep_until(next), if !replay.is_empty() => {
-                if let Some(f) = replay.pop_front().and_then(|f| as_replay(&f))
+                if let Some(f) = replay.pop_front().and_then(|f| super::frame::as_replay(&f))
                     && socket.send(Message::Binary(Bytes::from(f))).await.is_err()
                 {
                     return;
@@ -241,19 +228,5 @@ mod tests {
         assert!(parse_rating(long.as_bytes()).unwrap_err().starts_with("rater:"));
         let ok64 = format!(r#"{{"step_id": 1, "stars": 3, "rater": "{}"}}"#, "é".repeat(64));
         assert!(parse_rating(ok64.as_bytes()).is_ok());
-    }
-
-    #[test]
-    fn replay_frames_keep_the_jpeg_and_flag_the_header() {
-        let head = br#"{"replay":false,"step":2}"#;
-        let mut msg = (head.len() as u32).to_le_bytes().to_vec();
-        msg.extend_from_slice(head);
-        msg.extend_from_slice(&[0xFF, 0xD8, 1, 2, 3]);
-        let r = as_replay(&msg).unwrap();
-        let n = u32::from_le_bytes(r[..4].try_into().unwrap()) as usize;
-        let h: Value = serde_json::from_slice(&r[4..4 + n]).unwrap();
-        assert_eq!(h["replay"], json!(true));
-        assert_eq!(h["step"], json!(2));
-        assert_eq!(&r[4 + n..], &[0xFF, 0xD8, 1, 2, 3]);
     }
 }

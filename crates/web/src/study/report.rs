@@ -246,29 +246,31 @@ impl Report {
         s
     }
 
-    /// Every ranking and comment as CSV (RFC 4180 quoting).
+    /// Every ranking and comment as CSV (RFC 4180 quoting; what people typed neutralised
+    /// against formula injection, see `csv_out`).
     pub fn csv(&self, spec: &StudySpec) -> String {
-        let mut s = String::from("participant,participant_seq,synthetic,scene,world,route,seed,label,policy,rank,comment,submitted_at\n");
+        use crate::csv_out::{Cell, CsvDoc, plain};
+        let mut d = CsvDoc::new(&["participant", "participant_seq", "synthetic", "scene", "world", "route", "seed", "label", "policy", "rank", "comment", "submitted_at"]);
         for r in &self.rankings {
             let sc = spec.scene(&r.scene);
-            let _ = writeln!(
-                s,
-                "{},{},{},{},{},{},{},{},{},{},{},{}",
-                csv_field(&r.participant),
-                r.participant_seq,
-                r.synthetic,
-                csv_field(&r.scene),
-                csv_field(sc.map(|x| x.world.as_str()).unwrap_or("")),
-                csv_field(sc.map(|x| x.route.as_str()).unwrap_or("")),
-                sc.map(|x| x.seed).unwrap_or(0),
-                csv_field(&r.label),
-                csv_field(&r.policy),
-                r.rank,
-                csv_field(&r.comment),
-                r.submitted_at
-            );
+            // Names from the study's spec file are the experimenter's, but they are text
+            // in a spreadsheet all the same: every text cell is neutralised.
+            d.row(&[
+                Cell::Typed(&r.participant),
+                plain(r.participant_seq),
+                plain(r.synthetic),
+                Cell::Typed(&r.scene),
+                Cell::Typed(sc.map(|x| x.world.as_str()).unwrap_or("")),
+                Cell::Typed(sc.map(|x| x.route.as_str()).unwrap_or("")),
+                plain(sc.map(|x| x.seed).unwrap_or(0)),
+                Cell::Typed(&r.label),
+                Cell::Typed(&r.policy),
+                plain(r.rank),
+                Cell::Typed(&r.comment),
+                plain(r.submitted_at),
+            ]);
         }
-        s
+        d.finish()
     }
 
     /// The rank histogram: per rank position, one bar per policy (how many blocks gave that
@@ -391,7 +393,6 @@ fn fmt_opt(x: Option<f64>) -> String {
     x.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into())
 }
 
-use crate::rate::db::csv_field;
 pub use cinedrone_render::html::escape as xml;
 
 #[cfg(test)]
@@ -449,6 +450,21 @@ mod tests {
         assert!(csv.contains("\"c, \"\"hc\"\"\""), "{csv}");
         assert!(r.histogram_svg().starts_with("<svg"));
         assert!(r.html("t", "").contains("Synthetic data"));
+    }
+
+    #[test]
+    fn comments_a_spreadsheet_would_run_are_neutralised_in_the_csv() {
+        // Issue 22, item 2: these went into rankings.csv as formulas, the NUL raw.
+        let s = spec(1, &["a", "b"]);
+        let comments = ["=HYPERLINK(\"http://evil\",\"x\")", "+cmd|' /C calc'!A0", "nul\0byte"];
+        let rows: Vec<RankingRow> = comments
+            .iter()
+            .enumerate()
+            .map(|(k, c)| RankingRow { participant: format!("p{k}"), participant_seq: k as i64, synthetic: false, scene: "s1".into(), label: "A".into(), policy: "a".into(), rank: 1.0, comment: c.to_string(), submitted_at: 0 })
+            .collect();
+        let csv = Report::new(&s, &[], &rows).csv(&s);
+        let got: Vec<String> = csv::Reader::from_reader(csv.as_bytes()).records().map(|r| r.unwrap()[10].to_string()).collect();
+        assert_eq!(got, ["'=HYPERLINK(\"http://evil\",\"x\")", "'+cmd|' /C calc'!A0", "nulbyte"], "{csv}");
     }
 
     #[test]

@@ -56,7 +56,7 @@ impl Run {
         s["awaiting"]["id"].as_i64().expect("the run ended before another step opened")
     }
     pub fn rate(&self, id: i64, stars: u8, rater: &str) -> (u16, String) {
-        self.post("/api/ratings", &format!(r#"{{"step_id": {id}, "stars": {stars}, "rater": "{rater}"}}"#))
+        self.post("/api/ratings", &serde_json::json!({"step_id": id, "stars": stars, "rater": rater}).to_string())
     }
     pub fn finish(&mut self) -> TrainReport {
         self.handle.take().unwrap().join().unwrap().unwrap()

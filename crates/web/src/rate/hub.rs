@@ -1,0 +1,279 @@
+//! The hub of a rating run, where the training thread and the web server meet: the state
+//! behind one lock (the open step, who is present, the curve), the database, and the
+//! broadcast every WebSocket client listens to.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use cinedrone_agent::config::RateConfig;
+use cinedrone_reward::stars_to_reward;
+use serde::Serialize;
+use tokio::sync::broadcast;
+
+use super::RateError;
+use super::db::Db;
+
+/// A rating step the server can take ratings for.
+#[derive(Clone, Debug, Serialize)]
+pub struct OpenStep {
+    /// Step id (`steps.id`, the API's `step_id`).
+    pub id: i64,
+    /// Episode, from 1.
+    pub episode: u64,
+    /// Step, from 1.
+    pub step: u32,
+    /// When it opened.
+    #[serde(skip)]
+    pub(super) opened: Instant,
+    /// When its first rating came.
+    #[serde(skip)]
+    pub(super) first_rating: Option<Instant>,
+    /// Its ratings so far: rater and stars.
+    #[serde(skip)]
+    pub(super) ratings: Vec<(String, u8)>,
+}
+
+/// One episode's point of the rated reward curve.
+#[derive(Clone, Debug, Serialize)]
+pub struct CurvePoint {
+    /// Episode, from 1.
+    pub episode: u64,
+    /// Mean rated reward per rated step (null if no step was rated).
+    pub rated: Option<f64>,
+    /// Mean hand-crafted reward per step.
+    pub handcrafted: f64,
+}
+
+/// What the hub knows, behind its lock.
+#[derive(Debug)]
+pub struct Inner {
+    /// Current episode (from 1; 0 before the first).
+    pub episode: u64,
+    /// Current step (from 1; 0 between episodes).
+    pub step: u32,
+    /// Shot of the current step.
+    pub shot: String,
+    /// `starting`, `playing`, `awaiting` or `done`.
+    pub phase: &'static str,
+    /// The step open for ratings.
+    pub awaiting: Option<OpenStep>,
+    /// Whether the run has ended.
+    pub done: bool,
+    /// Ratings stored in all.
+    pub ratings: u64,
+    /// When each rater was last seen.
+    pub seen: HashMap<String, Instant>,
+    /// The rated reward curve so far.
+    pub curve: Vec<CurvePoint>,
+    /// JPEG frames of the last played step, for replays.
+    pub last_frames: Vec<Arc<Vec<u8>>>,
+    /// Frames per second the last step was streamed at (wall clock).
+    pub stream_fps: f64,
+    /// A stop was asked for.
+    pub(super) stop: bool,
+}
+
+/// A message to every WebSocket client.
+#[derive(Clone, Debug)]
+pub enum Broadcast {
+    /// The status changed (JSON text).
+    Status(Arc<String>),
+    /// A camera frame: a binary message of `[u32 LE header length][JSON header][JPEG]`.
+    Frame(Arc<Vec<u8>>),
+}
+
+/// Where the training thread and the web server meet.
+pub struct Hub {
+    inner: Mutex<Inner>,
+    /// Signalled on every rating, presence change and stop request.
+    pub(super) changed: Condvar,
+    db: Mutex<Db>,
+    /// The run's `[rate]` config.
+    pub cfg: RateConfig,
+    /// Simulated seconds per wall second.
+    pub speed: f64,
+    /// World and route names, episodes asked for.
+    pub world: String,
+    /// Route name.
+    pub route: String,
+    /// Episodes the run is asked for.
+    pub episodes: u64,
+    pub(super) tx: broadcast::Sender<Broadcast>,
+}
+
+/// The status the API and the WebSocket report.
+#[derive(Serialize)]
+struct Status<'a> {
+    episode: u64,
+    step: u32,
+    awaiting: Option<&'a OpenStep>,
+    done: bool,
+    ratings: u64,
+    phase: &'a str,
+    shot: &'a str,
+    rated_by: Vec<&'a str>,
+    raters_present: Vec<&'a str>,
+    world: &'a str,
+    route: &'a str,
+    episodes: u64,
+    speed: f64,
+    stream_fps: f64,
+    curve: &'a [CurvePoint],
+}
+
+/// Validates a rater's name: 1–64 characters, no control characters.
+pub fn validate_rater(name: &str) -> Result<(), String> {
+    let n = name.chars().count();
+    if !(1..=64).contains(&n) {
+        return Err(format!("must be 1-64 characters, got {n}"));
+    }
+    if name.chars().any(char::is_control) {
+        return Err("must not hold control characters".into());
+    }
+    if name.trim().is_empty() {
+        return Err("must not be blank".into());
+    }
+    Ok(())
+}
+
+/// Why a rating was refused.
+#[derive(Debug, PartialEq)]
+pub enum RatingRefused {
+    /// The step is not open (unknown, still playing, or closed).
+    NotOpen(String),
+    /// This rater already rated the step.
+    AlreadyRated,
+    /// The database failed.
+    Storage(String),
+}
+
+impl Hub {
+    /// A hub for a run, with its database.
+    pub fn new(db: Db, cfg: RateConfig, speed: f64, world: &str, route: &str, episodes: u64) -> Result<Arc<Hub>, RateError> {
+        let curve = db.curve()?.into_iter().map(|(episode, rated, handcrafted)| CurvePoint { episode, rated, handcrafted }).collect();
+        let ratings = db.rating_count()?;
+        let (tx, _) = broadcast::channel(256);
+        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: "starting", awaiting: None, done: false, ratings, seen: HashMap::new(), curve, last_frames: vec![], stream_fps: 0.0, stop: false };
+        Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx }))
+    }
+
+    /// The state, locked. (A panic elsewhere while holding it is a bug; the state is still
+    /// consistent enough to report, so a poisoned lock is taken over.)
+    pub fn lock(&self) -> MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub(super) fn db(&self) -> MutexGuard<'_, Db> {
+        self.db.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A receiver of the broadcasts.
+    pub fn subscribe(&self) -> broadcast::Receiver<Broadcast> {
+        self.tx.subscribe()
+    }
+
+    /// Notes that `rater` is here.
+    pub fn seen(&self, rater: &str) {
+        let mut g = self.lock();
+        g.seen.insert(rater.to_string(), Instant::now());
+        drop(g);
+        self.changed.notify_all();
+    }
+
+    pub(super) fn present<'a>(&self, g: &'a Inner) -> Vec<&'a str> {
+        let horizon = Duration::from_secs_f64(self.cfg.presence_s);
+        let mut v: Vec<&str> = g.seen.iter().filter(|(_, t)| t.elapsed() <= horizon).map(|(n, _)| n.as_str()).collect();
+        v.sort_unstable();
+        v
+    }
+
+    /// The status as JSON.
+    pub fn status_json(&self) -> String {
+        let g = self.lock();
+        self.status_of(&g)
+    }
+
+    fn status_of(&self, g: &Inner) -> String {
+        let rated_by = g.awaiting.as_ref().map(|a| a.ratings.iter().map(|(r, _)| r.as_str()).collect()).unwrap_or_default();
+        let s = Status {
+            episode: g.episode,
+            step: g.step,
+            awaiting: g.awaiting.as_ref(),
+            done: g.done,
+            ratings: g.ratings,
+            phase: g.phase,
+            shot: &g.shot,
+            rated_by,
+            raters_present: self.present(g),
+            world: &self.world,
+            route: &self.route,
+            episodes: self.episodes,
+            speed: self.speed,
+            stream_fps: g.stream_fps,
+            curve: &g.curve,
+        };
+        serde_json::to_string(&s).expect("status serialises")
+    }
+
+    pub(super) fn publish(&self, g: &Inner) {
+        // No receivers is fine: nobody is watching yet.
+        let _ = self.tx.send(Broadcast::Status(Arc::new(self.status_of(g))));
+    }
+
+    /// Takes a rating: refused unless `step_id` is the open step and `rater` has not rated
+    /// it; otherwise committed to the database before this returns `Ok` (the server
+    /// acknowledges only then).
+    pub fn rate(&self, step_id: i64, rater: &str, stars: u8) -> Result<(), RatingRefused> {
+        let reward = stars_to_reward(stars as i64).map_err(|e| RatingRefused::Storage(e.to_string()))?;
+        let mut g = self.lock();
+        g.seen.insert(rater.to_string(), Instant::now());
+        let Some(open) = g.awaiting.as_ref().filter(|a| a.id == step_id) else {
+            let why = match &g.awaiting {
+                Some(a) => format!("step {step_id} is not open for ratings (step {} is)", a.id),
+                None => format!("step {step_id} is not open for ratings (no step is open: {})", g.phase),
+            };
+            return Err(RatingRefused::NotOpen(why));
+        };
+        if open.ratings.iter().any(|(r, _)| r == rater) {
+            return Err(RatingRefused::AlreadyRated);
+        }
+        // Under the state lock: the step cannot close between this check and the commit, so
+        // every acknowledged rating counts toward its step.
+        self.db().insert_rating(step_id, rater, stars, reward).map_err(|e| {
+            let msg = e.to_string();
+            if msg.contains("UNIQUE") { RatingRefused::AlreadyRated } else { RatingRefused::Storage(msg) }
+        })?;
+        let open = g.awaiting.as_mut().expect("checked above");
+        open.ratings.push((rater.to_string(), stars));
+        open.first_rating.get_or_insert_with(Instant::now);
+        g.ratings += 1;
+        self.publish(&g);
+        drop(g);
+        self.changed.notify_all();
+        Ok(())
+    }
+
+    /// Every rating as CSV.
+    pub fn ratings_csv(&self) -> Result<String, RateError> {
+        self.db().ratings_csv()
+    }
+
+    /// Asks the training thread to stop at the next wait (the run ends with an error saying
+    /// so; what was stored stays).
+    pub fn request_stop(&self) {
+        self.lock().stop = true;
+        self.changed.notify_all();
+    }
+
+    /// Marks the run done.
+    pub fn finish(&self) {
+        let mut g = self.lock();
+        g.done = true;
+        g.phase = "done";
+        g.awaiting = None;
+        self.publish(&g);
+        drop(g);
+        self.changed.notify_all();
+    }
+}
