@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use cinedrone_sim::{Config, ConfigError};
+use cinedrone_world::Range;
 use serde::{Deserialize, Serialize};
 
 /// Everything the DQN agent and its training are configured by (`SPEC.md` "Agent"). The
@@ -252,8 +253,8 @@ impl RatersConfig {
                 return err(field, format!("needs one value per rater ({}) or one for all, got {}", self.count, list.len()));
             }
             let lo = if field == "noise" { 0.0 } else { -max };
-            if let Some(v) = list.iter().find(|v| !(v.is_finite() && **v >= lo && **v <= max)) {
-                return err(field, format!("values must be within [{lo}, {max}] stars, got {v}"));
+            for &v in list {
+                Range::closed(lo, max).unit("stars").check(v).or_else(|why| err(field, format!("every value {why}")))?;
             }
         }
         Ok(())
@@ -266,73 +267,6 @@ impl RatersConfig {
     }
 }
 
-/// What an unrated step becomes when `[rate] timeout_s` runs out.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RateFallback {
-    /// The transition is not stored (the step is recorded as skipped).
-    #[default]
-    Skip,
-    /// The step's hand-crafted reward stands in (recorded as such).
-    Handcrafted,
-}
-
-/// The live rating app (`[rate]`, `cinedrone rate`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RateConfig {
-    /// A step closes this many seconds after its first rating, unless every present rater
-    /// has rated it before (default 5.0; 0.1–3600).
-    pub window_s: f64,
-    /// Seconds an open step waits for its first rating before `fallback` applies; absent
-    /// waits for ever (default absent; 0.1–86400 when given).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub timeout_s: Option<f64>,
-    /// What a step nobody rated within `timeout_s` becomes (default "skip": the transition is
-    /// not stored; "handcrafted": its hand-crafted reward).
-    pub fallback: RateFallback,
-    /// A rater counts as present (a step waits for them) for this many seconds after their
-    /// last request (default 30; 1–3600).
-    pub presence_s: f64,
-    /// Camera frames per second of the live stream at speed 1 (default 10, the simulation
-    /// tick; 1–30). Faster runs skip frames to keep the stream at most this rate.
-    pub stream_fps: f64,
-    /// JPEG quality of the streamed frames (default 80; 10–100).
-    pub jpeg_quality: u8,
-}
-
-impl Default for RateConfig {
-    fn default() -> Self {
-        RateConfig { window_s: 5.0, timeout_s: None, fallback: RateFallback::Skip, presence_s: 30.0, stream_fps: 10.0, jpeg_quality: 80 }
-    }
-}
-
-impl RateConfig {
-    /// Checks every value; errors name the field as `rate.FIELD`.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let err = |field: &str, reason: String| Err(ConfigError { path: None, field: format!("rate.{field}"), reason });
-        let within = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
-        if !within(self.window_s, 0.1, 3600.0) {
-            return err("window_s", format!("must be within [0.1, 3600] s, got {}", self.window_s));
-        }
-        if let Some(t) = self.timeout_s
-            && !within(t, 0.1, 86_400.0)
-        {
-            return err("timeout_s", format!("must be within [0.1, 86400] s, got {t}"));
-        }
-        if !within(self.presence_s, 1.0, 3600.0) {
-            return err("presence_s", format!("must be within [1, 3600] s, got {}", self.presence_s));
-        }
-        if !within(self.stream_fps, 1.0, 30.0) {
-            return err("stream_fps", format!("must be within [1, 30] frames per second, got {}", self.stream_fps));
-        }
-        if !(10..=100).contains(&self.jpeg_quality) {
-            return err("jpeg_quality", format!("must be 10-100, got {}", self.jpeg_quality));
-        }
-        Ok(())
-    }
-}
-
 /// A training run's whole configuration: the simulator's and the agent's.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct TrainConfig {
@@ -342,27 +276,41 @@ pub struct TrainConfig {
     pub agent: AgentConfig,
     /// The synthetic rater panel (`[raters]`), used with `reward_source = "raters"`.
     pub raters: RatersConfig,
-    /// The live rating app (`[rate]`), used with `reward_source = "human"`.
-    pub rate: RateConfig,
+    /// The `[rate]` table as written: the live rating app's settings (`cinedrone rate`),
+    /// which `cinedrone_web::rate::RateConfig` reads and checks; the agent does not look
+    /// inside. A rating run writes it back resolved; empty otherwise.
+    pub rate: toml::Table,
 }
 
 /// Reads table `name` of `table` (removing it) into `T`, with errors that name the key.
 fn take_table<T: serde::de::DeserializeOwned + Default>(table: &mut toml::Table, name: &str, path: Option<&Path>) -> Result<T, ConfigError> {
     match table.remove(name) {
         None => Ok(T::default()),
-        Some(toml::Value::Table(t)) => {
-            let text = toml::to_string(&t).expect("a TOML table serialises");
-            toml::from_str::<T>(&text).map_err(|e| {
-                // The key on the line where the error starts.
-                let key = e.span().and_then(|s| {
-                    let start = s.start.min(text.len());
-                    let line_start = text[..start].rfind('\n').map(|i| i + 1).unwrap_or(0);
-                    Some(text[line_start..].lines().next()?.split('=').next()?.trim().to_string())
-                });
-                ConfigError { path: path.map(Path::to_path_buf), field: key.filter(|k| !k.is_empty()).map(|k| format!("{name}.{k}")).unwrap_or_else(|| name.into()), reason: e.message().replace('\n', " ") }
+        Some(toml::Value::Table(t)) => table_into(t, name, path),
+        Some(_) => Err(ConfigError { path: path.map(Path::to_path_buf), field: name.into(), reason: "must be a table".into() }),
+    }
+}
+
+/// Reads the TOML table `[name]` into `T`; errors name the key as `name.KEY` (the path of a
+/// nested key, `name.a.b[2]`, as `serde_path_to_error` tracks it).
+pub fn table_into<T: serde::de::DeserializeOwned>(t: toml::Table, name: &str, path: Option<&Path>) -> Result<T, ConfigError> {
+    {
+        {
+            serde_path_to_error::deserialize(toml::Value::Table(t)).map_err(|e| {
+                let key = e.path().to_string();
+                let inner = e.into_inner();
+                let reason = inner.message().replace('\n', " ");
+                // A missing or unknown field's error is raised by its table: name the field.
+                let named = ["missing field `", "unknown field `"].iter().find_map(|p| reason.strip_prefix(p).and_then(|r| r.split('`').next()).map(str::to_string));
+                let field = match (key.as_str(), named) {
+                    (".", Some(n)) => format!("{name}.{n}"),
+                    (".", None) => name.to_string(),
+                    (k, Some(n)) if !k.ends_with(&n) => format!("{name}.{k}.{n}"),
+                    (k, _) => format!("{name}.{k}"),
+                };
+                ConfigError { path: path.map(Path::to_path_buf), field, reason }
             })
         }
-        Some(_) => Err(ConfigError { path: path.map(Path::to_path_buf), field: name.into(), reason: "must be a table".into() }),
     }
 }
 
@@ -373,13 +321,12 @@ impl TrainConfig {
             e.path = path.map(Path::to_path_buf);
             e
         };
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError { path: path.map(Path::to_path_buf), field: "toml".into(), reason: e.message().replace('\n', " ") })?;
+        let mut table: toml::Table = cinedrone_world::file::from_toml(text).map_err(|(field, reason)| ConfigError { path: path.map(Path::to_path_buf), field, reason })?;
         let agent: AgentConfig = take_table(&mut table, "agent", path)?;
         let raters: RatersConfig = take_table(&mut table, "raters", path)?;
-        let rate: RateConfig = take_table(&mut table, "rate", path)?;
+        let rate: toml::Table = take_table(&mut table, "rate", path)?;
         agent.validate().map_err(with_path)?;
         raters.validate().map_err(with_path)?;
-        rate.validate().map_err(with_path)?;
         let sim = if table.is_empty() { Config::default() } else { Config::from_toml(&toml::to_string(&table).expect("a TOML table serialises"), path)? };
         Ok(TrainConfig { sim, agent, raters, rate })
     }
@@ -395,16 +342,18 @@ impl TrainConfig {
     pub fn to_toml(&self) -> String {
         let agent = toml::to_string(&self.agent).expect("an agent config always serialises");
         let raters = toml::to_string(&self.raters).expect("a raters config always serialises");
-        let rate = toml::to_string(&self.rate).expect("a rate config always serialises");
-        format!("{}\n[agent]\n{agent}\n[raters]\n{raters}\n[rate]\n{rate}", self.sim.to_toml())
+        let mut text = format!("{}\n[agent]\n{agent}\n[raters]\n{raters}", self.sim.to_toml());
+        if !self.rate.is_empty() {
+            text.push_str(&format!("\n[rate]\n{}", toml::to_string(&self.rate).expect("a TOML table serialises")));
+        }
+        text
     }
 
     /// Checks every part.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.sim.validate()?;
         self.agent.validate()?;
-        self.raters.validate()?;
-        self.rate.validate()
+        self.raters.validate()
     }
 }
 
@@ -473,18 +422,16 @@ mod tests {
         c.agent.reward_source = RewardSourceKind::Raters;
         c.raters.count = 2;
         c.raters.bias = vec![0.5, -0.5];
-        c.rate.timeout_s = Some(12.0);
-        c.rate.fallback = RateFallback::Handcrafted;
+        // The [rate] table is kept as written (the web crate reads it).
+        c.rate.insert("timeout_s".into(), toml::Value::Float(12.0));
         let back = TrainConfig::from_toml(&c.to_toml(), None).unwrap();
         assert_eq!(back, c);
-        assert_eq!(TrainConfig::from_toml(&TrainConfig::default().to_toml(), None).unwrap().rate.timeout_s, None);
+        assert!(TrainConfig::from_toml(&TrainConfig::default().to_toml(), None).unwrap().rate.is_empty());
         let e = TrainConfig::from_toml("[raters]\ncount = 2\nbias = [1.0, 2.0, 3.0]\n", Some(Path::new("r.toml"))).unwrap_err();
         assert_eq!(e.field, "raters.bias");
         assert!(e.to_string().starts_with("r.toml: raters.bias:"), "{e}");
         assert_eq!(TrainConfig::from_toml("[raters]\nnoise = [-1.0]\n", None).unwrap_err().field, "raters.noise");
-        assert_eq!(TrainConfig::from_toml("[rate]\nwindow_s = 0.0\n", None).unwrap_err().field, "rate.window_s");
-        assert_eq!(TrainConfig::from_toml("[rate]\nfallback = \"retry\"\n", None).unwrap_err().field, "rate.fallback");
-        assert_eq!(TrainConfig::from_toml("[rate]\nwindoww = 1\n", None).unwrap_err().field, "rate.windoww");
+        assert_eq!(TrainConfig::from_toml("rate = 1\n", None).unwrap_err().field, "rate");
         assert_eq!(TrainConfig::from_toml("[agent]\nreward_source = \"crowd\"\n", None).unwrap_err().field, "agent.reward_source");
     }
 

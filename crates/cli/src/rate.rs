@@ -34,6 +34,13 @@ pub struct RateArgs {
 pub fn run(args: RateArgs) -> Result<()> {
     let (world, route, config) = args.run.resolve(None)?;
     let a = &args;
+    // The [rate] table is checked here, where the file's name is known.
+    if let Some(cfg) = &config {
+        cinedrone_web::rate::RateConfig::from_train(cfg).map_err(|mut e| {
+            e.path = a.run.config.clone();
+            e
+        })?;
+    }
     let token = a.token.clone().unwrap_or_else(cinedrone_web::auth::random_token);
     if let Some(w) = cinedrone_web::auth::bind_warning(&a.bind) {
         eprintln!("{w}");
@@ -85,7 +92,7 @@ pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
     let _ = std::fs::remove_dir_all(&dir);
     let mut cfg = TrainConfig::default();
     // Every present rater rates every step: the window only matters if one stalls.
-    cfg.rate.window_s = 60.0;
+    cfg.rate = cinedrone_web::rate::RateConfig { window_s: 60.0, ..Default::default() }.to_table();
     cfg.agent.checkpoint_every_episodes = 10;
     let steps = cfg.sim.time.steps_per_episode as usize;
     let episodes = (per_rater.div_ceil(steps) * 3) as u64;

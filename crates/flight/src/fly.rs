@@ -138,9 +138,7 @@ impl FlyConfig {
             ("estimator.accel_sigma", self.estimator.accel_sigma, 0.01, 50.0),
             ("estimator.fix_sigma_m", self.estimator.fix_sigma_m, 0.001, 100.0),
         ] {
-            if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                return Err(FlightError::invalid(format!("fly.{field}"), format!("must be in [{lo}, {hi}], got {v}")));
-            }
+            cinedrone_world::Range::closed(lo, hi).check(v).map_err(|why| FlightError::invalid(format!("fly.{field}"), why))?;
         }
         if self.system_id == 0 {
             return Err(FlightError::invalid("fly.system_id", "must be 1-255"));

@@ -107,9 +107,7 @@ impl SitlOptions {
 
     /// Checks the values; the error names the option.
     pub fn validate(&self) -> Result<(), FlightError> {
-        let check = |field: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && (lo..=hi).contains(&v) { Ok(()) } else { Err(FlightError::invalid(field, format!("must be in [{lo}, {hi}], got {v}"))) }
-        };
+        let check = |field: &str, v: f64, lo: f64, hi: f64| cinedrone_world::Range::closed(lo, hi).check(v).map_err(|why| FlightError::invalid(field, why));
         check("--speed", self.speed, 0.01, 100.0)?;
         check("--loss", self.loss, 0.0, 0.9)?;
         check("--latency", self.latency_s * 1000.0, 0.0, 5000.0)?;

@@ -34,7 +34,7 @@
 
 use std::sync::Arc;
 
-use cinedrone_world::DVec3;
+use cinedrone_world::{DVec3, FieldError, Range};
 use cinedrone_world::distance::DF_OVERSTATEMENT;
 use serde::{Deserialize, Serialize};
 
@@ -123,14 +123,14 @@ impl Default for ChompConfig {
 }
 
 impl ChompConfig {
-    pub(crate) fn validate(&self) -> Result<(), (&'static str, String)> {
+    /// Checks every value; errors name the field as `planner.chomp.FIELD`.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let err = |f: &str, why: String| FieldError::new("planner", format!("chomp.{f}"), why);
         // Weights are valid up to 1e6 and lengths and speeds up to 100 (m, m/s): beyond that
         // the cost overflows or the plan is meaningless.
         let nonneg = [("lambda_obs", self.lambda_obs, 1e6), ("lambda_occ", self.lambda_occ, 1e6), ("w_vel", self.w_vel, 1e6), ("actor_gap_m", self.actor_gap_m, 100.0), ("min_speed", self.min_speed, 100.0)];
         for (f, v, max) in nonneg {
-            if !(v.is_finite() && (0.0..=max).contains(&v)) {
-                return Err((f, format!("must be in [0, {max}], got {v}")));
-            }
+            Range::closed(0.0, max).check(v).map_err(|why| err(f, why))?;
         }
         let pos = [
             ("lambda_shot", self.lambda_shot, 1e6),
@@ -142,21 +142,17 @@ impl ChompConfig {
             ("tolerance_m", self.tolerance_m, 100.0),
         ];
         for (f, v, max) in pos {
-            if !(v.is_finite() && v > 0.0 && v <= max) {
-                return Err((f, format!("must be in (0, {max}], got {v}")));
-            }
+            Range::above(0.0, max).check(v).map_err(|why| err(f, why))?;
         }
-        if !(self.limit_fraction.is_finite() && self.limit_fraction > 0.0 && self.limit_fraction <= 1.0) {
-            return Err(("limit_fraction", format!("must be in (0, 1], got {}", self.limit_fraction)));
-        }
+        Range::above(0.0, 1.0).check(self.limit_fraction).map_err(|why| err("limit_fraction", why))?;
         if self.max_iterations == 0 || self.max_iterations > 10_000 {
-            return Err(("max_iterations", format!("must be 1-10000, got {}", self.max_iterations)));
+            return Err(err("max_iterations", format!("must be 1-10000, got {}", self.max_iterations)));
         }
         if !(1..=64).contains(&self.obs_substeps) {
-            return Err(("obs_substeps", format!("must be 1-64, got {}", self.obs_substeps)));
+            return Err(err("obs_substeps", format!("must be 1-64, got {}", self.obs_substeps)));
         }
         if !(1..=256).contains(&self.occ_samples) {
-            return Err(("occ_samples", format!("must be 1-256, got {}", self.occ_samples)));
+            return Err(err("occ_samples", format!("must be 1-256, got {}", self.occ_samples)));
         }
         Ok(())
     }

@@ -21,11 +21,9 @@ impl Default for DirectConfig {
 }
 
 impl DirectConfig {
-    pub(crate) fn validate(&self) -> Result<(), (&'static str, String)> {
-        if !(self.omega.is_finite() && self.omega > 0.0 && self.omega <= 100.0) {
-            return Err(("omega", format!("must be in (0, 100] rad/s, got {}", self.omega)));
-        }
-        Ok(())
+    /// Checks every value; errors name the field as `planner.direct.FIELD`.
+    pub fn validate(&self) -> Result<(), cinedrone_world::FieldError> {
+        cinedrone_world::Range::above(0.0, 100.0).unit("rad/s").check(self.omega).map_err(|why| cinedrone_world::FieldError::new("planner", "direct.omega", why))
     }
 }
 

@@ -10,7 +10,7 @@ mod direct;
 pub mod limits;
 pub mod retime;
 
-use cinedrone_world::{DVec3, DistanceField, HeightMap};
+use cinedrone_world::{DVec3, DistanceField, HeightMap, Range};
 use serde::{Deserialize, Serialize};
 
 pub use chomp::{ChompConfig, ChompPlanner};
@@ -217,26 +217,18 @@ impl PlannerConfig {
         if self.horizon_s / self.waypoint_dt_s > 1000.0 {
             return err("horizon_s", format!("gives {} waypoints, at most 1000 are allowed", self.horizon_s / self.waypoint_dt_s));
         }
-        if !(self.replan_hz.is_finite() && self.replan_hz > 0.0 && self.replan_hz <= 100.0) {
-            return err("replan_hz", format!("must be in (0, 100] Hz, got {}", self.replan_hz));
-        }
+        Range::above(0.0, 100.0).unit("Hz").check(self.replan_hz).or_else(|why| err("replan_hz", why))?;
         if self.waypoint_dt_s > 10.0 {
             return err("waypoint_dt_s", format!("must be at most 10 s, got {}", self.waypoint_dt_s));
         }
         if self.horizon_s > 120.0 {
             return err("horizon_s", format!("must be at most 120 s, got {}", self.horizon_s));
         }
-        if !(self.safety_margin_m.is_finite() && (0.0..=2.0).contains(&self.safety_margin_m)) {
-            return err("safety_margin_m", format!("must be 0-2 m, got {}", self.safety_margin_m));
-        }
-        if !(self.target_clearance_m.is_finite() && (0.0..=10.0).contains(&self.target_clearance_m)) {
-            return err("target_clearance_m", format!("must be 0-10 m, got {}", self.target_clearance_m));
-        }
-        if !(self.target_speed_fraction.is_finite() && self.target_speed_fraction > 0.0 && self.target_speed_fraction <= 1.0) {
-            return err("target_speed_fraction", format!("must be in (0, 1], got {}", self.target_speed_fraction));
-        }
-        self.direct.validate().map_err(|(f, r)| PlannerConfigError::new("planner", format!("direct.{f}"), r))?;
-        self.chomp.validate().map_err(|(f, r)| PlannerConfigError::new("planner", format!("chomp.{f}"), r))?;
+        Range::closed(0.0, 2.0).unit("m").check(self.safety_margin_m).or_else(|why| err("safety_margin_m", why))?;
+        Range::closed(0.0, 10.0).unit("m").check(self.target_clearance_m).or_else(|why| err("target_clearance_m", why))?;
+        Range::above(0.0, 1.0).check(self.target_speed_fraction).or_else(|why| err("target_speed_fraction", why))?;
+        self.direct.validate()?;
+        self.chomp.validate()?;
         Ok(())
     }
 }

@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use cinedrone_planner::PlannerConfig;
+use cinedrone_world::Range;
 use cinedrone_reward::RewardConfig;
 use serde::{Deserialize, Serialize};
 
@@ -175,10 +176,7 @@ impl From<cinedrone_world::FieldError> for ConfigError {
 impl Config {
     /// Parses a TOML document (absent tables and keys take their defaults).
     pub fn from_toml(text: &str, path: Option<&Path>) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| {
-            let (field, reason) = cinedrone_world::file::toml_error(text, &e);
-            ConfigError { path: path.map(Path::to_path_buf), field, reason }
-        })?;
+        let cfg: Config = cinedrone_world::file::from_toml(text).map_err(|(field, reason)| ConfigError { path: path.map(Path::to_path_buf), field, reason })?;
         cfg.validate().map_err(|mut e| {
             e.path = path.map(Path::to_path_buf);
             e
@@ -221,9 +219,7 @@ impl Config {
             ("shot.distance", self.shot.distance, 100.0),
         ];
         for (field, v, max) in ranges {
-            if !(v.is_finite() && v > 0.0 && v <= max) {
-                return err(field, format!("must be in (0, {max}], got {v}"));
-            }
+            Range::above(0.0, max).check(v).or_else(|why| err(field, why))?;
         }
         if self.time.step_s < self.time.tick_s {
             return err("time.step_s", format!("must be at least one tick ({} s), got {}", self.time.tick_s, self.time.step_s));
@@ -243,9 +239,7 @@ impl Config {
         if self.camera.samples_across == 0 || self.camera.samples_up == 0 || self.camera.samples_across * self.camera.samples_up > 4096 {
             return err("camera.samples_across", "samples_across and samples_up must be >= 1 (at most 4096 in all)".into());
         }
-        if !(0.0..=1.0).contains(&self.camera.occluded_threshold) {
-            return err("camera.occluded_threshold", format!("must be in [0, 1], got {}", self.camera.occluded_threshold));
-        }
+        Range::closed(0.0, 1.0).check(self.camera.occluded_threshold).or_else(|why| err("camera.occluded_threshold", why))?;
         self.reward.validate()?;
         self.planner.validate()?;
         Ok(())

@@ -195,7 +195,7 @@ fn ratings_csv_neutralises_rater_names_a_spreadsheet_would_run() {
 #[test]
 fn an_unattended_run_times_out_into_its_recorded_fallback() {
     let mut cfg = quick_config(1.0);
-    cfg.rate.timeout_s = Some(0.2);
+    cfg.rate.insert("timeout_s".into(), toml::Value::Float(0.2));
     let mut run = start(cfg, 2, 50.0);
     let report = run.finish();
     assert_eq!(report.episodes, 2);

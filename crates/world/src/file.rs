@@ -249,46 +249,37 @@ pub fn world_file_stem(path: &Path) -> String {
     name.strip_suffix(".world.toml").or_else(|| name.strip_suffix(".toml")).unwrap_or(&name).to_string()
 }
 
-/// The field a TOML parse error is about and its one-line reason: the dotted key at the
-/// error's position (table headers and `key =` lines before it), or for a missing field the
-/// field's name, or the line number when neither is known.
-pub fn toml_error(text: &str, e: &toml::de::Error) -> (String, String) {
-    let reason = e.message().replace('\n', " ");
-    let span = e.span();
-    if let Some(rest) = reason.strip_prefix("missing field `") {
-        let name = rest.split('`').next().unwrap_or(rest);
-        return (name.to_string(), "missing field (required)".to_string());
-    }
-    let mut table = String::new();
-    let mut offset = 0;
-    if let Some(span) = span.clone() {
-        for line in text.split_inclusive('\n') {
-            let end = offset + line.len();
-            let t = line.trim();
-            if t.starts_with('[') {
-                table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+/// Parses `text` as TOML into `T`. On error, the field it is about and its one-line reason:
+/// the dotted path of the key (`planner.safety`, `routes.path.points[2]`, tracked by
+/// `serde_path_to_error` as the document is read), the name of a missing or unknown field
+/// inside its table, or `line N` for a syntax error. The one path every config and world
+/// file's errors take.
+pub fn from_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, (String, String)> {
+    let line_of = |e: &toml::de::Error| e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+    let de = toml::Deserializer::parse(text).map_err(|e| (line_of(&e).map_or_else(|| "toml".to_string(), |l| format!("line {l}")), e.message().replace('\n', " ")))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let reason = inner.message().replace('\n', " ");
+        let join = |name: &str| if path == "." { name.to_string() } else { format!("{path}.{name}") };
+        // A missing or unknown field's error is raised by its table: name the field itself.
+        for (prefix, says) in [("missing field `", "missing field (required)"), ("unknown field `", "")] {
+            if let Some(name) = reason.strip_prefix(prefix).and_then(|r| r.split('`').next()) {
+                let field = if path.ends_with(name) { path.clone() } else { join(name) };
+                return (field, if says.is_empty() { reason.clone() } else { says.to_string() });
             }
-            if span.start >= offset && span.start < end {
-                let key = t.split('=').next().unwrap_or("").trim();
-                if !key.is_empty() && !key.starts_with('[') && t.contains('=') {
-                    return (if table.is_empty() { key.to_string() } else { format!("{table}.{key}") }, reason);
-                }
-                break;
-            }
-            offset = end;
         }
-    }
-    let line = span.map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-    (line.map(|l| format!("line {l}")).unwrap_or_else(|| "toml".into()), reason)
+        if path == "." {
+            return (line_of(&inner).map_or_else(|| "toml".to_string(), |l| format!("line {l}")), reason);
+        }
+        (path, reason)
+    })
 }
 
 /// Loads and checks a world file and its rasters.
 pub fn load(path: &Path) -> Result<World, WorldError> {
     let text = std::fs::read_to_string(path).map_err(|e| io_err(path, e))?;
-    let doc: WorldToml = toml::from_str(&text).map_err(|e| {
-        let (field, reason) = toml_error(&text, &e);
-        WorldError::invalid(path, field, reason)
-    })?;
+    let doc: WorldToml = from_toml(&text).map_err(|(field, reason)| WorldError::invalid(path, field, reason))?;
     if let Some(g) = &doc.geo {
         g.validate().map_err(|e| WorldError::invalid(path, e.path(), e.reason))?;
     }

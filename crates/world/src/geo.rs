@@ -35,9 +35,7 @@ impl GeoRef {
     /// Checks the ranges; the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
         for (field, v, lo, hi) in [("lat", self.lat, -85.0, 85.0), ("lon", self.lon, -180.0, 180.0), ("alt", self.alt, -500.0, 9000.0)] {
-            if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                return Err(FieldError::new("geo", field, format!("must be a number in [{lo}, {hi}], got {v}")));
-            }
+            crate::Range::closed(lo, hi).check(v).map_err(|why| FieldError::new("geo", field, why))?;
         }
         Ok(())
     }

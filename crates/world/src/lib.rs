@@ -23,7 +23,7 @@ pub use class::ObjectClass;
 pub use collision::{body_clearance, collides, obstacle_distance};
 pub use crop::{CROP_CELLS, CROP_SIZE, StateCrop, state_crop};
 pub use distance::DistanceField;
-pub use error::{FieldError, WorldError};
+pub use error::{FieldError, Range, WorldError};
 pub use geo::GeoRef;
 pub use heightmap::HeightMap;
 pub use world::{ROAM, Route, World};

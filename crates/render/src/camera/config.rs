@@ -45,9 +45,7 @@ impl RenderConfig {
         if !self.sun_azimuth_deg.is_finite() {
             return bad("sun_azimuth_deg", format!("must be a number, got {}", self.sun_azimuth_deg));
         }
-        if !(self.sun_elevation_deg > 0.0 && self.sun_elevation_deg <= 90.0) {
-            return bad("sun_elevation_deg", format!("must be in (0, 90] degrees, got {}", self.sun_elevation_deg));
-        }
+        cinedrone_world::Range::above(0.0, 90.0).unit("degrees").check(self.sun_elevation_deg).or_else(|why| bad("sun_elevation_deg", why))?;
         for (field, v) in [("sun_light", self.sun_light), ("sky_light", self.sky_light), ("haze_m", self.haze_m), ("texture", self.texture)] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(field, format!("must be a number >= 0, got {v}"));

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use cinedrone_agent::config::RateConfig;
+use super::config::RateConfig;
 use cinedrone_reward::stars_to_reward;
 use serde::Serialize;
 use tokio::sync::broadcast;

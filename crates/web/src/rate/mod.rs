@@ -14,6 +14,7 @@
 //! a resumed run re-flies the episodes since the last checkpoint and takes the stored
 //! ratings of their steps instead of asking again.
 
+pub mod config;
 pub mod db;
 pub mod frame;
 mod hub;
@@ -30,6 +31,7 @@ use cinedrone_agent::{AgentError, EpisodeLog, RewardSource, SourceContext, Train
 use cinedrone_sim::Geometry;
 
 use db::Db;
+pub use config::{RateConfig, RateFallback};
 pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused, validate_rater};
 pub use source::HumanSource;
 
@@ -145,6 +147,12 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
     // The world and route are checked (by a throwaway environment) before anything is made.
     let probe_cfg = job.config.clone().unwrap_or_default();
     probe_cfg.validate().map_err(AgentError::from)?;
+    // The [rate] table, resolved into the run's config (so its config.toml says every
+    // setting); a resumed run keeps its checkpoint's.
+    let rate_cfg = RateConfig::from_train(&probe_cfg).map_err(AgentError::from)?;
+    if let Some(c) = job.config.as_mut() {
+        c.rate = rate_cfg.to_table();
+    }
     cinedrone_sim::Env::new(Arc::new(Geometry::new(job.world.clone(), &probe_cfg.sim)), Arc::new(probe_cfg.sim.clone()), &job.route).map_err(AgentError::from)?;
     std::fs::create_dir_all(&out).map_err(|e| RateError::Flag { flag: "--out", reason: format!("{}: {e}", out.display()) })?;
     let db = Db::open(&db_path)?;
@@ -163,7 +171,8 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
         let db = db_slot.take().expect("the source is made once");
         let hub_err = |e: RateError| AgentError::Interrupted { reason: e.to_string() };
         db.set_run(&world_name, &route, ctx.seed, &ctx.config.to_toml()).map_err(hub_err)?;
-        let hub = Hub::new(db, ctx.config.rate.clone(), opts.speed, &world_name, &route, episodes).map_err(hub_err)?;
+        let rate = RateConfig::from_train(ctx.config).map_err(AgentError::from)?;
+        let hub = Hub::new(db, rate, opts.speed, &world_name, &route, episodes).map_err(hub_err)?;
         let served = match serve(hub.clone(), opts) {
             Ok(s) => s,
             Err(e) => {

@@ -5,7 +5,7 @@
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
-use cinedrone_agent::config::RateFallback;
+use super::config::RateFallback;
 use cinedrone_agent::{AgentError, EpisodeLog, Rated, RewardSource, SourceContext};
 use cinedrone_render::{Pose, RenderConfig, Scene, render_pose};
 use cinedrone_reward::mean_rating_reward;
@@ -41,7 +41,8 @@ fn db_err(e: RateError) -> AgentError {
 impl HumanSource {
     /// A source for the run of `ctx`, feeding `hub`.
     pub fn new(hub: Arc<Hub>, ctx: &SourceContext) -> HumanSource {
-        HumanSource { hub, geometry: ctx.geometry.clone(), sim: ctx.config.sim.clone(), render: RenderConfig::default(), scene: OnceLock::new(), jpeg_quality: ctx.config.rate.jpeg_quality }
+        let jpeg_quality = hub.cfg.jpeg_quality;
+        HumanSource { hub, geometry: ctx.geometry.clone(), sim: ctx.config.sim.clone(), render: RenderConfig::default(), scene: OnceLock::new(), jpeg_quality }
     }
 
     fn frame_message(&self, scene: &Scene, pose: &Pose, header: &FrameHeader) -> Vec<u8> {

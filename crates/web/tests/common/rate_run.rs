@@ -68,7 +68,7 @@ pub fn quick_config(window_s: f64) -> TrainConfig {
     let mut cfg = TrainConfig::default();
     cfg.sim.time.steps_per_episode = 2;
     cfg.agent.checkpoint_every_episodes = 1;
-    cfg.rate.window_s = window_s;
+    cfg.rate = cinedrone_web::rate::RateConfig { window_s, ..Default::default() }.to_table();
     cfg
 }
 
