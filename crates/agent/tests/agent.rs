@@ -41,7 +41,10 @@ fn smoke_training_learns_something_and_saves_a_loadable_policy() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     let mut seen = 0;
-    let report = cinedrone_agent::train(job(&out, 5, Some(small()), false), &mut |log, _| {
+    // More passes over the replay than the paper's one, so that five episodes teach it.
+    let mut cfg = small();
+    cfg.agent.epochs_per_update = 20;
+    let report = cinedrone_agent::train(job(&out, 5, Some(cfg), false), &mut |log, _| {
         assert_eq!(log.episode, seen);
         seen += 1;
     })
@@ -57,6 +60,23 @@ fn smoke_training_learns_something_and_saves_a_loadable_policy() {
     }
     let policy = DqnPolicy::load(&out).unwrap();
     assert_eq!(policy.net().shape(), NetShape::of(&small().agent));
+    // Something was learnt: on the run's own replay, the trained network's Q-values fit the
+    // TD targets (r + γ max Q(s′), by the trained network) better than the same network
+    // before training (its initial weights, from the same seed), by a clear margin.
+    let (_, cfg, dqn) = checkpoint::load(&out.join(files::CHECKPOINT)).unwrap();
+    let (trained, initial) = (FastNet::of(&dqn.net), FastNet::of(&Dqn::new(&cfg, 11).net));
+    let items: Vec<_> = (0..dqn.replay.len()).map(|i| dqn.replay.get(i).clone()).collect();
+    assert!(items.len() >= 10, "{} transitions", items.len());
+    let max_next: Vec<f32> = items.iter().map(|t| trained.q_values(&t.s2).into_iter().fold(f32::MIN, f32::max)).collect();
+    let rewards: Vec<f32> = items.iter().map(|t| t.r).collect();
+    let done: Vec<bool> = items.iter().map(|t| t.done).collect();
+    let targets = cinedrone_agent::dqn::td_targets(&rewards, &max_next, &done, cfg.agent.gamma);
+    let fit = |net: &FastNet| {
+        let q: Vec<f32> = items.iter().map(|t| net.q_values(&t.s)[t.a as usize]).collect();
+        cinedrone_agent::dqn::huber_loss(&q, &targets, cfg.agent.huber_delta)
+    };
+    let (after, before) = (fit(&trained), fit(&initial));
+    assert!(after < 0.5 * before, "TD loss {after} after training, {before} before");
 }
 
 #[test]

@@ -114,13 +114,10 @@ fn parse_origin(s: &str) -> Result<GeoRef, String> {
 fn load_configs(file: Option<&PathBuf>) -> Result<(cinedrone_sim::Config, FlyConfig)> {
     let Some(path) = file else { return Ok((cinedrone_sim::Config::default(), FlyConfig::default())) };
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let mut table: toml::Table = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: toml: {}", path.display(), e.message()))?;
-    let fly = match table.remove("fly") {
+    let mut table: toml::Table = cinedrone_world::file::from_toml(&text).map_err(|(field, reason)| anyhow::anyhow!("{}: {field}: {reason}", path.display()))?;
+    let fly: FlyConfig = match table.remove("fly") {
         None => FlyConfig::default(),
-        Some(toml::Value::Table(t)) => {
-            let text = toml::to_string(&t).expect("a table serialises");
-            toml::from_str::<FlyConfig>(&text).map_err(|e| anyhow::anyhow!("{}: fly: {}", path.display(), e.message().replace('\n', " ")))?
-        }
+        Some(toml::Value::Table(t)) => cinedrone_agent::config::table_into(t, "fly", Some(path))?,
         Some(_) => bail!("{}: fly: must be a table", path.display()),
     };
     fly.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;

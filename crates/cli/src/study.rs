@@ -321,7 +321,7 @@ fn write_report(study: &Study, r: &cinedrone_web::study::Report, dir: &Path) -> 
     write_text(&dir.join("report.json"), &(serde_json::to_string_pretty(r)? + "\n"))?;
     write_text(&dir.join("report.txt"), &r.text())?;
     write_text(&dir.join("rankings.csv"), &r.csv(&study.spec))?;
-    write_text(&dir.join("rank-histogram.svg"), &r.histogram_svg())?;
+    write_text(&dir.join("rank-histogram.svg"), &r.histogram_svg()?)?;
     let extra = "<p><a href=\"rankings.csv\">Every ranking and comment (CSV)</a> &middot; <a href=\"report.json\">report.json</a></p>";
     write_text(&dir.join("index.html"), &r.html(&format!("User study: {}", study.dir.display()), extra))
 }

@@ -63,7 +63,12 @@ fn smoke_training_writes_every_file_and_evaluates() {
     assert!(lines[1].starts_with("1,") && lines[6].starts_with("6,"), "{csv}");
     let resolved = std::fs::read_to_string(out.join("config.toml")).unwrap();
     assert!(resolved.contains("[agent]") && resolved.contains("map_hidden = [16]") && resolved.contains("steps_per_episode = 3"), "{resolved}");
-    assert!(std::fs::read_to_string(out.join("reward_curve.svg")).unwrap().contains("<svg"));
+    // The curve: one point a group of `curve_episodes_per_point` = 2 episodes, so 3 points
+    // for 6 episodes, each drawn as a marker on the line, with the axis titles.
+    let svg = std::fs::read_to_string(out.join("reward_curve.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{svg}");
+    assert!(svg.contains("episode") && svg.contains("mean reward per step"), "{svg}");
+    assert_eq!(svg.matches("<circle").count(), 3, "{svg}");
     assert_eq!(&std::fs::read(out.join("reward_curve.png")).unwrap()[1..4], b"PNG");
 
     // The trained model evaluates like any policy, from the directory or the file.

@@ -34,8 +34,8 @@
 
 use std::sync::Arc;
 
-use cinedrone_world::{DVec3, FieldError, Range};
 use cinedrone_world::distance::DF_OVERSTATEMENT;
+use cinedrone_world::{DVec3, FieldError, Range};
 use serde::{Deserialize, Serialize};
 
 use crate::banded::{BandedCholesky, BandedSpd};

@@ -3,6 +3,7 @@
 //! renderer (what the drone films, with the actor mask) and film clips of episodes.
 
 pub mod camera;
+pub mod chart;
 pub mod film;
 pub mod html;
 pub mod map;

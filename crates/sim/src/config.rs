@@ -6,8 +6,8 @@
 use std::path::{Path, PathBuf};
 
 use cinedrone_planner::PlannerConfig;
-use cinedrone_world::Range;
 use cinedrone_reward::RewardConfig;
+use cinedrone_world::Range;
 use serde::{Deserialize, Serialize};
 
 /// Decision and simulation timing (`SPEC.md` "Time").

@@ -5,9 +5,9 @@
 //! `DefaultHasher`, whose output Rust does not promise to keep from one release to the next:
 //! a cache must mean the same thing after a toolchain update.
 //!
-//! Also here: which binary runs the jobs. It is this executable when it is the cinedrone
-//! binary; under the Python package this process is the interpreter, so the binary is
-//! `CINEDRONE_BIN` or `cinedrone` on the `PATH`.
+//! Also here: which binary runs the jobs: `CINEDRONE_BIN` if set; else this executable when
+//! it is the cinedrone binary; else `cinedrone` on the `PATH`. (Under the Python package this
+//! process is the interpreter, which cannot run the jobs.)
 
 use std::io::Read;
 use std::path::{Path, PathBuf};

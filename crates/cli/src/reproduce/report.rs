@@ -9,6 +9,7 @@ use base64::Engine;
 use super::FRESH_WORLD;
 use super::plan::Plan;
 use super::results::{Behaviour, Curve, Gap, Results, Row};
+use cinedrone_render::chart::{Series, line_chart_svg};
 use cinedrone_render::html::escape as html_escape;
 
 fn fmt(v: f64) -> String {
@@ -87,29 +88,10 @@ fn md_behaviours(rows: &[Behaviour]) -> String {
     out
 }
 
-/// A reward-curve plot as inline SVG: one polyline per training run.
-fn curves_svg(curves: &[Curve]) -> String {
-    let (w, h, m) = (640.0, 300.0, 40.0);
-    let all: Vec<f64> = curves.iter().flat_map(|c| c.points.iter().copied()).filter(|x| x.is_finite()).collect();
-    let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (-1.0, 1.0) };
-    let colours = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"];
-    let mut svg = format!("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"11\"><rect width=\"{w}\" height=\"{h}\" fill=\"white\"/>");
-    let _ = write!(svg, "<line x1=\"{m}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"#888\"/><line x1=\"{m}\" y1=\"{m}\" x2=\"{m}\" y2=\"{}\" stroke=\"#888\"/>", h - m, w - m, h - m, h - m);
-    let _ = write!(svg, "<text x=\"4\" y=\"{}\">{lo:.2}</text><text x=\"4\" y=\"{}\">{hi:.2}</text><text x=\"{}\" y=\"{}\">training progress (points of the curve's bin) →</text>", h - m, m + 4.0, m + 4.0, h - 8.0);
-    for (i, c) in curves.iter().enumerate() {
-        let pts = &c.points;
-        if pts.is_empty() {
-            continue;
-        }
-        let label = format!("{}/{} s{}", c.world, c.route, c.seed);
-        let n = (pts.len() - 1).max(1) as f64;
-        let path: Vec<String> = pts.iter().enumerate().map(|(k, v)| format!("{:.1},{:.1}", m + (w - 2.0 * m) * k as f64 / n, (h - m) - (h - 2.0 * m) * (v - lo) / (hi - lo))).collect();
-        let colour = colours[i % colours.len()];
-        let _ = write!(svg, "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.5\" points=\"{}\"/><text x=\"{}\" y=\"{}\" fill=\"{colour}\">{}</text>", path.join(" "), w - m - 150.0, m + 12.0 * i as f64, html_escape(&label));
-    }
-    svg.push_str("</svg>");
-    svg
+/// The reward curves as inline SVG: one line per training run, drawn with plotters.
+fn curves_svg(curves: &[Curve]) -> Result<String> {
+    let series: Vec<Series> = curves.iter().map(|c| Series { label: format!("{}/{} s{}", c.world, c.route, c.seed), points: c.points.iter().enumerate().map(|(k, &y)| (((k + 1) * c.bin) as f64, y)).collect() }).collect();
+    Ok(line_chart_svg("Reward curves (Fig. 6)", "episode", "mean reward per step", &series)?)
 }
 
 /// Markdown table → HTML table (the report's tables are the markdown's).
@@ -169,7 +151,7 @@ pub fn report(p: &Plan, results: &Results, wall_s: f64) -> Result<(String, Strin
     for (title, body) in &sections {
         let _ = write!(html, "<h2>{}</h2>{}", html_escape(title), md_to_html(body));
     }
-    let _ = write!(html, "<h2>Fig. 6: reward curves</h2><p>Mean reward per step, {} episodes a point.</p>{}", p.scale.curve_bin, curves_svg(&fig6.reward_curves));
+    let _ = write!(html, "<h2>Fig. 6: reward curves</h2><p>Mean reward per step, {} episodes a point.</p>{}", p.scale.curve_bin, curves_svg(&fig6.reward_curves)?);
     html.push_str("<h2>Maps with trajectories</h2>");
     let b64 = base64::engine::general_purpose::STANDARD;
     for (label, path) in &p.maps {

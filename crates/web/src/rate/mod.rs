@@ -30,8 +30,8 @@ use cinedrone_agent::config::RewardSourceKind;
 use cinedrone_agent::{AgentError, EpisodeLog, RewardSource, SourceContext, TrainJob, TrainReport};
 use cinedrone_sim::Geometry;
 
-use db::Db;
 pub use config::{RateConfig, RateFallback};
+use db::Db;
 pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused, validate_rater};
 pub use source::HumanSource;
 

@@ -274,40 +274,12 @@ impl Report {
     }
 
     /// The rank histogram: per rank position, one bar per policy (how many blocks gave that
-    /// policy that rank).
-    pub fn histogram_svg(&self) -> String {
-        const COLORS: [&str; 8] = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666"];
-        let (w, h, left, bottom, top) = (640.0, 320.0, 50.0, 40.0, 40.0);
-        let max = self.table.iter().flat_map(|r| r.rank_counts.iter()).copied().max().unwrap_or(0).max(1) as f64;
-        let plot_h = h - bottom - top;
-        let group_w = (w - left - 20.0) / self.k as f64;
-        let bar_w = group_w * 0.8 / self.table.len().max(1) as f64;
-        let mut s = format!("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n");
-        let _ = writeln!(s, "<text x=\"{left}\" y=\"16\" font-size=\"14\">Rank histogram ({} rankings): how often each policy got each rank</text>", self.blocks);
-        let _ = writeln!(s, "<line x1=\"{left}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"black\"/>", h - bottom, w - 10.0, h - bottom);
-        for t in 0..=4 {
-            let v = max * t as f64 / 4.0;
-            let y = h - bottom - plot_h * t as f64 / 4.0;
-            let _ = writeln!(s, "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{:.0}</text><line x1=\"{left}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>", left - 4.0, y + 4.0, v, w - 10.0);
-        }
-        for rank in 0..self.k {
-            let gx = left + group_w * rank as f64 + group_w * 0.1;
-            for (pi, row) in self.table.iter().enumerate() {
-                let c = row.rank_counts[rank] as f64;
-                let bh = plot_h * c / max;
-                let x = gx + bar_w * pi as f64;
-                let _ = writeln!(s, "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{bh:.1}\" fill=\"{}\"><title>{}: rank {} x{}</title></rect>", h - bottom - bh, bar_w * 0.95, COLORS[pi % COLORS.len()], xml(&row.label), rank + 1, c);
-            }
-            let label = if rank == 0 { "1 (best)".to_string() } else { (rank + 1).to_string() };
-            let _ = writeln!(s, "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">rank {label}</text>", gx + group_w * 0.4, h - bottom + 16.0);
-        }
-        let mut lx = left;
-        for (pi, row) in self.table.iter().enumerate() {
-            let _ = writeln!(s, "<rect x=\"{lx:.1}\" y=\"24\" width=\"10\" height=\"10\" fill=\"{}\"/><text x=\"{:.1}\" y=\"33\">{}</text>", COLORS[pi % COLORS.len()], lx + 14.0, xml(&row.label));
-            lx += 24.0 + 7.0 * row.label.len() as f64;
-        }
-        s.push_str("</svg>\n");
-        s
+    /// policy that rank), drawn with plotters.
+    pub fn histogram_svg(&self) -> Result<String, cinedrone_render::map::RenderError> {
+        use cinedrone_render::chart::{Series, bar_chart_svg};
+        let groups: Vec<String> = (0..self.k).map(|r| if r == 0 { "rank 1 (best)".to_string() } else { format!("rank {}", r + 1) }).collect();
+        let series: Vec<Series> = self.table.iter().map(|row| Series { label: row.label.clone(), points: row.rank_counts.iter().enumerate().map(|(g, &c)| (g as f64, c as f64)).collect() }).collect();
+        bar_chart_svg(&format!("Rank histogram ({} rankings): how often each policy got each rank", self.blocks), "rankings", &groups, &series)
     }
 
     /// A self-contained HTML page of the report (the histogram inline); `extra` is HTML put
@@ -374,7 +346,10 @@ impl Report {
             }
         }
         s.push_str("</table>\n<h2>Rank histogram</h2>\n");
-        s.push_str(&self.histogram_svg());
+        match self.histogram_svg() {
+            Ok(svg) => s.push_str(&svg),
+            Err(e) => s.push_str(&format!("<p>(the rank histogram could not be drawn: {})</p>", xml(&e.to_string()))),
+        }
         s.push_str(extra);
         s.push_str("<h2>Methods</h2><ul>");
         for m in &self.methods {
@@ -448,7 +423,14 @@ mod tests {
         let csv = r.csv(&s);
         assert_eq!(csv.lines().count(), 1 + 28);
         assert!(csv.contains("\"c, \"\"hc\"\"\""), "{csv}");
-        assert!(r.histogram_svg().starts_with("<svg"));
+        let svg = r.histogram_svg().unwrap();
+        // The background, one bar per (rank, policy), a legend swatch per policy and the
+        // legend's box and border: each rank's bars are drawn (the chart's tests count them by colour).
+        assert_eq!(svg.matches("<rect").count(), 1 + r.k * r.table.len() + r.table.len() + 2, "{svg}");
+        for row in &r.table {
+            assert!(svg.contains(&xml(&row.label)), "{} missing", row.label);
+        }
+        assert!(svg.contains("rank 1 (best)") && svg.contains(&format!("({} rankings)", r.blocks)), "{svg}");
         assert!(r.html("t", "").contains("Synthetic data"));
     }
 

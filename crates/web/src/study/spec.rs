@@ -217,7 +217,7 @@ impl Study {
         let file = path.display().to_string();
         let err = |field: &str, reason: String| SpecError { file: file.clone(), field: field.into(), reason };
         let text = std::fs::read_to_string(&path).map_err(|e| err("file", format!("cannot read: {e} (is {} a study made by `cinedrone study make`?)", dir.display())))?;
-        let spec: StudySpec = toml::from_str(&text).map_err(|e| err(&format!("TOML (line {})", line_of(&text, e.span())), e.message().to_string()))?;
+        let spec: StudySpec = cinedrone_world::file::from_toml(&text).map_err(|(field, reason)| err(&field, reason))?;
         spec.validate(&file)?;
         let study = Study { dir: dir.to_path_buf(), spec };
         if verify {
@@ -254,10 +254,6 @@ impl Study {
         }
         m
     }
-}
-
-fn line_of(text: &str, span: Option<std::ops::Range<usize>>) -> usize {
-    span.map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1).unwrap_or(0)
 }
 
 #[cfg(test)]
