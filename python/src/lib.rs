@@ -12,7 +12,7 @@
 //! is the same env, bit for bit, in this process or a spawned one.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard};
 
 use cinedrone_cli::common::{load_config, load_world, make_env};
 use cinedrone_render::{Frame, Pose, RenderConfig, Scene, render_pose};

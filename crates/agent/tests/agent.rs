@@ -65,7 +65,7 @@ fn smoke_training_learns_something_and_saves_a_loadable_policy() {
     // before training (its initial weights, from the same seed), by a clear margin.
     let (_, cfg, dqn) = checkpoint::load(&out.join(files::CHECKPOINT)).unwrap();
     let (trained, initial) = (FastNet::of(&dqn.net), FastNet::of(&Dqn::new(&cfg, 11).net));
-    let items: Vec<_> = (0..dqn.replay.len()).map(|i| dqn.replay.get(i).clone()).collect();
+    let items: Vec<_> = (0..dqn.replay.len()).map(|i| *dqn.replay.get(i)).collect();
     assert!(items.len() >= 10, "{} transitions", items.len());
     let max_next: Vec<f32> = items.iter().map(|t| trained.q_values(&t.s2).into_iter().fold(f32::MIN, f32::max)).collect();
     let rewards: Vec<f32> = items.iter().map(|t| t.r).collect();

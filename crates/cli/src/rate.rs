@@ -90,9 +90,8 @@ pub fn run(args: RateArgs) -> Result<()> {
 pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
     let dir = std::env::temp_dir().join(format!("cinedrone-bench-rate-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut cfg = TrainConfig::default();
     // Every present rater rates every step: the window only matters if one stalls.
-    cfg.rate = cinedrone_web::rate::RateConfig { window_s: 60.0, ..Default::default() }.to_table();
+    let mut cfg = TrainConfig { rate: cinedrone_web::rate::RateConfig { window_s: 60.0, ..Default::default() }.to_table(), ..TrainConfig::default() };
     cfg.agent.checkpoint_every_episodes = 10;
     let steps = cfg.sim.time.steps_per_episode as usize;
     let episodes = (per_rater.div_ceil(steps) * 3) as u64;

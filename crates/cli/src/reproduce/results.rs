@@ -25,7 +25,7 @@ pub struct Records {
 #[serde(untagged)]
 enum RecordFile {
     Many { records: Vec<EvalRecord> },
-    One(EvalRecord),
+    One(Box<EvalRecord>),
 }
 
 impl Records {
@@ -35,7 +35,7 @@ impl Records {
         let file: RecordFile = serde_json::from_str(&text).with_context(|| format!("{}: not an evaluation record", path.display()))?;
         let list = match file {
             RecordFile::Many { records } => records,
-            RecordFile::One(r) => vec![r],
+            RecordFile::One(r) => vec![*r],
         };
         Ok(Records { path: path.display().to_string(), by_policy: list.into_iter().map(|r| (r.policy.clone(), r)).collect() })
     }
