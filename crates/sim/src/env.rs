@@ -150,6 +150,17 @@ struct State {
     interventions: u32,
 }
 
+impl State {
+    /// Time 0 of an episode: the back shot with count 0 (its target at azimuth `az`), a fresh
+    /// planner, and the drone hovering where it is until the first plan.
+    fn start(cfg: &Config, actor: Actor, drone: Drone, az: f64) -> State {
+        let mut planner = AnyPlanner::from_config(&cfg.planner);
+        planner.reset();
+        let plan = Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![drone.pos, drone.pos] };
+        State { t: 0.0, tick: 0, step: 0, actor, drone, planner, plan, shot: Shot::Back, count: 0, terminated: false, truncated: false, az, interventions: 0 }
+    }
+}
+
 /// The environment. Clone it to branch a simulation.
 #[derive(Clone, Debug)]
 pub struct Env {
@@ -275,24 +286,8 @@ impl Env {
             actor.step(map, &self.geo.walk, &cfg.actor, t, dt);
         }
         let pos = start_position(&cfg, &self.target_rules(), actor.pos, actor.heading);
-        let mut planner = AnyPlanner::from_config(&cfg.planner);
-        planner.reset();
-        self.st = State {
-            t: 0.0,
-            tick: 0,
-            step: 0,
-            actor,
-            drone: Drone { pos, vel: DVec3::ZERO },
-            planner,
-            plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![pos, pos] },
-            shot: Shot::Back,
-            count: 0,
-            terminated: false,
-            truncated: false,
-            az: 0.0,
-            interventions: 0,
-        };
-        self.st.az = self.st.actor.forecast_heading() + Shot::Back.azimuth_offset();
+        let az = actor.forecast_heading() + Shot::Back.azimuth_offset();
+        self.st = State::start(&cfg, actor, Drone { pos, vel: DVec3::ZERO }, az);
         self.observe()
     }
 
@@ -430,26 +425,8 @@ impl Env {
     /// end. From then on [`Env::flight_tick`], [`Env::decide`] and [`Env::replan_now`] run
     /// the loop of [`Env::step`] with the world outside supplying the actor and the drone.
     pub fn begin_flight(&mut self, feet: DVec2, heading: f64, drone: Drone) -> Observation {
-        let cfg = &self.cfg;
-        let mut planner = AnyPlanner::from_config(&cfg.planner);
-        planner.reset();
         let actor = Actor::observed(feet, heading, 0.0);
-        self.st = State {
-            t: 0.0,
-            tick: 0,
-            step: 0,
-            actor,
-            drone,
-            planner,
-            plan: Plan { t0: 0.0, dt: cfg.planner.waypoint_dt_s, points: vec![drone.pos, drone.pos] },
-            shot: Shot::Back,
-            count: 0,
-            terminated: false,
-            truncated: false,
-            az: 0.0,
-            interventions: 0,
-        };
-        self.st.az = heading + Shot::Back.azimuth_offset();
+        self.st = State::start(&self.cfg, actor, drone, heading + Shot::Back.azimuth_offset());
         self.observe()
     }
 

@@ -143,6 +143,8 @@ fn conflicts_commit_before_ack_and_the_closing_rules() {
     assert!((first[2].parse::<f64>().unwrap() - (0.25 + 0.25) / 2.0).abs() < 1e-9, "{metrics}");
     let config = std::fs::read_to_string(run.dir.path().join("run/config.toml")).unwrap();
     assert!(config.contains("reward_source = \"human\""), "{config}");
+    // The [rate] table, resolved: every setting of the run, defaults included.
+    assert!(config.contains("[rate]") && config.contains("jpeg_quality = 80") && config.contains("presence_s = 30.0"), "{config}");
 }
 
 #[test]

@@ -199,23 +199,27 @@ impl Plan {
 
         // Maps with trajectories and clips.
         let shows = [("blockworld-test1", "path", p.block[0].dir.clone()), ("bigmap", "pillar", p.bigmap["pillar"].dir.clone()), ("neighborhood", "test", p.hood["train"].dir.clone())];
-        for (w, r, pol) in &shows {
-            let args = vec![s("map"), s("--world"), s(w), s("--route"), s(r), s("--policy"), pol.display().to_string(), s("--seed"), a.eval_seed.to_string()];
-            let out = p.cache.path("maps", &format!("{w}-{r}"), &args, None, &[], ".png");
-            let mut full = args.clone();
-            full.extend([s("--out"), out.display().to_string()]);
-            p.later.push(Job { name: format!("map {w}/{r}"), args: full, out: out.clone(), is_dir: false });
-            p.maps.push((format!("{w} / {r}, trained policy, seed {}", a.eval_seed), out));
-        }
-        for (w, r, pol) in shows.iter().take(scale.clips) {
-            let args = vec![s("film"), s("--world"), s(w), s("--route"), s(r), s("--policy"), pol.display().to_string(), s("--seed"), a.eval_seed.to_string()];
-            let out = p.cache.path("clips", &format!("{w}-{r}"), &args, None, &[], ".mp4");
-            let mut full = args.clone();
-            full.extend([s("--out"), out.display().to_string()]);
-            p.later.push(Job { name: format!("film {w}/{r}"), args: full, out: out.clone(), is_dir: false });
-            p.clips.push((format!("{w} / {r}, trained policy, seed {}", a.eval_seed), out));
+        for (k, (w, r, pol)) in shows.iter().enumerate() {
+            let caption = format!("{w} / {r}, trained policy, seed {}", a.eval_seed);
+            let map = p.show_job("map", w, r, pol, a.eval_seed, ".png");
+            p.maps.push((caption.clone(), map));
+            if k < scale.clips {
+                let clip = p.show_job("film", w, r, pol, a.eval_seed, ".mp4");
+                p.clips.push((caption, clip));
+            }
         }
         Ok(p)
+    }
+
+    /// A `map` or `film` job of one episode of `policy` (a trained run directory); its output.
+    fn show_job(&mut self, command: &str, world: &str, route: &str, policy: &Path, seed: u64, ext: &str) -> PathBuf {
+        let args = vec![s(command), s("--world"), s(world), s("--route"), s(route), s("--policy"), policy.display().to_string(), s("--seed"), seed.to_string()];
+        let kind = if command == "map" { "maps" } else { "clips" };
+        let out = self.cache.path(kind, &format!("{world}-{route}"), &args, None, &[], ext);
+        let mut full = args;
+        full.extend([s("--out"), out.display().to_string()]);
+        self.later.push(Job { name: format!("{command} {world}/{route}"), args: full, out: out.clone(), is_dir: false });
+        out
     }
 
     fn train(&mut self, world: &str, route: &str, episodes: u64, seed: u64) -> Result<Trained> {
