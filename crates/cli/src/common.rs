@@ -118,3 +118,18 @@ pub fn write_text(path: &Path, text: &str) -> Result<()> {
     // The error already names the file.
     Ok(cinedrone_world::file::atomic_write(path, |w| w.write_all(text.as_bytes()))?)
 }
+
+/// A token given as a value (a flag, or its environment variable) or as a file (its first
+/// line, trimmed: a file keeps it out of `ps` and of the shell's history). `None` if neither.
+pub fn token_arg(value: Option<&str>, file: Option<&Path>, flag: &str) -> Result<Option<String>> {
+    match (value, file) {
+        (Some(t), _) => Ok(Some(t.to_string())),
+        (None, Some(path)) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("{flag}-file {}: cannot read", path.display()))?;
+            let token = text.lines().next().unwrap_or("").trim().to_string();
+            anyhow::ensure!(!token.is_empty(), "{flag}-file {}: empty (the token is its first line)", path.display());
+            Ok(Some(token))
+        }
+        (None, None) => Ok(None),
+    }
+}

@@ -23,9 +23,13 @@ pub struct RateArgs {
     /// Address to listen on; anything but loopback prints a warning (port 0: any free port).
     #[arg(long, default_value = "127.0.0.1:8080")]
     bind: SocketAddr,
-    /// Access token (8-128 of [A-Za-z0-9_-]); a random one when absent.
-    #[arg(long)]
+    /// Access token (8-128 of [A-Za-z0-9_-]); a random one when absent. A flag shows in
+    /// `ps`: prefer the CINEDRONE_TOKEN environment variable or --token-file.
+    #[arg(long, env = "CINEDRONE_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
+    /// A file holding the access token (its first line).
+    #[arg(long)]
+    token_file: Option<std::path::PathBuf>,
     /// Simulated seconds per wall second while a step plays (default 1.0, as the paper).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
@@ -41,7 +45,7 @@ pub fn run(args: RateArgs) -> Result<()> {
             e
         })?;
     }
-    let token = a.token.clone().unwrap_or_else(cinedrone_web::auth::random_token);
+    let token = crate::common::token_arg(a.token.as_deref(), a.token_file.as_deref(), "--token")?.unwrap_or_else(cinedrone_web::auth::random_token);
     if let Some(w) = cinedrone_web::auth::bind_warning(&a.bind) {
         eprintln!("{w}");
     }
@@ -53,7 +57,11 @@ pub fn run(args: RateArgs) -> Result<()> {
         &mut |served: &Served, _hub| {
             // The URL on stdout (and flushed) is what scripts and tests wait for.
             println!("rating page: {}", served.url);
-            println!("api: http://{}/api/status (token as ?token= or Authorization: Bearer)", served.addr);
+            for other in &served.urls[1..] {
+                println!("        also: {other}");
+            }
+            let api = served.url.split('?').next().unwrap_or(&served.url);
+            println!("api: {api}api/status (token as ?token= or Authorization: Bearer)");
             use std::io::Write;
             let _ = std::io::stdout().flush();
         },

@@ -88,12 +88,19 @@ struct ServeArgs {
     #[arg(long, default_value = "127.0.0.1:8080")]
     bind: SocketAddr,
     /// Participant token (page, API, clips); default: the one stored by an earlier serve,
-    /// else a random one.
-    #[arg(long)]
+    /// else a random one. A flag shows in `ps`: prefer CINEDRONE_TOKEN or --token-file.
+    #[arg(long, env = "CINEDRONE_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
-    /// Admin token (admin page, report); default: stored or random.
+    /// A file holding the participant token (its first line).
     #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Admin token (admin page, report); default: stored or random. Prefer
+    /// CINEDRONE_ADMIN_TOKEN or --admin-token-file.
+    #[arg(long, env = "CINEDRONE_ADMIN_TOKEN", hide_env_values = true, conflicts_with = "admin_token_file")]
     admin_token: Option<String>,
+    /// A file holding the admin token (its first line).
+    #[arg(long)]
+    admin_token_file: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -224,7 +231,11 @@ fn make(a: MakeArgs) -> Result<()> {
 
 /// Renders every clip into `dir` and writes the spec and an empty database there.
 fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps: f64, duration: f64) -> Result<()> {
-    let order_seed = spec.study.order_seed;
+    // The names' secret: random per study, written nowhere (the spec records each clip's
+    // name), so nothing a participant has can recompute which name is which policy. (They
+    // were a hash of the order seed, 0 by default, and conventional labels: anyone could
+    // name the `back` clip of scene s1 in every study.)
+    let secret = cinedrone_web::auth::random_token() + &cinedrone_web::auth::random_token();
     let clips = dir.join(CLIP_DIR);
     std::fs::create_dir_all(&clips).with_context(|| format!("creating {}", clips.display()))?;
     let frames_per_clip = (duration * fps).ceil().max(1.0) as u64;
@@ -250,9 +261,9 @@ fn render_all(spec: &mut StudySpec, cfg: &cinedrone_sim::Config, dir: &Path, fps
             let bytes = std::fs::read(&tmp_mp4).with_context(|| format!("reading {}", tmp_mp4.display()))?;
             let sha = sha256_hex(&bytes);
             // An opaque name, unique per (scene, policy) even when two policies fly the same
-            // episode, that tells a participant nothing about the policy: a hash of the order
-            // seed (which participants do not know), the scene and the label.
-            let stem = &sha256_hex(format!("cinedrone-study\0{order_seed}\0{}\0{}", s.id, p.label).as_bytes())[..16];
+            // episode, that tells a participant nothing about the policy: a hash of the
+            // study's secret, the scene and the label.
+            let stem = &sha256_hex(format!("cinedrone-study\0{secret}\0{}\0{}", s.id, p.label).as_bytes())[..32];
             let file = format!("{stem}.mp4");
             std::fs::rename(&tmp_mp4, clips.join(&file)).with_context(|| format!("renaming {}", tmp_mp4.display()))?;
             let tmp_png = clips.join("poster.tmp.png");
@@ -292,12 +303,18 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 fn serve(a: ServeArgs) -> Result<()> {
     let rt = runtime()?;
     rt.block_on(async {
-        let server = Server::bind(&a.study, a.bind, a.token.as_deref(), a.admin_token.as_deref()).await.map_err(anyhow::Error::msg)?;
+        let token = crate::common::token_arg(a.token.as_deref(), a.token_file.as_deref(), "--token")?;
+        let admin = crate::common::token_arg(a.admin_token.as_deref(), a.admin_token_file.as_deref(), "--admin-token")?;
+        let server = Server::bind(&a.study, a.bind, token.as_deref(), admin.as_deref()).await.map_err(anyhow::Error::msg)?;
         if let Some(w) = cinedrone_web::auth::bind_warning(&server.addr) {
             eprintln!("{w}");
         }
         println!("admin (results; keep it to yourself): {}", server.admin_url());
-        println!("participant invite (send this):        {}", server.invite_url());
+        let invites = server.invite_urls();
+        println!("participant invite (send this):        {}", invites[0]);
+        for other in &invites[1..] {
+            println!("                                 also: {other}");
+        }
         eprintln!("serving {} on {}; Ctrl-C stops (every ranking is already saved)", a.study.display(), server.addr);
         server.run().await.context("serving")
     })

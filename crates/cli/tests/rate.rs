@@ -100,7 +100,18 @@ fn a_killed_rating_run_resumes_without_losing_or_reasking() {
 
     let (child, addr) = start_rate(&out, &cfg, &["--resume"]);
     // Re-flown from the episode-1 checkpoint: episode 2 step 1 is not asked again, and step 2
-    // comes back with ana's rating re-applied (nobody else is here yet, so it closes on it).
+    // comes back open with ana's rating re-applied. Nobody has been seen since the restart,
+    // and an empty presence list does not count as "everyone rated" (issue 22, item 4: it
+    // closed 2 ms after the resume): the step waits, for its 60 s window or for its raters.
+    let start = Instant::now();
+    while status(&addr, None)["awaiting"]["id"] != open_id {
+        assert!(start.elapsed() < Duration::from_secs(60), "the interrupted step did not reopen");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    assert_eq!(status(&addr, None)["awaiting"]["id"], open_id, "the reopened step closed with nobody present");
+    // Ana comes back; she has rated it, and she is everyone present: it closes.
+    status(&addr, Some("ana"));
     let (id, ep, st) = next_open(&addr, open_id);
     assert_eq!((ep, st), (3, 1), "the first step asked after the resume");
     assert_eq!(rate(&addr, id, 5, "ana"), 200);
@@ -122,8 +133,9 @@ fn a_killed_rating_run_resumes_without_losing_or_reasking() {
     // One row per (episode, step), all closed; the interrupted step with ana's 2 stars.
     let steps: i64 = conn.query_row("SELECT COUNT(*) FROM steps WHERE status = 'closed'", [], |r| r.get(0)).unwrap();
     assert_eq!(steps, 6);
-    let reward: f64 = conn.query_row("SELECT reward FROM steps WHERE id = ?1", [open_id], |r| r.get(0)).unwrap();
+    let (reward, reason): (f64, String) = conn.query_row("SELECT reward, close_reason FROM steps WHERE id = ?1", [open_id], |r| Ok((r.get(0)?, r.get(1)?))).unwrap();
     assert!((reward - (-0.125)).abs() < 1e-12, "{reward}");
+    assert_eq!(reason, "all_raters", "closed once ana was back, not by the window");
     let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     assert_eq!(metrics.lines().count(), 4, "{metrics}");
 }
@@ -179,4 +191,58 @@ fn bad_reward_flags_and_rate_options_exit_2() {
         assert!(!err.contains("panicked"));
     }
     assert!(!out.exists(), "a refused run leaves nothing behind");
+}
+
+/// Starts `cinedrone rate` with `args` and `env`, returns its first two stdout lines, kills it.
+fn rate_banner(args: &[&str], env: &[(&str, &str)]) -> Vec<String> {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cinedrone"))
+        .args(["rate", "--world", "blockworld-train", "--route", "path", "--episodes", "1", "--speed", "50"])
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .args(args)
+        .env_remove("CINEDRONE_TOKEN")
+        .envs(env.iter().copied())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut lines = vec![];
+    for _ in 0..2 {
+        let mut line = String::new();
+        out.read_line(&mut line).unwrap();
+        lines.push(line.trim().to_string());
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    lines
+}
+
+#[test]
+fn the_token_comes_from_a_file_or_the_environment_and_0_0_0_0_prints_real_addresses() {
+    // Issue 22, item 12: a token that `ps` does not show.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("token");
+    std::fs::write(&file, "from-a-file-123\n").unwrap();
+    let lines = rate_banner(&["--bind", "127.0.0.1:0", "--token-file", file.to_str().unwrap()], &[]);
+    assert!(lines[0].starts_with("rating page: http://127.0.0.1:") && lines[0].ends_with("/?token=from-a-file-123"), "{lines:?}");
+    let with_env = |env: &[(&str, &str)]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_cinedrone"));
+        c.args(["rate", "--help"]).envs(env.iter().copied());
+        String::from_utf8(c.output().unwrap().stdout).unwrap()
+    };
+    // The variable's value never shows in --help.
+    assert!(!with_env(&[("CINEDRONE_TOKEN", "secret-in-env-1")]).contains("secret-in-env-1"));
+    let lines = rate_banner(&["--bind", "127.0.0.1:0"], &[("CINEDRONE_TOKEN", "from-the-env-42")]);
+    assert!(lines[0].ends_with("/?token=from-the-env-42"), "{lines:?}");
+    // Issue 22, item 10: listening on every interface, the link names this machine's
+    // addresses, never 0.0.0.0 (which is no address to send anyone).
+    let lines = rate_banner(&["--bind", "0.0.0.0:0", "--token", TOKEN], &[]);
+    assert!(lines[0].starts_with("rating page: http://") && !lines.join("\n").contains("0.0.0.0"), "{lines:?}");
+    // An empty token file is refused, naming the file.
+    std::fs::write(&file, "\n").unwrap();
+    let o = cinedrone(&["rate", "--world", "blockworld-train", "--episodes", "1", "--out", dir.path().join("r").to_str().unwrap(), "--token-file", file.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--token-file") && String::from_utf8_lossy(&o.stderr).contains("empty"), "{}", String::from_utf8_lossy(&o.stderr));
 }

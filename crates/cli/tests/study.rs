@@ -41,16 +41,29 @@ fn make_simulate_report() {
     let no_leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with('.')).collect();
     assert!(no_leftovers.is_empty(), "{no_leftovers:?}");
 
-    // Refuses to overwrite; --force replaces, and the same inputs give the same study.
+    // Refuses to overwrite; --force replaces, and the same inputs give the same clips, under
+    // new names: the names come from a secret made at random per study and written nowhere
+    // (issue 22, item 1: they were a hash of the order seed, 0 by default, scene and label,
+    // so anyone could name the `back` clip of s1 in every study).
     let o = cinedrone(&make_args(out.to_str().unwrap(), cfg));
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).starts_with("error: --out ") && stderr(&o).contains("--force"), "{}", stderr(&o));
-    let first = std::fs::read_to_string(out.join("study.toml")).unwrap();
+    let first = cinedrone_web::study::Study::open(&out, true).unwrap().spec;
     let mut again = make_args(out.to_str().unwrap(), cfg);
     again.push("--force");
     let o = cinedrone(&again);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(std::fs::read_to_string(out.join("study.toml")).unwrap(), first, "deterministic");
+    let second = cinedrone_web::study::Study::open(&out, true).unwrap().spec;
+    for (a, b) in first.clips.iter().zip(&second.clips) {
+        assert_eq!((&a.scene, &a.policy, &a.sha256, &a.poster_sha256, a.frames, &a.shots), (&b.scene, &b.policy, &b.sha256, &b.poster_sha256, b.frames, &b.shots), "the same clip");
+        assert_ne!(a.file, b.file, "a new secret, new names");
+        let stem = b.file.trim_end_matches(".mp4");
+        assert!(stem.len() == 32 && stem.bytes().all(|c| c.is_ascii_hexdigit()) && b.poster == format!("{stem}.png"), "{}", b.file);
+        let old_scheme = cinedrone_web::study::spec::sha256_hex(format!("cinedrone-study\0{}\0{}\0{}", b.scene, second.study.order_seed, b.policy).as_bytes());
+        let old_scheme2 = cinedrone_web::study::spec::sha256_hex(format!("cinedrone-study\0{}\0{}\0{}", second.study.order_seed, b.scene, b.policy).as_bytes());
+        assert!(!old_scheme.starts_with(&stem[..16]) && !old_scheme2.starts_with(&stem[..16]), "the name is not the guessable hash");
+    }
+    assert!(!std::fs::read_to_string(out.join("study.toml")).unwrap().contains("secret"), "the secret is not stored");
 
     let o = cinedrone(&["study", "simulate", out.to_str().unwrap(), "--participants", "3", "--seed", "5"]);
     assert!(o.status.success(), "{}", stderr(&o));

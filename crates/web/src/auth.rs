@@ -47,7 +47,28 @@ pub fn validate_token(token: &str) -> Result<(), String> {
 
 /// A warning to print when `addr` is reachable from other machines.
 pub fn bind_warning(addr: &SocketAddr) -> Option<String> {
-    (!addr.ip().is_loopback()).then(|| format!("warning: listening on {addr}, reachable from other machines; anyone with the token can use it"))
+    (!addr.ip().is_loopback()).then(|| format!("warning: listening on {addr}, reachable from other machines; anyone with the token can use it, and the token travels in the URL unencrypted: put TLS in front (README, \"Serving beyond this machine\")"))
+}
+
+/// The URLs by which a server listening on `addr` can be reached, `path` appended: `addr`
+/// itself, unless it is the unspecified address (`0.0.0.0`, `::`), which is no address to
+/// send anyone; then each of this machine's addresses of that family, those other
+/// machines can reach first and loopback last. (`--bind 0.0.0.0` printed
+/// `http://0.0.0.0:PORT/...` as the link to send.)
+pub fn reachable_urls(addr: SocketAddr, path: &str) -> Vec<String> {
+    let url = |ip: std::net::IpAddr| format!("http://{}{path}", SocketAddr::new(ip, addr.port()));
+    if !addr.ip().is_unspecified() {
+        return vec![url(addr.ip())];
+    }
+    let mut ips: Vec<std::net::IpAddr> = if_addrs::get_if_addrs().unwrap_or_default().into_iter().map(|i| i.ip()).filter(|ip| ip.is_ipv4() == addr.is_ipv4() || addr.is_ipv6()).collect();
+    // Link-local IPv6 needs a zone id, which a URL cannot carry.
+    ips.retain(|ip| !matches!(ip, std::net::IpAddr::V6(v6) if v6.is_unicast_link_local()));
+    ips.sort_by_key(|ip| (ip.is_loopback(), !ip.is_ipv4(), *ip));
+    ips.dedup();
+    if ips.is_empty() {
+        ips.push(if addr.is_ipv4() { std::net::Ipv4Addr::LOCALHOST.into() } else { std::net::Ipv6Addr::LOCALHOST.into() });
+    }
+    ips.into_iter().map(url).collect()
 }
 
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
@@ -70,15 +91,35 @@ pub fn request_token(req: &Request) -> Option<String> {
 
 /// Middleware: passes requests with the right token, answers 401 to the rest.
 pub async fn require_token(State(token): State<Arc<str>>, req: Request, next: Next) -> Response {
+    // The icon is the one thing served without the token: browsers ask for it on their own.
+    if req.uri().path() == "/favicon.ico" {
+        return ([(header::CONTENT_TYPE, "image/svg+xml"), (header::CACHE_CONTROL, "public, max-age=86400")], crate::errors::FAVICON_SVG).into_response();
+    }
     match request_token(&req) {
         Some(t) if constant_time_eq(t.as_bytes(), token.as_bytes()) => next.run(req).await,
-        _ => (StatusCode::UNAUTHORIZED, [(header::WWW_AUTHENTICATE, "Bearer")], "401 unauthorized: pass the token as ?token=T or Authorization: Bearer T\n").into_response(),
+        _ => (StatusCode::UNAUTHORIZED, [(header::WWW_AUTHENTICATE, "Bearer"), (header::CONTENT_TYPE, "application/json")], crate::errors::body("unauthorized: pass the token as ?token=T or Authorization: Bearer T")).into_response(),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unspecified_bind_prints_the_machines_addresses_not_0_0_0_0() {
+        let urls = reachable_urls("0.0.0.0:8080".parse().unwrap(), "/?token=t");
+        assert!(!urls.is_empty());
+        let machine: Vec<std::net::IpAddr> = if_addrs::get_if_addrs().unwrap().into_iter().map(|i| i.ip()).collect();
+        for u in &urls {
+            assert!(u.starts_with("http://") && u.ends_with(":8080/?token=t") && !u.contains("0.0.0.0"), "{u}");
+            let ip: SocketAddr = u.trim_start_matches("http://").trim_end_matches("/?token=t").parse().unwrap();
+            assert!(ip.is_ipv4() && machine.contains(&ip.ip()), "{u} is not an address of this machine ({machine:?})");
+        }
+        // Loopback, if listed, comes last: the first URL is the one to send.
+        assert!(urls.iter().rev().skip(1).all(|u| !u.contains("127.0.0.1")), "{urls:?}");
+        assert_eq!(reachable_urls("127.0.0.1:9".parse().unwrap(), "/"), ["http://127.0.0.1:9/"]);
+        assert_eq!(reachable_urls("[::1]:9".parse().unwrap(), "/"), ["http://[::1]:9/"]);
+    }
 
     #[test]
     fn tokens_are_random_hex_and_validated() {

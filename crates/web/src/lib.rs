@@ -10,6 +10,8 @@
 
 pub mod auth;
 pub mod csv_out;
+pub mod errors;
 pub mod http;
+pub mod json_body;
 pub mod rate;
 pub mod study;

@@ -21,6 +21,24 @@ fn the_api_needs_the_token_everywhere() {
         assert_eq!(http(&host, "GET", &format!("{path}?token=wrong-token-000"), None, None).0, 401, "{path} with a wrong query token");
     }
     assert_eq!(http(&host, "POST", "/api/ratings", None, Some(r#"{"step_id":1,"stars":3,"rater":"a"}"#)).0, 401);
+    // Every error in the documented shape, {"error": reason} as JSON (issue 22, item 11).
+    let post_big = format!(r#"{{"pad": "{}"}}"#, "x".repeat(5000));
+    for (method, path, token, body, code) in [
+        ("GET", "/api/status", None, None, 401),
+        ("GET", "/nothing-here", Some(TOKEN), None, 404),
+        ("GET", "/api/ratings", Some(TOKEN), None, 405),
+        ("DELETE", "/api/status", Some(TOKEN), None, 405),
+        ("POST", "/api/ratings", Some(TOKEN), Some(post_big.as_str()), 413),
+    ] {
+        let (got, text) = http(&host, method, path, token, body);
+        assert_eq!(got, code, "{method} {path}: {text}");
+        let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{method} {path} -> {code}: not JSON ({e}): {text:?}"));
+        assert!(v["error"].as_str().is_some_and(|e| !e.is_empty()), "{method} {path}: {text}");
+    }
+    // The icon needs no token (browsers ask for it on their own).
+    let (code, raw) = raw_http(&host, b"GET /favicon.ico HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n");
+    assert_eq!(code, 200);
+    assert!(raw.to_ascii_lowercase().contains("content-type: image/svg+xml") && raw.contains("<svg"), "{raw}");
     // Both ways of passing the right one work.
     assert_eq!(http(&host, "GET", &format!("/api/status?token={TOKEN}"), None, None).0, 200);
     let (code, page) = http(&host, "GET", "/", Some(TOKEN), None);
@@ -58,6 +76,10 @@ fn bad_ratings_are_400_naming_the_field_and_oversized_bodies_413() {
         (r#"{"stars": 4, "rater": "ana"}"#.to_string(), "step_id"),
         (format!(r#"{{"step_id": {id}, "stars": 4, "rater": "ana", "admin": true}}"#), "admin"),
         ("{not json".to_string(), "body"),
+        // Issue 22, item 12: a repeated key (which one counts?) and names that show nothing.
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": "ana", "rater": "bob"}}"#), "body"),
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": "\u200b\u200d\ufeff"}}"#), "rater"),
+        (format!(r#"{{"step_id": {id}, "stars": 4, "rater": " \u2060 "}}"#), "rater"),
     ] {
         let (code, resp) = run.post("/api/ratings", &body);
         assert_eq!(code, 400, "{body} -> {resp}");
@@ -69,8 +91,23 @@ fn bad_ratings_are_400_naming_the_field_and_oversized_bodies_413() {
     assert_eq!(run.post("/api/ratings", &big).0, 413);
     let req = format!("POST /api/ratings HTTP/1.1\r\nHost: x\r\nConnection: close\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: 100000\r\n\r\n{}", "x".repeat(5000));
     assert_eq!(raw_http(&run.host(), req.as_bytes()).0, 413);
+    // Not declared as JSON: 415, whatever the body.
+    let good = format!(r#"{{"step_id": {id}, "stars": 4, "rater": "ana"}}"#);
+    for ct in ["text/plain", "application/x-www-form-urlencoded"] {
+        let req = format!("POST /api/ratings HTTP/1.1\r\nHost: x\r\nConnection: close\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: {ct}\r\nContent-Length: {}\r\n\r\n{good}", good.len());
+        assert_eq!(raw_http(&run.host(), req.as_bytes()).0, 415, "{ct}");
+    }
+    let req = format!("POST /api/ratings HTTP/1.1\r\nHost: x\r\nConnection: close\r\nAuthorization: Bearer {TOKEN}\r\nContent-Length: {}\r\n\r\n{good}", good.len());
+    assert_eq!(raw_http(&run.host(), req.as_bytes()).0, 415, "no Content-Type");
     // None of that was stored; a good rating still is.
     assert_eq!(run.status()["ratings"], 0);
+    // "José" typed with a combining accent is the same rater as with the one character (ana
+    // is present, so the step stays open after José's rating).
+    run.hub.seen("ana");
+    assert_eq!(run.rate(id, 3, "Jose\u{301}").0, 200);
+    let (code, body) = run.rate(id, 3, "Jos\u{e9}");
+    assert!(code == 409 && body.contains("already rated"), "the NFC form is one rater: {code} {body}");
+    assert_eq!(run.status()["rated_by"], serde_json::json!(["Jos\u{e9}"]));
     assert_eq!(run.rate(id, 4, "ana").0, 200);
     let id2 = run.next_open(id);
     assert_eq!(run.rate(id2, 4, "ana").0, 200);

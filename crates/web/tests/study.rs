@@ -221,6 +221,25 @@ fn clips_are_served_with_range_requests_and_nothing_else_is() {
     for bad in ["/clips/study.toml", "/clips/..%2Fstudy.toml", "/clips/study.sqlite", "/clips/nothing.mp4"] {
         assert_eq!(get_raw(addr, bad, "").0, 404, "{bad}");
     }
+    // Issue 22, item 7: a poster replaced by a link to another file after the start is
+    // not followed; the server keeps serving the poster it opened.
+    let poster = dir.path().join("clips/clip0.png");
+    let png_len = std::fs::metadata(&poster).unwrap().len() as usize;
+    let copy = dir.path().join("copy.png");
+    std::fs::copy(&poster, &copy).unwrap();
+    let secret = dir.path().join("secret.txt");
+    std::fs::write(&secret, "root:x:0:0:not a picture").unwrap();
+    std::fs::remove_file(&poster).unwrap();
+    std::os::unix::fs::symlink(&secret, &poster).unwrap();
+    let (code, head, n) = get_raw(addr, "/clips/clip0.png", "");
+    assert_eq!((code, n), (200, png_len), "{head}");
+    // And a study whose poster is a link does not start, even a link to the same bytes.
+    std::fs::remove_file(&poster).unwrap();
+    std::os::unix::fs::symlink(&copy, &poster).unwrap();
+    let e = cinedrone_web::study::Server::bind_private(dir.path(), "127.0.0.1:0".parse().unwrap(), cinedrone_web::study::Tokens { participant: TOKEN.into(), admin: ADMIN.into() });
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let e = rt.block_on(e).err().expect("a linked poster is refused");
+    assert!(e.contains("clip0.png") && e.contains("not a regular file"), "{e}");
     // A changed clip stops the server from starting.
     std::fs::write(dir.path().join("clips/clip1.mp4"), b"tampered").unwrap();
     let e = cinedrone_web::study::Study::open(dir.path(), true).unwrap_err();

@@ -122,8 +122,13 @@ struct Status<'a> {
     curve: &'a [CurvePoint],
 }
 
-/// Validates a rater's name: 1–64 characters, no control characters.
-pub fn validate_rater(name: &str) -> Result<(), String> {
+/// A rater's name as stored: `name` in Unicode NFC, so that "é" typed as one character or as
+/// e + a combining accent is one rater, not two. It must be 1–64 characters, without
+/// control characters, and show something: a name of only spaces or invisible characters
+/// (zero-width spaces, joiners, bidi controls, variation selectors) is refused.
+pub fn rater_name(name: &str) -> Result<String, String> {
+    use unicode_normalization::UnicodeNormalization as _;
+    let name: String = name.nfc().collect();
     let n = name.chars().count();
     if !(1..=64).contains(&n) {
         return Err(format!("must be 1-64 characters, got {n}"));
@@ -131,10 +136,17 @@ pub fn validate_rater(name: &str) -> Result<(), String> {
     if name.chars().any(char::is_control) {
         return Err("must not hold control characters".into());
     }
-    if name.trim().is_empty() {
-        return Err("must not be blank".into());
+    if name.chars().all(|c| c.is_whitespace() || invisible(c)) {
+        return Err("must not be blank or only invisible characters".into());
     }
-    Ok(())
+    Ok(name)
+}
+
+/// Unicode's default-ignorable code points: characters that render as nothing.
+fn invisible(c: char) -> bool {
+    matches!(c as u32,
+        0x00AD | 0x034F | 0x061C | 0x115F | 0x1160 | 0x17B4 | 0x17B5 | 0x180B..=0x180F | 0x200B..=0x200F | 0x202A..=0x202E
+        | 0x2060..=0x206F | 0x3164 | 0xFE00..=0xFE0F | 0xFEFF | 0xFFA0 | 0xFFF0..=0xFFF8 | 0x1BCA0..=0x1BCA3 | 0x1D173..=0x1D17A | 0xE0000..=0xE0FFF)
 }
 
 /// Why a rating was refused.

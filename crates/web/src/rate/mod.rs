@@ -32,7 +32,7 @@ use cinedrone_sim::Geometry;
 
 pub use config::{RateConfig, RateFallback};
 use db::Db;
-pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused, validate_rater};
+pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused, rater_name};
 pub use source::HumanSource;
 
 /// What can go wrong in a rating run.
@@ -88,8 +88,10 @@ pub struct RateOptions {
 pub struct Served {
     /// The address it listens on.
     pub addr: SocketAddr,
-    /// The page's URL, token included.
+    /// The page's URL, token included: the one to send (see [`crate::auth::reachable_urls`]).
     pub url: String,
+    /// Every URL the page can be reached by (`url` first; more when listening on 0.0.0.0).
+    pub urls: Vec<String>,
     runtime: tokio::runtime::Runtime,
 }
 
@@ -110,8 +112,8 @@ pub fn serve(hub: Arc<Hub>, opts: &RateOptions) -> Result<Served, RateError> {
         // The server runs until the runtime is shut down; an accept error ends it.
         let _ = axum::serve(listener, app).await;
     });
-    let url = format!("http://{addr}/?token={}", opts.token);
-    Ok(Served { addr, url, runtime })
+    let urls = crate::auth::reachable_urls(addr, &format!("/?token={}", opts.token));
+    Ok(Served { addr, url: urls[0].clone(), urls, runtime })
 }
 
 /// Runs a rating run: opens `DIR/ratings.sqlite`, starts the server, calls `on_ready` with

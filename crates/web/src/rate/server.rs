@@ -21,13 +21,14 @@ use axum::Router;
 use axum::body::Bytes;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{DefaultBodyLimit, Query, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use serde::Deserialize;
 use serde_json::{Value, json};
 
-use super::{Broadcast, Hub, RatingRefused, validate_rater};
+use super::{Broadcast, Hub, RatingRefused, rater_name};
+use crate::json_body::{self, BodyError};
 
 /// Largest request body accepted, in bytes.
 pub const MAX_BODY: usize = 4096;
@@ -45,6 +46,7 @@ pub fn router(hub: Arc<Hub>, token: &str) -> Router {
         .route("/ws", get(ws))
         .layer(DefaultBodyLimit::max(MAX_BODY))
         .layer(axum::middleware::from_fn_with_state(token, crate::auth::require_token))
+        .layer(axum::middleware::from_fn(crate::errors::json_errors))
         .with_state(hub)
 }
 
@@ -64,10 +66,10 @@ struct RaterQuery {
 
 async fn status(State(hub): State<Arc<Hub>>, Query(q): Query<RaterQuery>) -> Response {
     if let Some(r) = q.rater.as_deref() {
-        if let Err(e) = validate_rater(r) {
-            return bad(format!("rater: {e}"));
+        match rater_name(r) {
+            Ok(name) => hub.seen(&name),
+            Err(e) => return bad(format!("rater: {e}")),
         }
-        hub.seen(r);
     }
     ([(header::CONTENT_TYPE, "application/json")], hub.status_json()).into_response()
 }
@@ -89,8 +91,10 @@ pub struct RatingIn {
 
 /// Parses and validates a rating body; the error names the field.
 pub fn parse_rating(body: &[u8]) -> Result<RatingIn, String> {
-    let v: Value = serde_json::from_slice(body).map_err(|e| format!("body: not JSON ({e})"))?;
-    let Value::Object(map) = v else { return Err("body: must be a JSON object".into()) };
+    let map = match json_body::object(body) {
+        Ok(m) => m,
+        Err(BodyError::Bad(e) | BodyError::MediaType(e)) => return Err(e),
+    };
     if let Some(k) = map.keys().find(|k| !matches!(k.as_str(), "step_id" | "stars" | "rater")) {
         return Err(format!("{k}: unknown field (expected step_id, stars, rater)"));
     }
@@ -107,11 +111,14 @@ pub fn parse_rating(body: &[u8]) -> Result<RatingIn, String> {
         Some(Value::String(s)) => s.clone(),
         Some(x) => return Err(format!("rater: must be a string, got {x}")),
     };
-    validate_rater(&rater).map_err(|e| format!("rater: {e}"))?;
+    let rater = rater_name(&rater).map_err(|e| format!("rater: {e}"))?;
     Ok(RatingIn { step_id, stars, rater })
 }
 
-async fn post_rating(State(hub): State<Arc<Hub>>, body: Bytes) -> Response {
+async fn post_rating(State(hub): State<Arc<Hub>>, headers: HeaderMap, body: Bytes) -> Response {
+    if let Err(BodyError::MediaType(e) | BodyError::Bad(e)) = json_body::require_json(&headers) {
+        return (StatusCode::UNSUPPORTED_MEDIA_TYPE, axum::Json(json!({ "error": e }))).into_response();
+    }
     let r = match parse_rating(&body) {
         Ok(r) => r,
         Err(e) => return bad(e),
@@ -170,9 +177,8 @@ async fn stream(hub: Arc<Hub>, mut socket: WebSocket) {
                     let v: Value = serde_json::from_str(t.as_str()).unwrap_or(Value::Null);
                     match v["type"].as_str() {
                         Some("hello") => {
-                            if let Some(r) = v["rater"].as_str().filter(|r| validate_rater(r).is_ok()) {
+                            if let Some(r) = v["rater"].as_str().and_then(|r| rater_name(r).ok()) {
                                 let h = hub.clone();
-                                let r = r.to_string();
                                 let _ = tokio::task::spawn_blocking(move || h.seen(&r)).await;
                             }
                         }

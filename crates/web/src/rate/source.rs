@@ -111,7 +111,10 @@ impl HumanSource {
             let open = g.awaiting.as_ref().expect("a step is open while waiting");
             if !open.ratings.is_empty() {
                 let present = self.hub.present(&g);
-                let all = present.iter().all(|p| open.ratings.iter().any(|(r, _)| r == p));
+                // "Every present rater has rated" needs someone present: after a resume
+                // nobody has been seen yet, and an empty list must not close a step that
+                // was waiting for others (issue 22, item 4). The window still closes it.
+                let all = !present.is_empty() && present.iter().all(|p| open.ratings.iter().any(|(r, _)| r == p));
                 if all {
                     return Ok((Rated::Reward(0.0), "closed", "all_raters"));
                 }

@@ -90,18 +90,24 @@ impl Server {
     async fn start(study: Study, db: Db, addr: SocketAddr, tokens: Tokens) -> Result<Server, String> {
         let listener = tokio::net::TcpListener::bind(addr).await.map_err(|e| format!("--bind {addr}: {e}"))?;
         let addr = listener.local_addr().map_err(|e| e.to_string())?;
-        let app = server::router(server::AppState::new(study, db), &tokens.participant, &tokens.admin);
+        let app = server::router(server::AppState::new(study, db)?, &tokens.participant, &tokens.admin);
         Ok(Server { addr, tokens, listener, app })
     }
 
     /// The participant invite URL.
     pub fn invite_url(&self) -> String {
-        format!("http://{}/?token={}", self.addr, self.tokens.participant)
+        self.invite_urls().swap_remove(0)
+    }
+
+    /// Every URL the participants' page can be reached by, the one to send first (more than
+    /// one when listening on 0.0.0.0, see [`crate::auth::reachable_urls`]).
+    pub fn invite_urls(&self) -> Vec<String> {
+        crate::auth::reachable_urls(self.addr, &format!("/?token={}", self.tokens.participant))
     }
 
     /// The admin URL.
     pub fn admin_url(&self) -> String {
-        format!("http://{}/admin?token={}", self.addr, self.tokens.admin)
+        crate::auth::reachable_urls(self.addr, &format!("/admin?token={}", self.tokens.admin)).swap_remove(0)
     }
 
     /// Serves until the process ends (or the future is dropped).

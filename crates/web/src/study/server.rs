@@ -7,7 +7,6 @@
 //! limited in size (413 above [`BODY_LIMIT`]).
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use axum::Router;
@@ -32,15 +31,40 @@ pub const BODY_LIMIT: usize = 256 * 1024;
 pub struct AppState {
     pub study: Study,
     db: Mutex<Db>,
-    files: HashMap<String, (PathBuf, &'static str)>,
+    /// Every clip and poster, opened once when the server starts: what is served is the file
+    /// that was there then, whatever replaces the path later (a poster swapped for a link to
+    /// `/etc/passwd` after the start was served as `image/png`).
+    files: HashMap<String, (Arc<std::fs::File>, &'static str)>,
 }
 
 impl AppState {
-    /// The server state of an opened study and its database.
-    pub fn new(study: Study, db: Db) -> Arc<AppState> {
-        let files = study.served_files();
-        Arc::new(AppState { study, db: Mutex::new(db), files })
+    /// The server state of an opened study and its database; every clip file is opened
+    /// now, and must be a regular file, not a link.
+    pub fn new(study: Study, db: Db) -> Result<Arc<AppState>, String> {
+        let mut files = HashMap::new();
+        for (name, (path, mime)) in study.served_files() {
+            files.insert(name, (Arc::new(open_regular(&path)?), mime));
+        }
+        Ok(Arc::new(AppState { study, db: Mutex::new(db), files }))
     }
+}
+
+/// Opens `path` for reading if it is a regular file itself, never through a symbolic link:
+/// the file opened is checked to be the one `lstat` saw, so a link put in its place between
+/// the check and the open is caught too.
+fn open_regular(path: &std::path::Path) -> Result<std::fs::File, String> {
+    use std::os::unix::fs::MetadataExt;
+    let err = |why: String| format!("{}: {why}", path.display());
+    let link = std::fs::symlink_metadata(path).map_err(|e| err(e.to_string()))?;
+    if !link.file_type().is_file() {
+        return Err(err("not a regular file (a link or a directory is never served)".into()));
+    }
+    let f = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let opened = f.metadata().map_err(|e| err(e.to_string()))?;
+    if (opened.dev(), opened.ino()) != (link.dev(), link.ino()) {
+        return Err(err("changed while it was being opened".into()));
+    }
+    Ok(f)
 }
 
 /// Runs `f` on the database off the async threads (SQLite blocks while it syncs).
@@ -75,7 +99,9 @@ pub fn router(state: Arc<AppState>, token: &str, admin_token: &str) -> Router {
         .route("/clips/{file}", get(clip))
         .route_layer(from_fn_with_state(Arc::<str>::from(token), require_token));
     let admin = Router::new().route("/admin", get(admin_page)).route("/api/admin/report", get(admin_report)).route_layer(from_fn_with_state(Arc::<str>::from(admin_token), require_token));
-    participant.merge(admin).layer(DefaultBodyLimit::max(BODY_LIMIT)).with_state(state)
+    // The icon without a token (`require_token` answers it), and every error as JSON.
+    let icon = Router::new().route("/favicon.ico", get(|| async {})).route_layer(from_fn_with_state(Arc::<str>::from(token), require_token));
+    participant.merge(admin).merge(icon).layer(DefaultBodyLimit::max(BODY_LIMIT)).layer(axum::middleware::from_fn(crate::errors::json_errors)).with_state(state)
 }
 
 async fn page() -> Response {
@@ -92,16 +118,16 @@ async fn study_info(State(st): State<Arc<AppState>>) -> Response {
     axum::Json(json!({"scenes": st.study.spec.scenes.len(), "clips_per_scene": st.study.spec.policies.len(), "duration_s": st.study.spec.study.duration_s})).into_response()
 }
 
-/// Parses a JSON object body; empty means `{}`.
-fn object(body: &Bytes) -> Result<serde_json::Map<String, Value>, Response> {
+/// Parses a JSON object body, declared as JSON and without a repeated key; empty means `{}`.
+fn object(headers: &HeaderMap, body: &Bytes) -> Result<serde_json::Map<String, Value>, Response> {
+    use crate::json_body::{BodyError, object, require_json};
     if body.iter().all(|b| b.is_ascii_whitespace()) {
         return Ok(Default::default());
     }
-    match serde_json::from_slice::<Value>(body) {
-        Ok(Value::Object(m)) => Ok(m),
-        Ok(_) => Err(json_error(StatusCode::BAD_REQUEST, "body: must be a JSON object")),
-        Err(e) => Err(json_error(StatusCode::BAD_REQUEST, format!("body: not JSON: {e}"))),
-    }
+    require_json(headers).and_then(|()| object(body)).map_err(|e| match e {
+        BodyError::MediaType(e) => json_error(StatusCode::UNSUPPORTED_MEDIA_TYPE, e),
+        BodyError::Bad(e) => json_error(StatusCode::BAD_REQUEST, e),
+    })
 }
 
 fn optional_bool(m: &serde_json::Map<String, Value>, key: &str) -> Result<bool, Response> {
@@ -113,8 +139,8 @@ fn optional_bool(m: &serde_json::Map<String, Value>, key: &str) -> Result<bool, 
 }
 
 /// `POST /api/participants` `{"consent"?: bool, "synthetic"?: bool}` → `{"id"}`.
-async fn new_participant(State(st): State<Arc<AppState>>, body: Bytes) -> Response {
-    let m = match object(&body) {
+async fn new_participant(State(st): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
+    let m = match object(&headers, &body) {
         Ok(m) => m,
         Err(r) => return r,
     };
@@ -153,8 +179,8 @@ async fn next(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Respon
 }
 
 /// `POST /api/rankings` `{"participant", "scene", "order": [labels best first], "comments": {label: text}}`.
-async fn rank(State(st): State<Arc<AppState>>, body: Bytes) -> Response {
-    let m = match object(&body) {
+async fn rank(State(st): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
+    let m = match object(&headers, &body) {
         Ok(m) => m,
         Err(r) => return r,
     };
@@ -228,27 +254,26 @@ type ClipRead = (u64, Option<Result<(u64, u64), ()>>, Vec<u8>);
 
 /// `GET /clips/{file}`: a clip or poster of the study, whole or a byte range.
 async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, headers: HeaderMap) -> Response {
-    let Some((path, mime)) = st.files.get(&name).cloned() else {
+    let Some((file, mime)) = st.files.get(&name).cloned() else {
         return json_error(StatusCode::NOT_FOUND, "file: not a clip of this study");
     };
     let range = headers.get(header::RANGE).cloned();
-    // Plain blocking file reads off the async threads: clips are a few MB and read in ranges.
+    // Plain blocking file reads off the async threads: clips are a few MB and read in ranges,
+    // by position, so concurrent requests share the one open file.
     let read = tokio::task::spawn_blocking(move || -> std::io::Result<ClipRead> {
-        use std::io::{Read, Seek};
-        let mut f = std::fs::File::open(&path)?;
-        let len = f.metadata()?.len();
+        use std::os::unix::fs::FileExt;
+        let len = file.metadata()?.len();
         let r = parse_range(range.as_ref(), len);
         let buf = match r {
             Some(Err(())) => vec![],
             Some(Ok((start, end))) => {
                 let mut buf = vec![0u8; (end - start + 1) as usize];
-                f.seek(std::io::SeekFrom::Start(start))?;
-                f.read_exact(&mut buf)?;
+                file.read_exact_at(&mut buf, start)?;
                 buf
             }
             None => {
-                let mut buf = Vec::with_capacity(len as usize);
-                f.read_to_end(&mut buf)?;
+                let mut buf = vec![0u8; len as usize];
+                file.read_exact_at(&mut buf, 0)?;
                 buf
             }
         };
