@@ -351,13 +351,13 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         // participants use the same API as the page does.
         let token = cinedrone_web::auth::random_token();
         let admin = cinedrone_web::auth::random_token();
-        let tokens = cinedrone_web::study::Tokens { participant: token.clone(), admin };
-        let server = Server::bind_private(&a.study, "127.0.0.1:0".parse().expect("valid address"), tokens).await.map_err(anyhow::Error::msg)?;
+        let tokens = cinedrone_web::study::Tokens { participant: token, admin };
+        let server = Server::bind_private(&a.study, "127.0.0.1:0".parse().expect("valid address"), tokens.clone()).await.map_err(anyhow::Error::msg)?;
         let addr = server.addr;
         let handle = tokio::spawn(server.run());
         let study = Study::open(&a.study, false).map_err(anyhow::Error::msg)?;
         let (n, seed, noise) = (a.participants, a.seed, a.noise);
-        let done = tokio::task::spawn_blocking(move || cinedrone_web::study::simulate::simulate(&study, addr, &token, n, seed, noise)).await.context("simulated participants")?.map_err(anyhow::Error::msg)?;
+        let done = tokio::task::spawn_blocking(move || cinedrone_web::study::simulate::simulate(&study, addr, &tokens, n, seed, noise)).await.context("simulated participants")?.map_err(anyhow::Error::msg)?;
         handle.abort();
         eprintln!("{} synthetic participants ranked {} scenes through the API (noise sd {} reward per step, seed {})", done.len(), done.iter().map(|d| d.scenes).sum::<usize>(), a.noise, a.seed);
         Ok(())

@@ -104,12 +104,25 @@ fn api_validates_refuses_twice_and_resumes_after_a_restart() {
     assert_eq!((code, info["scenes"].as_u64(), info["clips_per_scene"].as_u64()), (200, Some(2), Some(4)));
     assert!(!info.to_string().contains("random"), "the page must not learn the policies: {info}");
 
-    // Participants.
-    assert_eq!(post(addr, "/api/participants", "{\"synthetic\": 3}").0, 400);
-    let (code, v) = post(addr, "/api/participants", "{\"nickname\": \"x\"}");
-    assert_eq!(code, 400);
-    assert!(v["error"].as_str().unwrap().starts_with("nickname:"), "{v}");
-    let (code, v) = post(addr, "/api/participants", "");
+    // Participants. Consent is required, `synthetic` is the admin side's (issue 22, item 3:
+    // `{"consent": false}` and an empty body got ids and their rankings counted, and anyone
+    // with the invite could mark themselves synthetic).
+    for (body, code, field) in [
+        ("{\"consent\": true, \"synthetic\": true}", 403, "synthetic"),
+        ("{\"consent\": true, \"synthetic\": 3}", 403, "synthetic"),
+        ("{\"consent\": true, \"nickname\": \"x\"}", 400, "nickname"),
+        ("{\"consent\": false}", 400, "consent"),
+        ("{\"consent\": \"yes\"}", 400, "consent"),
+        ("{}", 400, "consent"),
+        ("", 400, "consent"),
+    ] {
+        let (got, v) = post(addr, "/api/participants", body);
+        assert_eq!(got, code, "{body}: {v}");
+        assert!(v["error"].as_str().unwrap().starts_with(&format!("{field}:")), "{body}: {v}");
+    }
+    let (code, v) = http(&a, "POST", "/api/admin/participants", Some(TOKEN), Some("{\"consent\": true, \"synthetic\": true}"));
+    assert_eq!(code, 401, "the admin API needs the admin token: {v}");
+    let (code, v) = post(addr, "/api/participants", "{\"consent\": true}");
     assert_eq!(code, 200);
     let id = v["id"].as_str().unwrap().to_string();
     assert_eq!(get(addr, "/api/participants/nobody/next", Some(TOKEN)).0, 404);
@@ -253,7 +266,7 @@ fn simulated_participants_go_through_the_api_and_are_marked_synthetic() {
     let addr = start(dir.path(), Some(TOKEN), Some(ADMIN));
     let study = Study::open(dir.path(), false).unwrap();
     // Without noise they rank by the clips' rewards: hc, human, back, random.
-    let done = cinedrone_web::study::simulate::simulate(&study, addr, TOKEN, 3, 1, 0.0).unwrap();
+    let done = cinedrone_web::study::simulate::simulate(&study, addr, &cinedrone_web::study::Tokens { participant: TOKEN.into(), admin: ADMIN.into() }, 3, 1, 0.0).unwrap();
     assert_eq!(done.iter().map(|d| d.scenes).collect::<Vec<_>>(), [2, 2, 2]);
     let (_, r) = cinedrone_web::study::report(dir.path()).unwrap();
     assert_eq!((r.participants, r.synthetic_participants, r.blocks), (3, 3, 6));
@@ -287,7 +300,7 @@ fn simulated_participants_go_through_the_api_and_are_marked_synthetic() {
         }
         let addr = start(fresh.path(), Some(TOKEN), Some(ADMIN));
         let study = Study::open(fresh.path(), false).unwrap();
-        cinedrone_web::study::simulate::simulate(&study, addr, TOKEN, 4, 9, 0.2).unwrap();
+        cinedrone_web::study::simulate::simulate(&study, addr, &cinedrone_web::study::Tokens { participant: TOKEN.into(), admin: ADMIN.into() }, 4, 9, 0.2).unwrap();
         let (_, r) = cinedrone_web::study::report(fresh.path()).unwrap();
         orders.push(r.rankings.iter().map(|x| (x.participant_seq, x.scene.clone(), x.policy.clone(), x.rank)).collect::<Vec<_>>());
     }
@@ -402,4 +415,30 @@ fn screenshots_for_the_docs() {
         r.goto(&format!("file://{}", std::fs::canonicalize(report).unwrap().display()));
         r.screenshot(&Path::new(&out).join("study-report.png"));
     }
+}
+
+#[test]
+fn one_client_cannot_mint_participants_without_limit() {
+    // Issue 22, item 3: 3,121 participants in 8 s from one client.
+    let dir = tempfile::tempdir().unwrap();
+    make_fixture(dir.path(), 1);
+    let addr = start(dir.path(), Some(TOKEN), Some(ADMIN));
+    let start = std::time::Instant::now();
+    let codes: Vec<u16> = (0..80).map(|_| post(addr, "/api/participants", "{\"consent\": true}").0).collect();
+    let made = codes.iter().filter(|&&c| c == 200).count();
+    // A burst of 60, plus the refill of one a second while the loop ran.
+    let refill = start.elapsed().as_secs_f64().ceil() as usize;
+    assert!((60..=60 + refill).contains(&made), "{made} created in {:?}: {codes:?}", start.elapsed());
+    assert!(codes.iter().all(|&c| c == 200 || c == 429), "{codes:?}");
+    let body = "{\"consent\": true}";
+    let req = format!("POST /api/participants HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len());
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    std::io::Write::write_all(&mut s, req.as_bytes()).unwrap();
+    let mut raw = String::new();
+    std::io::Read::read_to_string(&mut s, &mut raw).unwrap();
+    let head = raw.to_ascii_lowercase();
+    assert!(head.starts_with("http/1.1 429") && head.contains("retry-after: 1") && raw.contains("\"error\""), "{raw}");
+    // The admin side (the simulator) is not limited by the participants' bucket.
+    let (code, _) = http(&addr.to_string(), "POST", "/api/admin/participants", Some(ADMIN), Some("{\"consent\": true, \"synthetic\": true}"));
+    assert_eq!(code, 200);
 }

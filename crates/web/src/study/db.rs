@@ -242,6 +242,11 @@ impl Db {
         if !self.has_participant(participant).map_err(dberr)? {
             return Err(SubmitError::NotFound("participant", format!("no participant '{participant}'")));
         }
+        // Participants are created only with consent now; a database from before may hold
+        // some without, whose rankings are refused (and left out of every report).
+        if !self.consented(participant).map_err(dberr)? {
+            return Err(SubmitError::Invalid("participant".into(), "gave no consent: rankings are kept only with consent".into()));
+        }
         if study.spec.scene(scene).is_none() {
             return Err(SubmitError::NotFound("scene", format!("no scene '{scene}' in this study")));
         }
@@ -276,13 +281,18 @@ impl Db {
         tx.commit().map_err(&e)
     }
 
-    /// Every stored ranking, by participant, scene and rank.
+    /// Whether `participant` consented.
+    fn consented(&self, participant: &str) -> Result<bool, DbError> {
+        self.conn.query_row("SELECT consent FROM participants WHERE id = ?1", [participant], |r| r.get::<_, bool>(0)).map_err(|e| self.err(e))
+    }
+
+    /// Every stored ranking of a consenting participant, by participant, scene and rank.
     pub fn rankings(&self) -> Result<Vec<RankingRow>, DbError> {
         let mut st = self
             .conn
             .prepare(
                 "SELECT r.participant, p.seq, p.synthetic, r.scene, r.label, r.policy, r.rank, r.comment, s.submitted_at
-                 FROM rankings r JOIN participants p ON p.id = r.participant
+                 FROM rankings r JOIN participants p ON p.id = r.participant AND p.consent = 1
                  JOIN submissions s ON s.participant = r.participant AND s.scene = r.scene
                  ORDER BY p.seq, r.scene, r.rank",
             )
@@ -297,7 +307,7 @@ impl Db {
 
     /// Every participant with the number of scenes ranked.
     pub fn participants(&self) -> Result<Vec<ParticipantRow>, DbError> {
-        let mut st = self.conn.prepare("SELECT p.id, p.seq, p.synthetic, p.created_at, (SELECT COUNT(*) FROM submissions s WHERE s.participant = p.id) FROM participants p ORDER BY p.seq").map_err(|e| self.err(e))?;
+        let mut st = self.conn.prepare("SELECT p.id, p.seq, p.synthetic, p.created_at, (SELECT COUNT(*) FROM submissions s WHERE s.participant = p.id) FROM participants p WHERE p.consent = 1 ORDER BY p.seq").map_err(|e| self.err(e))?;
         let rows = st.query_map([], |r| Ok(ParticipantRow { id: r.get(0)?, seq: r.get(1)?, synthetic: r.get(2)?, created_at: r.get(3)?, scenes_ranked: r.get::<_, i64>(4)? as usize })).map_err(|e| self.err(e))?;
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
     }

@@ -7,11 +7,12 @@
 //! limited in size (413 above [`BODY_LIMIT`]).
 
 use std::collections::{BTreeMap, HashMap};
+use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
 use axum::Router;
 use axum::body::{Body, Bytes};
-use axum::extract::{DefaultBodyLimit, Path, State};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::middleware::from_fn_with_state;
 use axum::response::{Html, IntoResponse, Response};
@@ -35,6 +36,8 @@ pub struct AppState {
     /// that was there then, whatever replaces the path later (a poster swapped for a link to
     /// `/etc/passwd` after the start was served as `image/png`).
     files: HashMap<String, (Arc<std::fs::File>, &'static str)>,
+    /// New participants per client.
+    creations: CreationLimit,
 }
 
 impl AppState {
@@ -45,7 +48,7 @@ impl AppState {
         for (name, (path, mime)) in study.served_files() {
             files.insert(name, (Arc::new(open_regular(&path)?), mime));
         }
-        Ok(Arc::new(AppState { study, db: Mutex::new(db), files }))
+        Ok(Arc::new(AppState { study, db: Mutex::new(db), files, creations: CreationLimit::new() }))
     }
 }
 
@@ -98,7 +101,7 @@ pub fn router(state: Arc<AppState>, token: &str, admin_token: &str) -> Router {
         .route("/api/rankings", post(rank))
         .route("/clips/{file}", get(clip))
         .route_layer(from_fn_with_state(Arc::<str>::from(token), require_token));
-    let admin = Router::new().route("/admin", get(admin_page)).route("/api/admin/report", get(admin_report)).route_layer(from_fn_with_state(Arc::<str>::from(admin_token), require_token));
+    let admin = Router::new().route("/admin", get(admin_page)).route("/api/admin/report", get(admin_report)).route("/api/admin/participants", post(new_admin_participant)).route_layer(from_fn_with_state(Arc::<str>::from(admin_token), require_token));
     // The icon without a token (`require_token` answers it), and every error as JSON.
     let icon = Router::new().route("/favicon.ico", get(|| async {})).route_layer(from_fn_with_state(Arc::<str>::from(token), require_token));
     participant.merge(admin).merge(icon).layer(DefaultBodyLimit::max(BODY_LIMIT)).layer(axum::middleware::from_fn(crate::errors::json_errors)).with_state(state)
@@ -138,22 +141,88 @@ fn optional_bool(m: &serde_json::Map<String, Value>, key: &str) -> Result<bool, 
     }
 }
 
-/// `POST /api/participants` `{"consent"?: bool, "synthetic"?: bool}` → `{"id"}`.
-async fn new_participant(State(st): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
+/// `POST /api/participants` `{"consent": true}` → `{"id"}`. Consent is required: a person who
+/// did not agree gets no id, so no ranking of theirs can be stored. `synthetic` is not the
+/// participant's to set (only `study simulate`, through the admin API, makes synthetic
+/// participants), and each client may create only so many participants (see
+/// [`CreationLimit`]).
+async fn new_participant(State(st): State<Arc<AppState>>, ConnectInfo(client): ConnectInfo<SocketAddr>, headers: HeaderMap, body: Bytes) -> Response {
+    if let Err(wait_s) = st.creations.take(client.ip()) {
+        let mut r = json_error(StatusCode::TOO_MANY_REQUESTS, format!("too many new participants from {}: try again in {wait_s} s", client.ip()));
+        r.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(wait_s));
+        return r;
+    }
     let m = match object(&headers, &body) {
         Ok(m) => m,
         Err(r) => return r,
     };
-    if let Some(k) = m.keys().find(|k| !["consent", "synthetic"].contains(&k.as_str())) {
-        return json_error(StatusCode::BAD_REQUEST, format!("{k}: unknown field (fields: consent, synthetic)"));
+    if m.contains_key("synthetic") {
+        return json_error(StatusCode::FORBIDDEN, "synthetic: only `cinedrone study simulate` (the admin API) makes synthetic participants");
     }
-    let (consent, synthetic) = match (optional_bool(&m, "consent"), optional_bool(&m, "synthetic")) {
-        (Ok(c), Ok(s)) => (c, s),
-        (Err(r), _) | (_, Err(r)) => return r,
+    add_participant(&st, &m, false).await
+}
+
+/// `POST /api/admin/participants` `{"consent": true, "synthetic": true}` (admin token): the
+/// simulator's participants, marked synthetic.
+async fn new_admin_participant(State(st): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
+    let m = match object(&headers, &body) {
+        Ok(m) => m,
+        Err(r) => return r,
     };
-    match with_db(&st, move |db, study| db.add_participant(study, synthetic, consent)).await {
+    let synthetic = match optional_bool(&m, "synthetic") {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    add_participant(&st, &m, synthetic).await
+}
+
+async fn add_participant(st: &Arc<AppState>, m: &serde_json::Map<String, Value>, synthetic: bool) -> Response {
+    if let Some(k) = m.keys().find(|k| !["consent", "synthetic"].contains(&k.as_str())) {
+        return json_error(StatusCode::BAD_REQUEST, format!("{k}: unknown field (fields: consent)"));
+    }
+    match optional_bool(m, "consent") {
+        Ok(true) => {}
+        Ok(false) => return json_error(StatusCode::BAD_REQUEST, "consent: must be true (rankings are kept only with the participant's consent)"),
+        Err(r) => return r,
+    }
+    match with_db(st, move |db, study| db.add_participant(study, synthetic, true)).await {
         Ok(id) => (StatusCode::OK, axum::Json(json!({"id": id}))).into_response(),
         Err(e) => db_error(e),
+    }
+}
+
+/// How many participants one client (an IP address) may create: a bucket of
+/// `BURST` that refills at one a second. A whole class behind one address can still start
+/// together; a script cannot mint thousands (the audit made 3,121 in 8 s).
+pub struct CreationLimit {
+    buckets: Mutex<HashMap<std::net::IpAddr, (f64, std::time::Instant)>>,
+}
+
+impl CreationLimit {
+    /// Participants a client may create at once.
+    pub const BURST: f64 = 60.0;
+    /// Participants a second the bucket refills by.
+    pub const PER_S: f64 = 1.0;
+
+    fn new() -> CreationLimit {
+        CreationLimit { buckets: Mutex::new(HashMap::new()) }
+    }
+
+    /// Takes one creation for `ip`; `Err(seconds to wait)` when its bucket is empty.
+    fn take(&self, ip: std::net::IpAddr) -> Result<(), u64> {
+        let mut b = self.buckets.lock().unwrap_or_else(|p| p.into_inner());
+        let now = std::time::Instant::now();
+        // Full buckets are forgotten, so the map stays as small as the set of active clients.
+        b.retain(|_, (level, at)| *level + at.elapsed().as_secs_f64() * Self::PER_S < Self::BURST);
+        let (level, at) = b.entry(ip).or_insert((Self::BURST, now));
+        *level = (*level + now.duration_since(*at).as_secs_f64() * Self::PER_S).min(Self::BURST);
+        *at = now;
+        if *level >= 1.0 {
+            *level -= 1.0;
+            Ok(())
+        } else {
+            Err(((1.0 - *level) / Self::PER_S).ceil() as u64)
+        }
     }
 }
 

@@ -24,23 +24,25 @@ pub struct Simulated {
     pub scenes: usize,
 }
 
-/// Runs `participants` simulated participants against the study server at `addr` (token
-/// `token`), seeded by `seed` (participant i draws from ChaCha8(seed, i)), with noise of
-/// standard deviation `noise` (reward units per step).
-pub fn simulate(study: &Study, addr: SocketAddr, token: &str, participants: usize, seed: u64, noise: f64) -> Result<Vec<Simulated>, String> {
-    let call = |method: &str, path: &str, body: Option<&str>| -> Result<Value, String> {
+/// Runs `participants` simulated participants against the study server at `addr`
+/// (participant token `tokens.participant`; they are registered as synthetic through the
+/// admin API with `tokens.admin`), seeded by `seed` (participant i draws from ChaCha8(seed,
+/// i)), with noise of standard deviation `noise` (reward units per step).
+pub fn simulate(study: &Study, addr: SocketAddr, tokens: &super::Tokens, participants: usize, seed: u64, noise: f64) -> Result<Vec<Simulated>, String> {
+    let call_as = |token: &str, method: &str, path: &str, body: Option<&str>| -> Result<Value, String> {
         let (code, text) = crate::http::request(addr, method, path, Some(token), body).map_err(|e| format!("{method} {path}: {e}"))?;
         if code != 200 {
             return Err(format!("{method} {path}: HTTP {code}: {text}"));
         }
         serde_json::from_str(&text).map_err(|e| format!("{method} {path}: {e}: {text}"))
     };
+    let call = |method: &str, path: &str, body: Option<&str>| call_as(&tokens.participant, method, path, body);
     let mut out = vec![];
     for i in 0..participants {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(i as u64 + 1);
-        let v = call("POST", "/api/participants", Some(&json!({"consent": true, "synthetic": true}).to_string()))?;
-        let id = v["id"].as_str().ok_or("POST /api/participants: no id")?.to_string();
+        let v = call_as(&tokens.admin, "POST", "/api/admin/participants", Some(&json!({"consent": true, "synthetic": true}).to_string()))?;
+        let id = v["id"].as_str().ok_or("POST /api/admin/participants: no id")?.to_string();
         let mut scenes = 0;
         loop {
             let next = call("GET", &format!("/api/participants/{id}/next"), None)?;
