@@ -14,4 +14,5 @@ pub mod errors;
 pub mod http;
 pub mod json_body;
 pub mod rate;
+pub mod serve;
 pub mod study;

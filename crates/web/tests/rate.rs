@@ -305,3 +305,51 @@ fn the_websocket_streams_jpeg_frames_status_and_replays() {
     assert_eq!(run.rate(id, 4, "wsuser").0, 200);
     run.finish();
 }
+
+#[test]
+fn slow_clients_are_cut_off_and_huge_declared_bodies_refused_at_once() {
+    // Issue 22, item 5: slow-header and slow-body connections stayed open for ever, and a
+    // declared Content-Length of 10^12 with a 2-byte body waited instead of answering 413.
+    use std::io::{Read, Write};
+    let mut run = start(quick_config(0.5), 1, 50.0);
+    let host = run.host();
+    // Declared too large: 413 at once, the body never read.
+    let t = Instant::now();
+    let req = format!("POST /api/ratings HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: 1000000000000\r\n\r\n{{}}");
+    let mut s = std::net::TcpStream::connect(&host).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    s.write_all(req.as_bytes()).unwrap();
+    let mut buf = [0u8; 512];
+    let n = s.read(&mut buf).unwrap();
+    let head = String::from_utf8_lossy(&buf[..n]).to_string();
+    assert!(head.starts_with("HTTP/1.1 413") && head.contains("\"error\""), "{head}");
+    assert!(t.elapsed() < Duration::from_secs(3), "answered after {:?}", t.elapsed());
+    // A slow header and a slow body, side by side: both connections end within the limits.
+    let slow = |first: String| {
+        let host = host.clone();
+        std::thread::spawn(move || {
+            let mut s = std::net::TcpStream::connect(&host).unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+            s.write_all(first.as_bytes()).unwrap();
+            let t = Instant::now();
+            let mut out = vec![];
+            let _ = s.read_to_end(&mut out);
+            (t.elapsed(), String::from_utf8_lossy(&out).to_string())
+        })
+    };
+    let header = slow(format!("GET /api/status HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n"));
+    let body = slow(format!("POST /api/ratings HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{{\"st"));
+    let (t_header, _) = header.join().unwrap();
+    let (t_body, answer) = body.join().unwrap();
+    let (h, r) = (cinedrone_web::serve::HEADER_TIMEOUT, cinedrone_web::serve::REQUEST_TIMEOUT);
+    assert!(t_header >= h - Duration::from_secs(1) && t_header < h + Duration::from_secs(5), "slow header closed after {t_header:?}");
+    assert!(t_body >= r - Duration::from_secs(1) && t_body < r + Duration::from_secs(5), "slow body closed after {t_body:?}");
+    assert!(answer.starts_with("HTTP/1.1 408") && answer.contains("\"error\""), "{answer}");
+    // The server still serves.
+    assert_eq!(run.get("/api/status").0, 200);
+    let id = run.next_open(0);
+    assert_eq!(run.rate(id, 3, "ana").0, 200);
+    let id = run.next_open(id);
+    assert_eq!(run.rate(id, 3, "ana").0, 200);
+    run.finish();
+}

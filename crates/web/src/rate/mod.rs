@@ -110,7 +110,7 @@ pub fn serve(hub: Arc<Hub>, opts: &RateOptions) -> Result<Served, RateError> {
     let app = server::router(hub, &opts.token);
     runtime.spawn(async move {
         // The server runs until the runtime is shut down; an accept error ends it.
-        let _ = axum::serve(listener, app).await;
+        let _ = crate::serve::serve(listener, app).await;
     });
     let urls = crate::auth::reachable_urls(addr, &format!("/?token={}", opts.token));
     Ok(Served { addr, url: urls[0].clone(), urls, runtime })

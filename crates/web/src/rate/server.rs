@@ -45,6 +45,7 @@ pub fn router(hub: Arc<Hub>, token: &str) -> Router {
         .route("/api/ratings.csv", get(ratings_csv))
         .route("/ws", get(ws))
         .layer(DefaultBodyLimit::max(MAX_BODY))
+        .layer(axum::middleware::from_fn(|req, next| crate::serve::limits(MAX_BODY, req, next)))
         .layer(axum::middleware::from_fn_with_state(token, crate::auth::require_token))
         .layer(axum::middleware::from_fn(crate::errors::json_errors))
         .with_state(hub)

@@ -112,7 +112,7 @@ impl Server {
 
     /// Serves until the process ends (or the future is dropped).
     pub async fn run(self) -> std::io::Result<()> {
-        axum::serve(self.listener, self.app.into_make_service_with_connect_info::<SocketAddr>()).await
+        crate::serve::serve(self.listener, self.app).await
     }
 }
 

@@ -104,7 +104,7 @@ pub fn router(state: Arc<AppState>, token: &str, admin_token: &str) -> Router {
     let admin = Router::new().route("/admin", get(admin_page)).route("/api/admin/report", get(admin_report)).route("/api/admin/participants", post(new_admin_participant)).route_layer(from_fn_with_state(Arc::<str>::from(admin_token), require_token));
     // The icon without a token (`require_token` answers it), and every error as JSON.
     let icon = Router::new().route("/favicon.ico", get(|| async {})).route_layer(from_fn_with_state(Arc::<str>::from(token), require_token));
-    participant.merge(admin).merge(icon).layer(DefaultBodyLimit::max(BODY_LIMIT)).layer(axum::middleware::from_fn(crate::errors::json_errors)).with_state(state)
+    participant.merge(admin).merge(icon).layer(DefaultBodyLimit::max(BODY_LIMIT)).layer(axum::middleware::from_fn(|req, next| crate::serve::limits(BODY_LIMIT, req, next))).layer(axum::middleware::from_fn(crate::errors::json_errors)).with_state(state)
 }
 
 async fn page() -> Response {
