@@ -65,3 +65,35 @@ fn a_rater_in_chromium_trains_the_run() {
     let metrics = std::fs::read_to_string(run.dir.path().join("run/metrics.csv")).unwrap();
     assert_eq!(metrics.lines().count(), 4, "{metrics}");
 }
+
+#[test]
+fn a_rater_who_joins_while_a_step_waits_is_shown_it_before_being_asked() {
+    // Issue 22, item 9: a rater opening the page while a step waited saw a broken image and
+    // "rate this step" for a step they never saw.
+    let mut run = start(quick_config(30.0), 1, 8.0);
+    let id = run.next_open(0);
+    let mut b = Browser::launch(1280, 800);
+    b.goto(&format!("http://{}/?token={TOKEN}", run.host()));
+    b.eval("document.getElementById('name').value = 'late'; document.getElementById('name').dispatchEvent(new Event('change')); true");
+    // No broken image before the first frame, and no stars until the step has been shown.
+    let before = b.eval("[getComputedStyle(document.getElementById('cam')).visibility, window.cd.replayFrames, document.getElementById('star3').disabled]");
+    assert!(before[1].as_i64() == Some(0) || before[0] == "visible", "{before}");
+    if before[1].as_i64() == Some(0) {
+        assert_eq!(before, serde_json::json!(["hidden", 0, true]));
+    }
+    b.wait_for(&format!("window.cd.status && window.cd.status.awaiting && window.cd.status.awaiting.id === {id} && !document.getElementById('star3').disabled"), Duration::from_secs(60));
+    // The step was shown as a replay, never live to this page, before the stars opened.
+    let shown = b.eval("[window.cd.replayFrames, window.cd.frames, document.getElementById('prompt').style.display]");
+    assert!(shown[0].as_i64().unwrap() > 0 && shown[1] == 0 && shown[2] == "block", "{shown}");
+    // Spoken names for the stars, the saved message announced, the six buttons on one row.
+    let a11y = b.eval("[document.getElementById('star3').getAttribute('aria-label'), document.getElementById('msg').getAttribute('aria-live'), new Set([0,1,2,3,4,5].map(s => document.getElementById('star' + s).offsetTop)).size]");
+    assert_eq!(a11y, serde_json::json!(["3 stars, good", "polite", 1]));
+    // Nothing rated yet: no "rated" curve legend.
+    assert_eq!(b.eval("document.getElementById('curve').textContent.includes('rated')"), false);
+    b.eval("document.getElementById('star3').click(); true");
+    b.wait_for(&format!("window.cd.rated[{id}] === 3"), Duration::from_secs(30));
+    let id = run.next_open(id);
+    assert_eq!(run.rate(id, 3, "late").0, 200);
+    run.finish();
+    assert!(b.console.iter().all(|m| !m.starts_with("exception")), "{:?}", b.console);
+}
