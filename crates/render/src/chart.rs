@@ -63,7 +63,10 @@ pub fn bar_chart_svg(title: &str, y_desc: &str, groups: &[String], series: &[Ser
         root.fill(&WHITE).map_err(|x| e(&x))?;
         let mut chart = ChartBuilder::on(&root).caption(title, ("sans-serif", 14)).margin(10).x_label_area_size(30).y_label_area_size(44).build_cartesian_2d(0.0..groups.len().max(1) as f64, 0.0..y_hi * 1.1).map_err(|x| e(&x))?;
         let label = |x: &f64| groups.get(x.floor() as usize).filter(|_| (x.fract() - 0.5).abs() < 1e-6).cloned().unwrap_or_default();
-        chart.configure_mesh().disable_x_mesh().x_labels(groups.len() * 2 + 1).x_label_formatter(&label).y_desc(y_desc).label_style(("sans-serif", 11)).light_line_style(TRANSPARENT).draw().map_err(|x| e(&x))?;
+        // Bars count things: ticks on whole numbers only, never 2.5 rankings.
+        let y_ticks = ((y_hi * 1.1).floor() as usize + 1).min(11);
+        let whole = |y: &f64| if (y - y.round()).abs() < 1e-9 { format!("{y:.0}") } else { String::new() };
+        chart.configure_mesh().disable_x_mesh().x_labels(groups.len() * 2 + 1).x_label_formatter(&label).y_labels(y_ticks).y_label_formatter(&whole).y_desc(y_desc).label_style(("sans-serif", 11)).light_line_style(TRANSPARENT).draw().map_err(|x| e(&x))?;
         for (k, s) in series.iter().enumerate() {
             let c = COLOURS[k % COLOURS.len()];
             let bars = s.points.iter().enumerate().map(move |(g, p)| {
@@ -116,5 +119,8 @@ mod tests {
         for text in ["Rank histogram", "rank 1", "rank 3", "hc", "random"] {
             assert!(svg.contains(text), "{text} missing: {svg}");
         }
+        // The y ticks are whole counts (0, 1, 2, 3, 4), never 0.5 or 2.5.
+        let ticks: Vec<&str> = svg.split("<text").filter(|t| t.contains("text-anchor=\"end\"")).filter_map(|t| t.split('>').nth(1)).map(|t| t.trim().trim_end_matches("</text").trim()).filter(|t| !t.is_empty()).collect();
+        assert!(!ticks.is_empty() && ticks.iter().all(|t| t.parse::<u32>().is_ok()), "{ticks:?}");
     }
 }

@@ -239,7 +239,9 @@ pub fn wilcoxon(d: &[f64]) -> Option<Wilcoxon> {
     let ranks = midranks(&abs);
     let w_plus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x > 0.0).map(|(_, r)| r).sum();
     let w_minus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x < 0.0).map(|(_, r)| r).sum();
-    let t = w_plus.min(w_minus);
+    // Rust sums an empty run of floats to −0.0; + 0.0 makes it 0 (the report said `T = -0.0`
+    // when every difference had one sign).
+    let t = w_plus.min(w_minus) + 0.0;
     let ties = tie_term(&abs);
     if !had_zeros && ties == 0.0 && n <= 50 {
         // counts[s] = number of subsets of {1..n} summing to s: the null distribution of W+.
@@ -298,6 +300,13 @@ mod tests {
 
     fn close(a: f64, b: f64, tol: f64) {
         assert!((a - b).abs() <= tol * b.abs().max(1e-300), "{a} vs {b} (relative tolerance {tol})");
+    }
+
+    #[test]
+    fn a_one_sided_sample_has_t_of_plus_zero() {
+        let w = wilcoxon(&[-1.0, -2.0, -3.0, -0.5]).unwrap();
+        assert!(w.statistic == 0.0 && w.statistic.is_sign_positive(), "{:?}", w.statistic);
+        assert_eq!(format!("{:.1}", w.statistic), "0.0");
     }
 
     #[test]
