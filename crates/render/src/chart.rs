@@ -66,7 +66,18 @@ pub fn bar_chart_svg(title: &str, y_desc: &str, groups: &[String], series: &[Ser
         // Bars count things: ticks on whole numbers only, never 2.5 rankings.
         let y_ticks = ((y_hi * 1.1).floor() as usize + 1).min(11);
         let whole = |y: &f64| if (y - y.round()).abs() < 1e-9 { format!("{y:.0}") } else { String::new() };
-        chart.configure_mesh().disable_x_mesh().x_labels(groups.len() * 2 + 1).x_label_formatter(&label).y_labels(y_ticks).y_label_formatter(&whole).y_desc(y_desc).label_style(("sans-serif", 11)).light_line_style(TRANSPARENT).draw().map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(groups.len() * 2 + 1)
+            .x_label_formatter(&label)
+            .y_labels(y_ticks)
+            .y_label_formatter(&whole)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 11))
+            .light_line_style(TRANSPARENT)
+            .draw()
+            .map_err(|x| e(&x))?;
         for (k, s) in series.iter().enumerate() {
             let c = COLOURS[k % COLOURS.len()];
             let bars = s.points.iter().enumerate().map(move |(g, p)| {

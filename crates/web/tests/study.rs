@@ -383,6 +383,43 @@ fn a_participant_ranks_every_scene_in_headless_chromium() {
     assert_eq!(comment, "the best one");
 }
 
+#[test]
+fn keyboard_ranking_with_arrow_keys_is_predictable_in_chromium() {
+    // Issue 22, item 8: setting A-D to 1st-4th with ArrowDown on each position select ended
+    // as {A: null, B: null, C: 2, D: 4}: every option passed fired a change, and each change
+    // swapped clips.
+    let dir = tempfile::tempdir().unwrap();
+    make_fixture(dir.path(), 1);
+    let addr = start(dir.path(), Some(TOKEN), Some(ADMIN));
+    let mut b = Browser::launch(1280, 900);
+    b.goto(&format!("http://{addr}/?token={TOKEN}"));
+    b.wait_for("!document.getElementById('consent').classList.contains('hidden')", Duration::from_secs(20));
+    b.eval("document.getElementById('agree').click(), document.getElementById('start').click(), true");
+    b.wait_for("document.getElementById('scene-title').textContent === 'Scene 1 of 1'", Duration::from_secs(20));
+    let positions = |b: &mut Browser| b.eval("['A','B','C','D'].map(l => document.getElementById('pos-' + l).value)");
+    for (k, label) in ["A", "B", "C", "D"].iter().enumerate() {
+        b.eval(&format!("document.getElementById('pos-{label}').focus(), true"));
+        for _ in 0..=k {
+            b.press("ArrowDown");
+        }
+        b.press("Tab");
+    }
+    assert_eq!(positions(&mut b), json!(["1", "2", "3", "4"]));
+    // Moving A down to 3rd with the keyboard swaps it with C only, as choosing 3rd would.
+    b.eval("document.getElementById('pos-A').focus(), true");
+    b.press("ArrowDown");
+    b.press("ArrowDown");
+    b.press("Tab");
+    assert_eq!(positions(&mut b), json!(["3", "2", "1", "4"]));
+    b.eval("document.getElementById('submit').click(), true");
+    b.wait_for("!document.getElementById('done').classList.contains('hidden')", Duration::from_secs(20));
+    let (_, r) = cinedrone_web::study::report(dir.path()).unwrap();
+    let mut order: Vec<(f64, String)> = r.rankings.iter().map(|x| (x.rank, x.label.clone())).collect();
+    order.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+    assert_eq!(order.into_iter().map(|x| x.1).collect::<Vec<_>>(), ["C", "B", "A", "D"]);
+    assert!(b.console.iter().all(|m| !m.starts_with("exception")), "{:?}", b.console);
+}
+
 /// Screenshots for the docs of a real study (made by `study make` and filled by `study
 /// simulate`): `CINEDRONE_STUDY_DIR=STUDY CINEDRONE_STUDY_REPORT=DIR/index.html
 /// CINEDRONE_STUDY_SCREENSHOTS=docs/img cargo test --release -p cinedrone-web --test study -- --ignored`.

@@ -165,6 +165,21 @@ impl Browser {
         }
     }
 
+    /// Presses and releases a key as a person would (CDP input events, not script events):
+    /// `ArrowDown`, `ArrowUp`, `Tab`, `Enter`.
+    pub fn press(&mut self, key: &str) {
+        let code = match key {
+            "ArrowDown" => 40,
+            "ArrowUp" => 38,
+            "Tab" => 9,
+            "Enter" => 13,
+            other => panic!("no key code for {other}"),
+        };
+        for kind in ["rawKeyDown", "keyUp"] {
+            self.call("Input.dispatchKeyEvent", json!({"type": kind, "key": key, "code": key, "windowsVirtualKeyCode": code, "nativeVirtualKeyCode": code}));
+        }
+    }
+
     /// Saves a PNG screenshot of the page.
     pub fn screenshot(&mut self, path: &Path) {
         use base64::Engine;
