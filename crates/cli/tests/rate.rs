@@ -85,7 +85,15 @@ fn a_killed_rating_run_resumes_without_losing_or_reasking() {
     // Episode 2 step 2: bob is watching, so ana's rating leaves it open; then the process dies.
     let (open_id, ep, st) = next_open(&addr, last);
     assert_eq!((ep, st), (2, 2));
-    status(&addr, Some("bob"));
+    // Bob's page says hello over the WebSocket (a name in the status URL alone does not
+    // count as present).
+    let (mut bob, _) = tungstenite::connect(format!("ws://{addr}/ws?token={TOKEN}")).unwrap();
+    bob.send(tungstenite::Message::Text(r#"{"type": "hello", "rater": "bob"}"#.into())).unwrap();
+    let start = Instant::now();
+    while !status(&addr, None)["raters_present"].as_array().unwrap().iter().any(|r| r == "bob") {
+        assert!(start.elapsed() < Duration::from_secs(10), "bob's hello was not counted");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     assert_eq!(rate(&addr, open_id, 2, "ana"), 200);
     acked.push((open_id, "ana"));
     assert_eq!(status(&addr, None)["awaiting"]["id"], open_id);

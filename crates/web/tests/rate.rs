@@ -103,7 +103,7 @@ fn bad_ratings_are_400_naming_the_field_and_oversized_bodies_413() {
     assert_eq!(run.status()["ratings"], 0);
     // "José" typed with a combining accent is the same rater as with the one character (ana
     // is present, so the step stays open after José's rating).
-    run.hub.seen("ana");
+    run.hub.hello("ana");
     assert_eq!(run.rate(id, 3, "Jose\u{301}").0, 200);
     let (code, body) = run.rate(id, 3, "Jos\u{e9}");
     assert!(code == 409 && body.contains("already rated"), "the NFC form is one rater: {code} {body}");
@@ -123,8 +123,10 @@ fn conflicts_commit_before_ack_and_the_closing_rules() {
     // An unknown step and a future one are not open.
     assert_eq!(run.rate(9999, 3, "ana").0, 409);
     assert_eq!(run.rate(id + 1, 3, "ana").0, 409);
-    // Bob is watching (seen through the status endpoint): the step waits for him.
-    assert_eq!(run.get("/api/status?rater=bob").0, 200);
+    // Bob is watching (his page said hello over the WebSocket): the step waits for him.
+    let (mut bob, _) = tungstenite::connect(format!("ws://{}/ws?token={TOKEN}", run.host())).unwrap();
+    bob.send(Message::Text(r#"{"type": "hello", "rater": "bob"}"#.into())).unwrap();
+    run.wait("bob's hello", |s| s["raters_present"].as_array().unwrap().iter().any(|r| r == "bob"));
     let (code, body) = run.rate(id, 5, "ana");
     assert_eq!(code, 200, "{body}");
     // Acknowledged means committed: another connection sees the row at once.
@@ -188,7 +190,8 @@ fn conflicts_commit_before_ack_and_the_closing_rules() {
 fn the_window_closes_a_step_without_the_absent() {
     let mut run = start(quick_config(0.3), 1, 50.0);
     let id = run.next_open(0);
-    run.get("/api/status?rater=dan");
+    // Dan opened the page (its WebSocket said hello) but never rates.
+    run.hub.hello("dan");
     assert_eq!(run.rate(id, 5, "eve").0, 200);
     // Dan never rates: the step closes window_s after eve's rating.
     let next = run.next_open(id);
@@ -209,7 +212,7 @@ fn ratings_csv_neutralises_rater_names_a_spreadsheet_would_run() {
     let names = ["=1+1", "@SUM(A1)", "+cmd|' /C calc'!A0", "-2", "plain, \"quoted\""];
     // All present, so that the step stays open until the last of them has rated.
     for name in names {
-        run.hub.seen(name);
+        run.hub.hello(name);
     }
     for (k, name) in names.iter().enumerate() {
         assert_eq!(run.rate(id, 1 + k as u8, name).0, 200, "{name}");
@@ -351,5 +354,40 @@ fn slow_clients_are_cut_off_and_huge_declared_bodies_refused_at_once() {
     assert_eq!(run.rate(id, 3, "ana").0, 200);
     let id = run.next_open(id);
     assert_eq!(run.rate(id, 3, "ana").0, 200);
+    run.finish();
+}
+
+#[test]
+fn a_flood_of_made_up_rater_names_changes_nothing() {
+    // Issue 22, item 6: 5,000 calls to /api/status?rater=floodN grew the status message from
+    // 6 KB to 321 KB, listed 302 strangers on every page and made steps wait for the window.
+    let mut run = start(quick_config(30.0), 1, 50.0);
+    let id = run.next_open(0);
+    for k in 0..500 {
+        assert_eq!(run.get(&format!("/api/status?rater=flood{k}")).0, 200);
+    }
+    let s = run.status();
+    assert_eq!((s["raters_present"].as_array().unwrap().len(), s["raters_present_count"].as_u64()), (0, Some(0)), "{s}");
+    // A real rater's rating closes the step at once: nobody made-up is waited for.
+    assert_eq!(run.rate(id, 4, "ana").0, 200);
+    let next = run.next_open(id);
+    let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
+    let reason: String = conn.query_row("SELECT close_reason FROM steps WHERE id = ?1", [id], |r| r.get(0)).unwrap();
+    assert_eq!(reason, "all_raters");
+    // Ana, known now, stays present through the status endpoint.
+    assert_eq!(run.get("/api/status?rater=ana").0, 200);
+    assert_eq!(run.status()["raters_present"], serde_json::json!(["ana"]));
+    // Hellos are capped too: the list and the message stay bounded.
+    for k in 0..400 {
+        run.hub.hello(&format!("hello{k:03}"));
+    }
+    let (code, body) = run.get("/api/status");
+    assert_eq!(code, 200);
+    let s: Value = serde_json::from_str(&body).unwrap();
+    let listed = s["raters_present"].as_array().unwrap().len();
+    let count = s["raters_present_count"].as_u64().unwrap() as usize;
+    assert!(listed <= cinedrone_web::rate::hub::STATUS_PRESENT && count <= cinedrone_web::rate::hub::MAX_PRESENT, "{listed} listed, {count} present");
+    assert!(body.len() < 8 * 1024, "status message of {} bytes", body.len());
+    assert_eq!(run.rate(next, 4, "ana").0, 200);
     run.finish();
 }

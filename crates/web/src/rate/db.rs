@@ -220,6 +220,13 @@ impl Db {
         Ok(self.conn.last_insert_rowid())
     }
 
+    /// Every rater who has rated in this database.
+    pub fn raters(&self) -> Result<Vec<String>, RateError> {
+        let mut st = self.conn.prepare("SELECT DISTINCT rater FROM ratings").map_err(|e| self.err(e))?;
+        let rows = st.query_map([], |r| r.get(0)).map_err(|e| self.err(e))?;
+        rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
+    }
+
     /// Number of ratings stored.
     pub fn rating_count(&self) -> Result<u64, RateError> {
         self.conn.query_row("SELECT COUNT(*) FROM ratings", [], |r| r.get::<_, i64>(0)).map(|n| n as u64).map_err(|e| self.err(e))

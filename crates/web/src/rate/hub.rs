@@ -62,8 +62,11 @@ pub struct Inner {
     pub done: bool,
     /// Ratings stored in all.
     pub ratings: u64,
-    /// When each rater was last seen.
+    /// When each rater was last seen (at most [`MAX_PRESENT`] names, the oldest dropped).
     pub seen: HashMap<String, Instant>,
+    /// Raters who have rated in this run (the database's, on a resume) or said hello over
+    /// the WebSocket: the only names `/api/status?rater=` keeps present.
+    pub known: std::collections::HashSet<String>,
     /// The rated reward curve so far.
     pub curve: Vec<CurvePoint>,
     /// JPEG frames of the last played step, for replays.
@@ -113,7 +116,10 @@ struct Status<'a> {
     phase: &'a str,
     shot: &'a str,
     rated_by: Vec<&'a str>,
+    /// The first [`STATUS_PRESENT`] present raters, so the message stays small.
     raters_present: Vec<&'a str>,
+    /// How many are present.
+    raters_present_count: usize,
     world: &'a str,
     route: &'a str,
     episodes: u64,
@@ -121,6 +127,13 @@ struct Status<'a> {
     stream_fps: f64,
     curve: &'a [CurvePoint],
 }
+
+/// Raters kept present at most.
+pub const MAX_PRESENT: usize = 256;
+/// Names remembered as known at most (raters of the run and hellos).
+pub const MAX_KNOWN: usize = 4096;
+/// Present raters listed in a status message at most.
+pub const STATUS_PRESENT: usize = 64;
 
 /// A rater's name as stored: `name` in Unicode NFC, so that "é" typed as one character or as
 /// e + a combining accent is one rater, not two. It must be 1–64 characters, without
@@ -166,7 +179,8 @@ impl Hub {
         let curve = db.curve()?.into_iter().map(|(episode, rated, handcrafted)| CurvePoint { episode, rated, handcrafted }).collect();
         let ratings = db.rating_count()?;
         let (tx, _) = broadcast::channel(256);
-        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: "starting", awaiting: None, done: false, ratings, seen: HashMap::new(), curve, last_frames: vec![], stream_fps: 0.0, stop: false };
+        let known = db.raters()?.into_iter().collect();
+        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: "starting", awaiting: None, done: false, ratings, seen: HashMap::new(), known, curve, last_frames: vec![], stream_fps: 0.0, stop: false };
         Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx }))
     }
 
@@ -185,14 +199,43 @@ impl Hub {
         self.tx.subscribe()
     }
 
-    /// Notes that `rater` is here.
+    /// Notes that `rater` is still here (`/api/status?rater=`): only a rater who has rated or
+    /// said hello counts, so that a flood of made-up names (5,000 of them made every
+    /// rater's page list 302 strangers and every step wait for its window) changes nothing.
     pub fn seen(&self, rater: &str) {
         let mut g = self.lock();
-        g.seen.insert(rater.to_string(), Instant::now());
+        if g.known.contains(rater) {
+            self.mark_present(&mut g, rater);
+            drop(g);
+            self.changed.notify_all();
+        }
+    }
+
+    /// A rater said hello over the WebSocket: known, and present from now on.
+    pub fn hello(&self, rater: &str) {
+        let mut g = self.lock();
+        self.mark_present(&mut g, rater);
         drop(g);
         self.changed.notify_all();
     }
 
+    /// Marks `rater` known and present; forgets names not seen for `presence_s`, and the
+    /// oldest when more than [`MAX_PRESENT`] remain.
+    fn mark_present(&self, g: &mut Inner, rater: &str) {
+        let horizon = Duration::from_secs_f64(self.cfg.presence_s);
+        g.seen.retain(|_, t| t.elapsed() <= horizon);
+        if g.seen.len() >= MAX_PRESENT && !g.seen.contains_key(rater) {
+            if let Some(oldest) = g.seen.iter().min_by_key(|(_, t)| **t).map(|(n, _)| n.clone()) {
+                g.seen.remove(&oldest);
+            }
+        }
+        if g.known.len() < MAX_KNOWN || g.known.contains(rater) {
+            g.known.insert(rater.to_string());
+        }
+        g.seen.insert(rater.to_string(), Instant::now());
+    }
+
+    /// The present raters, sorted (all of them: the step-closing rule needs every name).
     pub(super) fn present<'a>(&self, g: &'a Inner) -> Vec<&'a str> {
         let horizon = Duration::from_secs_f64(self.cfg.presence_s);
         let mut v: Vec<&str> = g.seen.iter().filter(|(_, t)| t.elapsed() <= horizon).map(|(n, _)| n.as_str()).collect();
@@ -207,6 +250,7 @@ impl Hub {
     }
 
     fn status_of(&self, g: &Inner) -> String {
+        let present = self.present(g);
         let rated_by = g.awaiting.as_ref().map(|a| a.ratings.iter().map(|(r, _)| r.as_str()).collect()).unwrap_or_default();
         let s = Status {
             episode: g.episode,
@@ -217,7 +261,8 @@ impl Hub {
             phase: g.phase,
             shot: &g.shot,
             rated_by,
-            raters_present: self.present(g),
+            raters_present: present[..present.len().min(STATUS_PRESENT)].to_vec(),
+            raters_present_count: present.len(),
             world: &self.world,
             route: &self.route,
             episodes: self.episodes,
@@ -239,7 +284,7 @@ impl Hub {
     pub fn rate(&self, step_id: i64, rater: &str, stars: u8) -> Result<(), RatingRefused> {
         let reward = stars_to_reward(stars as i64).map_err(|e| RatingRefused::Storage(e.to_string()))?;
         let mut g = self.lock();
-        g.seen.insert(rater.to_string(), Instant::now());
+        self.mark_present(&mut g, rater);
         let Some(open) = g.awaiting.as_ref().filter(|a| a.id == step_id) else {
             let why = match &g.awaiting {
                 Some(a) => format!("step {step_id} is not open for ratings (step {} is)", a.id),

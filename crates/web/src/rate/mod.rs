@@ -17,7 +17,7 @@
 pub mod config;
 pub mod db;
 pub mod frame;
-mod hub;
+pub mod hub;
 pub mod server;
 mod source;
 

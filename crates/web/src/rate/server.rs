@@ -180,7 +180,7 @@ async fn stream(hub: Arc<Hub>, mut socket: WebSocket) {
                         Some("hello") => {
                             if let Some(r) = v["rater"].as_str().and_then(|r| rater_name(r).ok()) {
                                 let h = hub.clone();
-                                let _ = tokio::task::spawn_blocking(move || h.seen(&r)).await;
+                                let _ = tokio::task::spawn_blocking(move || h.hello(&r)).await;
                             }
                         }
                         Some("replay") => {
