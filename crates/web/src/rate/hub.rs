@@ -224,10 +224,11 @@ impl Hub {
     fn mark_present(&self, g: &mut Inner, rater: &str) {
         let horizon = Duration::from_secs_f64(self.cfg.presence_s);
         g.seen.retain(|_, t| t.elapsed() <= horizon);
-        if g.seen.len() >= MAX_PRESENT && !g.seen.contains_key(rater) {
-            if let Some(oldest) = g.seen.iter().min_by_key(|(_, t)| **t).map(|(n, _)| n.clone()) {
-                g.seen.remove(&oldest);
-            }
+        if g.seen.len() >= MAX_PRESENT
+            && !g.seen.contains_key(rater)
+            && let Some(oldest) = g.seen.iter().min_by_key(|(_, t)| **t).map(|(n, _)| n.clone())
+        {
+            g.seen.remove(&oldest);
         }
         if g.known.len() < MAX_KNOWN || g.known.contains(rater) {
             g.known.insert(rater.to_string());
