@@ -214,10 +214,15 @@ impl Db {
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
     }
 
-    /// Inserts a rating (one transaction: committed when this returns `Ok`).
-    pub fn insert_rating(&self, step_id: i64, rater: &str, stars: u8, reward: f64) -> Result<i64, RateError> {
-        self.conn.execute("INSERT INTO ratings (step_id, rater, stars, reward, rated_at) VALUES (?1, ?2, ?3, ?4, ?5)", params![step_id, rater, stars, reward, now()]).map_err(|e| self.err(e))?;
-        Ok(self.conn.last_insert_rowid())
+    /// Inserts a rating (one transaction: committed when this returns `Ok`). `Ok(None)` when
+    /// this rater has rated this step already (the table's UNIQUE constraint, matched by its
+    /// SQLite error code, not by the message's text).
+    pub fn insert_rating(&self, step_id: i64, rater: &str, stars: u8, reward: f64) -> Result<Option<i64>, RateError> {
+        match self.conn.execute("INSERT INTO ratings (step_id, rater, stars, reward, rated_at) VALUES (?1, ?2, ?3, ?4, ?5)", params![step_id, rater, stars, reward, now()]) {
+            Ok(_) => Ok(Some(self.conn.last_insert_rowid())),
+            Err(rusqlite::Error::SqliteFailure(e, _)) if e.extended_code == rusqlite::ffi::SQLITE_CONSTRAINT_UNIQUE => Ok(None),
+            Err(e) => Err(self.err(e)),
+        }
     }
 
     /// Every rater who has rated in this database.
@@ -245,5 +250,24 @@ impl Db {
             out.row(&[plain(get(0)), plain(get(1)), plain(get(2)), plain(get(3)), plain(shot), Cell::Typed(&rater), plain(get(6)), plain(get(7)), plain(get(8)), plain(get(9))]);
         }
         Ok(out.finish())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_rating_by_the_same_rater_is_known_by_its_constraint_code() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = Db::open(&dir.path().join("ratings.sqlite")).unwrap();
+        let step = NewStep { episode: 1, step: 1, shot: "back", prev_shot: "back", count: 1, reward: Default::default(), frames: (0, 60) };
+        let id = db.insert_step(&step).unwrap();
+        assert!(db.insert_rating(id, "ana", 4, 0.625).unwrap().is_some());
+        assert_eq!(db.insert_rating(id, "ana", 2, -0.125).unwrap(), None, "the UNIQUE (step_id, rater) constraint");
+        assert!(db.insert_rating(id, "bob", 2, -0.125).unwrap().is_some());
+        // Another constraint (the foreign key: a rating of no step) is an error, not a duplicate.
+        assert!(db.insert_rating(id + 100, "ana", 4, 0.625).is_err());
+        assert_eq!(db.rating_count().unwrap(), 2);
     }
 }

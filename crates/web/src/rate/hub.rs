@@ -298,10 +298,11 @@ impl Hub {
         }
         // Under the state lock: the step cannot close between this check and the commit, so
         // every acknowledged rating counts toward its step.
-        self.db().insert_rating(step_id, rater, stars, reward).map_err(|e| {
-            let msg = e.to_string();
-            if msg.contains("UNIQUE") { RatingRefused::AlreadyRated } else { RatingRefused::Storage(msg) }
-        })?;
+        match self.db().insert_rating(step_id, rater, stars, reward) {
+            Ok(Some(_)) => {}
+            Ok(None) => return Err(RatingRefused::AlreadyRated),
+            Err(e) => return Err(RatingRefused::Storage(e.to_string())),
+        }
         let open = g.awaiting.as_mut().expect("checked above");
         open.ratings.push((rater.to_string(), stars));
         open.first_rating.get_or_insert_with(Instant::now);
