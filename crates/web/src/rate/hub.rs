@@ -55,7 +55,7 @@ pub struct Inner {
     /// Shot of the current step.
     pub shot: String,
     /// `starting`, `playing`, `awaiting` or `done`.
-    pub phase: &'static str,
+    pub phase: Phase,
     /// The step open for ratings.
     pub awaiting: Option<OpenStep>,
     /// Whether the run has ended.
@@ -113,7 +113,7 @@ struct Status<'a> {
     awaiting: Option<&'a OpenStep>,
     done: bool,
     ratings: u64,
-    phase: &'a str,
+    phase: Phase,
     shot: &'a str,
     rated_by: Vec<&'a str>,
     /// The first [`STATUS_PRESENT`] present raters, so the message stays small.
@@ -126,6 +126,83 @@ struct Status<'a> {
     speed: f64,
     stream_fps: f64,
     curve: &'a [CurvePoint],
+}
+
+/// Where the run is, as the page shows it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phase {
+    /// Before the first step.
+    Starting,
+    /// A step's frames are streaming.
+    Playing,
+    /// A step waits for ratings.
+    Awaiting,
+    /// The last step closed; the next is being simulated.
+    Closed,
+    /// The run has ended.
+    Done,
+}
+
+impl Phase {
+    /// The name the status message and the page use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::Starting => "starting",
+            Phase::Playing => "playing",
+            Phase::Awaiting => "awaiting",
+            Phase::Closed => "closed",
+            Phase::Done => "done",
+        }
+    }
+}
+
+/// How a step ended (the `steps.status` column).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Closed {
+    /// By its ratings.
+    Rated,
+    /// Nobody rated it in `timeout_s`; no transition stored.
+    Skipped,
+    /// Nobody rated it in `timeout_s`; its hand-crafted reward stood in.
+    Fallback,
+}
+
+impl Closed {
+    /// The stored name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Closed::Rated => "closed",
+            Closed::Skipped => "skipped",
+            Closed::Fallback => "fallback",
+        }
+    }
+    /// The verdict of a stored name; `None` for a step still open or never closed.
+    pub fn parse(s: &str) -> Option<Closed> {
+        [Closed::Rated, Closed::Skipped, Closed::Fallback].into_iter().find(|c| c.as_str() == s)
+    }
+}
+
+/// Why a step closed (the `steps.close_reason` column).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CloseReason {
+    /// Every present rater had rated it.
+    AllRaters,
+    /// `window_s` after its first rating.
+    Window,
+    /// `timeout_s` without a rating.
+    Timeout,
+}
+
+impl CloseReason {
+    /// The stored name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CloseReason::AllRaters => "all_raters",
+            CloseReason::Window => "window",
+            CloseReason::Timeout => "timeout",
+        }
+    }
 }
 
 /// Raters kept present at most.
@@ -180,7 +257,7 @@ impl Hub {
         let ratings = db.rating_count()?;
         let (tx, _) = broadcast::channel(256);
         let known = db.raters()?.into_iter().collect();
-        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: "starting", awaiting: None, done: false, ratings, seen: HashMap::new(), known, curve, last_frames: vec![], stream_fps: 0.0, stop: false };
+        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: Phase::Starting, awaiting: None, done: false, ratings, seen: HashMap::new(), known, curve, last_frames: vec![], stream_fps: 0.0, stop: false };
         Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx }))
     }
 
@@ -289,7 +366,7 @@ impl Hub {
         let Some(open) = g.awaiting.as_ref().filter(|a| a.id == step_id) else {
             let why = match &g.awaiting {
                 Some(a) => format!("step {step_id} is not open for ratings (step {} is)", a.id),
-                None => format!("step {step_id} is not open for ratings (no step is open: {})", g.phase),
+                None => format!("step {step_id} is not open for ratings (no step is open: {})", g.phase.as_str()),
             };
             return Err(RatingRefused::NotOpen(why));
         };
@@ -329,7 +406,7 @@ impl Hub {
     pub fn finish(&self) {
         let mut g = self.lock();
         g.done = true;
-        g.phase = "done";
+        g.phase = Phase::Done;
         g.awaiting = None;
         self.publish(&g);
         drop(g);

@@ -15,7 +15,7 @@ use image::ImageEncoder as _;
 use super::RateError;
 use super::db::NewStep;
 use super::frame::{self, FrameHeader};
-use super::hub::{Broadcast, CurvePoint, Hub, OpenStep};
+use super::hub::{Broadcast, CloseReason, Closed, CurvePoint, Hub, OpenStep, Phase};
 
 /// The reward source of a rating run: plays each step to the raters, then waits for their
 /// ratings (or takes the stored ones when a resumed run re-flies a rated step).
@@ -101,7 +101,7 @@ impl HumanSource {
     }
 
     /// Waits until the open step closes; returns how it closed.
-    fn wait_close(&self) -> Result<(Rated, &'static str, &'static str), AgentError> {
+    fn wait_close(&self) -> Result<(Rated, Closed, CloseReason), AgentError> {
         let cfg = &self.hub.cfg;
         let mut g = self.hub.lock();
         loop {
@@ -116,17 +116,17 @@ impl HumanSource {
                 // was waiting for others (issue 22, item 4). The window still closes it.
                 let all = !present.is_empty() && present.iter().all(|p| open.ratings.iter().any(|(r, _)| r == p));
                 if all {
-                    return Ok((Rated::Reward(0.0), "closed", "all_raters"));
+                    return Ok((Rated::Reward(0.0), Closed::Rated, CloseReason::AllRaters));
                 }
                 if open.first_rating.is_some_and(|t| t.elapsed().as_secs_f64() >= cfg.window_s) {
-                    return Ok((Rated::Reward(0.0), "closed", "window"));
+                    return Ok((Rated::Reward(0.0), Closed::Rated, CloseReason::Window));
                 }
             } else if let Some(limit) = cfg.timeout_s
                 && open.opened.elapsed().as_secs_f64() >= limit
             {
                 return Ok(match cfg.fallback {
-                    RateFallback::Skip => (Rated::Skip, "skipped", "timeout"),
-                    RateFallback::Handcrafted => (Rated::Reward(0.0), "fallback", "timeout"),
+                    RateFallback::Skip => (Rated::Skip, Closed::Skipped, CloseReason::Timeout),
+                    RateFallback::Handcrafted => (Rated::Reward(0.0), Closed::Fallback, CloseReason::Timeout),
                 });
             }
             // Woken by every rating and presence change; the timeout re-checks the clocks.
@@ -161,16 +161,16 @@ impl RewardSource for HumanSource {
             });
         }
         // A step rated before the run was interrupted: its stored verdict, not a second ask.
-        match stored.as_ref().map(|r| (r.status.as_str(), r.reward)) {
-            Some(("closed" | "fallback", Some(r))) => return Ok(Rated::Reward(r)),
-            Some(("skipped", _)) => return Ok(Rated::Skip),
+        match stored.as_ref().map(|r| (Closed::parse(&r.status), r.reward)) {
+            Some((Some(Closed::Rated | Closed::Fallback), Some(r))) => return Ok(Rated::Reward(r)),
+            Some((Some(Closed::Skipped), _)) => return Ok(Rated::Skip),
             _ => {}
         }
         {
             let mut g = self.hub.lock();
             g.step = st;
             g.shot = shot.to_string();
-            g.phase = "playing";
+            g.phase = Phase::Playing;
             self.hub.publish(&g);
         }
         let frames_per_step = self.sim.time.frames_per_step() as u64;
@@ -192,7 +192,7 @@ impl RewardSource for HumanSource {
             let mut g = self.hub.lock();
             let first_rating = (!ratings.is_empty()).then(Instant::now);
             g.awaiting = Some(OpenStep { id, episode: ep, step: st, opened: Instant::now(), first_rating, ratings });
-            g.phase = "awaiting";
+            g.phase = Phase::Awaiting;
             self.hub.publish(&g);
         }
         let (verdict, status, reason) = self.wait_close()?;
@@ -201,16 +201,16 @@ impl RewardSource for HumanSource {
         let stars: Vec<u8> = g.awaiting.as_ref().map(|a| a.ratings.iter().map(|(_, s)| *s).collect()).unwrap_or_default();
         let verdict = match (verdict, status) {
             (Rated::Skip, _) => Rated::Skip,
-            (_, "fallback") => Rated::Reward(out.reward),
+            (_, Closed::Fallback) => Rated::Reward(out.reward),
             _ => Rated::Reward(mean_rating_reward(&stars).ok().flatten().expect("closed steps have 0-5 star ratings")),
         };
         let reward = match verdict {
             Rated::Reward(r) => Some(r),
             Rated::Skip => None,
         };
-        self.hub.db().close_step(id, status, reward, reason).map_err(db_err)?;
+        self.hub.db().close_step(id, status.as_str(), reward, reason.as_str()).map_err(db_err)?;
         g.awaiting = None;
-        g.phase = "closed";
+        g.phase = Phase::Closed;
         self.hub.publish(&g);
         Ok(verdict)
     }
