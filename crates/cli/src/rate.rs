@@ -49,7 +49,7 @@ pub fn run(args: RateArgs) -> Result<()> {
     if let Some(w) = cinedrone_web::auth::bind_warning(&a.bind) {
         eprintln!("{w}");
     }
-    let opts = RateOptions { bind: a.bind, token, speed: a.speed };
+    let opts = RateOptions { bind: a.bind, token, speed: a.speed, clock: Default::default() };
     let job = a.run.job(world, &route, config);
     let report = cinedrone_web::rate::run(
         job,
@@ -105,7 +105,7 @@ pub fn bench_rate(raters: usize, per_rater: usize) -> Result<()> {
     let episodes = (per_rater.div_ceil(steps) * 3) as u64;
     let job = TrainJob { world: load_world("blockworld-train")?, route: "path".into(), config: Some(cfg), seed: 1, episodes, out: dir.clone(), resume: false };
     let token = cinedrone_web::auth::random_token();
-    let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: token.clone(), speed: 1000.0 };
+    let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: token.clone(), speed: 1000.0, clock: Default::default() };
     println!("bench rate: {raters} concurrent raters × {per_rater} ratings, blockworld-train / path, speed 1000×, SQLite WAL synchronous=FULL");
     let (tx, rx) = std::sync::mpsc::channel::<(SocketAddr, Arc<cinedrone_web::rate::Hub>)>();
     let trainer = std::thread::spawn(move || cinedrone_web::rate::run(job, &opts, &mut |s, hub| tx.send((s.addr, hub.clone())).unwrap(), &mut |_, _| {}));

@@ -2,10 +2,83 @@
 //! application/json`) and may not repeat a key. serde_json keeps the last of two equal keys
 //! without a word, so `{"rater": "ana", "rater": "bob"}` would be whichever a proxy or a log
 //! did not show; such a body is refused instead.
+//!
+//! [`JsonBody<T>`] is the extractor both apps' handlers take their bodies through: the
+//! checks above, then serde into `T` (whose fields are typed and `deny_unknown_fields`), and
+//! every refusal an [`ApiError`] whose reason starts with the field it is about.
 
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
 use axum::http::{HeaderMap, header};
-use serde::de::{Deserialize, Deserializer, MapAccess, SeqAccess, Visitor};
+use serde::de::{Deserialize, DeserializeOwned, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde_json::{Map, Value};
+
+use crate::errors::ApiError;
+
+/// A JSON request body deserialised into `T`. An empty body is `{}` (so a missing field is
+/// named, not "EOF"); otherwise it must be declared `application/json` (415) and hold no
+/// repeated key (400); a field serde refuses is a 400 naming its path (`order[2]`,
+/// `comments.A`).
+#[derive(Debug)]
+pub struct JsonBody<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<JsonBody<T>, ApiError> {
+        let headers = req.headers().clone();
+        let body = Bytes::from_request(req, state).await.map_err(|e| if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE { ApiError::TooLarge("body: too large".into()) } else { ApiError::BadRequest(format!("body: {}", e.body_text())) })?;
+        parse(&headers, &body).map(JsonBody)
+    }
+}
+
+/// What [`JsonBody`] does with a body that has arrived.
+pub fn parse<T: DeserializeOwned>(headers: &HeaderMap, body: &[u8]) -> Result<T, ApiError> {
+    let body: &[u8] = if body.iter().all(u8::is_ascii_whitespace) {
+        b"{}"
+    } else {
+        require_json(headers).map_err(ApiError::from)?;
+        object(body).map_err(ApiError::from)?;
+        body
+    };
+    serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body)).map_err(|e| ApiError::BadRequest(field_error(&e)))
+}
+
+impl From<BodyError> for ApiError {
+    fn from(e: BodyError) -> ApiError {
+        match e {
+            BodyError::MediaType(e) => ApiError::UnsupportedMedia(e),
+            BodyError::Bad(e) => ApiError::BadRequest(e),
+        }
+    }
+}
+
+/// serde's refusal as `field: reason`: the path of the value refused, or for an error of the
+/// object itself (a missing or unknown field) the field serde names.
+fn field_error(e: &serde_path_to_error::Error<serde_json::Error>) -> String {
+    let msg = e.inner().to_string();
+    // serde_json adds where in the text; the field's name says more.
+    let msg = msg.rsplit_once(" at line ").map_or(msg.as_str(), |(m, _)| m);
+    let path = e.path().to_string();
+    let named = |prefix: &str| msg.strip_prefix(prefix).and_then(|r| r.split_once('`'));
+    // An unknown field's path is the field itself (at the top, or inside an object).
+    if let Some((f, rest)) = named("unknown field `") {
+        let at = if path == "." { f } else { path.as_str() };
+        return format!("{at}: unknown field ({})", rest.trim_start_matches(", ").replace('`', ""));
+    }
+    if path != "." {
+        return format!("{path}: {msg}");
+    }
+    if let Some((f, _)) = named("missing field `") {
+        format!("{f}: missing")
+    } else if let Some((f, _)) = named("duplicate field `") {
+        format!("body: duplicate key \"{f}\"")
+    } else if msg.starts_with("invalid type") {
+        format!("body: must be a JSON object ({msg})")
+    } else {
+        format!("body: {msg}")
+    }
+}
 
 /// Why a body was refused.
 #[derive(Debug, PartialEq)]

@@ -7,7 +7,7 @@ mod common;
 use std::time::{Duration, Instant};
 
 use common::cdp::{http, raw_http};
-use common::rate_run::{TOKEN, quick_config, start};
+use common::rate_run::{TOKEN, quick_config, start, start_manual};
 use serde_json::Value;
 use tungstenite::Message;
 
@@ -188,17 +188,28 @@ fn conflicts_commit_before_ack_and_the_closing_rules() {
 
 #[test]
 fn the_window_closes_a_step_without_the_absent() {
-    let mut run = start(quick_config(0.3), 1, 50.0);
+    // On a manual clock at real-time speed: the playback takes no real time, and the window
+    // passes exactly when the test says (issue 22: a clock the tests control).
+    let mut cfg = quick_config(20.0);
+    cfg.rate.insert("presence_s".into(), toml::Value::Float(30.0));
+    let mut run = start_manual(cfg, 1, 1.0);
     let id = run.next_open(0);
     // Dan opened the page (its WebSocket said hello) but never rates.
     run.hub.hello("dan");
     assert_eq!(run.rate(id, 5, "eve").0, 200);
-    // Dan never rates: the step closes window_s after eve's rating.
+    // Dan is present and has not rated: the step stays open, however long real time runs,
+    // until 20 s of the run's clock have passed since eve's rating.
+    std::thread::sleep(Duration::from_millis(300));
+    run.hub.advance(Duration::from_millis(19_900));
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(run.status()["awaiting"]["id"].as_i64(), Some(id), "the window has not passed yet");
+    run.hub.advance(Duration::from_millis(100));
     let next = run.next_open(id);
     let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
     let reason: String = conn.query_row("SELECT close_reason FROM steps WHERE id = ?1", [id], |r| r.get(0)).unwrap();
     assert_eq!(reason, "window");
     assert_eq!(run.rate(next, 5, "eve").0, 200);
+    run.hub.advance(Duration::from_secs(20));
     run.finish();
 }
 
@@ -236,9 +247,19 @@ fn ratings_csv_neutralises_rater_names_a_spreadsheet_would_run() {
 
 #[test]
 fn an_unattended_run_times_out_into_its_recorded_fallback() {
+    // A 5-minute timeout at real-time speed, on a manual clock: the test moves the clock.
     let mut cfg = quick_config(1.0);
-    cfg.rate.insert("timeout_s".into(), toml::Value::Float(0.2));
-    let mut run = start(cfg, 2, 50.0);
+    cfg.rate.insert("timeout_s".into(), toml::Value::Float(300.0));
+    let mut run = start_manual(cfg, 2, 1.0);
+    let mut last = 0;
+    for _ in 0..4 {
+        let id = run.next_open(last);
+        run.hub.advance(Duration::from_secs(299));
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(run.status()["awaiting"]["id"].as_i64(), Some(id), "299 s of 300: still open");
+        run.hub.advance(Duration::from_secs(1));
+        last = id;
+    }
     let report = run.finish();
     assert_eq!(report.episodes, 2);
     let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();

@@ -148,7 +148,7 @@ fn api_validates_refuses_twice_and_resumes_after_a_restart() {
     assert_eq!(err(json!({"participant": id, "scene": "s1", "order": ["A", "B", "C"]})), (400, "order".into()));
     assert_eq!(err(json!({"participant": id, "scene": "s1", "order": ["A", "A", "B", "C"]})), (400, "order".into()));
     assert_eq!(err(json!({"participant": id, "scene": "s1", "order": ["A", "B", "C", "E"]})), (400, "order".into()));
-    assert_eq!(err(json!({"participant": id, "scene": "s1", "order": [1, 2, 3, 4]})), (400, "order".into()));
+    assert_eq!(err(json!({"participant": id, "scene": "s1", "order": [1, 2, 3, 4]})), (400, "order[0]".into()));
     assert_eq!(err(json!({"participant": id, "scene": "s1", "order": order, "comments": {"A": "x".repeat(2001)}})), (400, "comments.A".into()));
     assert_eq!(err(json!({"participant": id, "scene": "s1", "order": order, "comments": {"A": 5}})), (400, "comments.A".into()));
     assert_eq!(err(json!({"participant": id, "scene": "s1", "order": order, "comments": {"Z": "?"}})), (400, "comments.Z".into()));
@@ -210,6 +210,18 @@ fn get_raw(addr: SocketAddr, path: &str, extra: &str) -> (u16, String, usize) {
     (code, head.to_ascii_lowercase(), raw.len() - split - 4)
 }
 
+/// Sends a HEAD; returns the status and the response head.
+fn head_raw(addr: SocketAddr, path: &str) -> (u16, String) {
+    let req = format!("HEAD {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {TOKEN}\r\nConnection: close\r\n\r\n");
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.write_all(req.as_bytes()).unwrap();
+    let mut raw = vec![];
+    s.read_to_end(&mut raw).unwrap();
+    let head = String::from_utf8_lossy(&raw).to_string();
+    (head.split_whitespace().nth(1).unwrap().parse().unwrap(), head.to_ascii_lowercase())
+}
+
 #[test]
 fn clips_are_served_with_range_requests_and_nothing_else_is() {
     let dir = tempfile::tempdir().unwrap();
@@ -231,6 +243,17 @@ fn clips_are_served_with_range_requests_and_nothing_else_is() {
     let (code, head, _) = get_raw(addr, "/clips/clip0.png", "");
     assert_eq!(code, 200);
     assert!(head.contains("content-type: image/png"));
+    // No file times: the order clips were rendered in could tell the policies apart. No
+    // Last-Modified, and date conditions are ignored, so probing with them learns nothing.
+    assert!(!head.contains("last-modified"), "{head}");
+    for probe in ["If-Modified-Since: Tue, 01 Jan 2999 00:00:00 GMT\r\n", "If-Unmodified-Since: Thu, 01 Jan 1970 00:00:00 GMT\r\n", "Range: bytes=0-9\r\nIf-Range: Thu, 01 Jan 1970 00:00:00 GMT\r\n"] {
+        let (code, head, n) = get_raw(addr, "/clips/clip0.mp4", probe);
+        assert!((code, n) == (200, len) || (code, n) == (206, 10), "{probe}: {code} {n} {head}");
+        assert!(!head.contains("last-modified"), "{head}");
+    }
+    // A HEAD says the length without the bytes.
+    let (code, head) = head_raw(addr, "/clips/clip0.mp4");
+    assert!(code == 200 && head.contains(&format!("content-length: {len}")), "{head}");
     for bad in ["/clips/study.toml", "/clips/..%2Fstudy.toml", "/clips/study.sqlite", "/clips/nothing.mp4"] {
         assert_eq!(get_raw(addr, bad, "").0, 404, "{bad}");
     }

@@ -113,8 +113,8 @@ pub struct Db {
 impl Db {
     /// Opens (creating) the database at `path`.
     pub fn open(path: &Path) -> Result<Db, RateError> {
-        crate::auth::create_private_file(path).map_err(|e| RateError::db(path, e))?;
-        let conn = Connection::open(path).map_err(|e| RateError::db(path, e))?;
+        crate::auth::create_private_file(path).map_err(|source| RateError::File { path: path.to_path_buf(), source })?;
+        let conn = Connection::open(path).map_err(|source| RateError::Sqlite { path: path.to_path_buf(), source })?;
         let db = Db { conn, path: path.to_path_buf() };
         db.conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(|e| db.err(e))?;
         // WAL lets readers (a CSV export, a test) look while the run writes; FULL syncs the WAL
@@ -127,7 +127,7 @@ impl Db {
     }
 
     fn err(&self, e: rusqlite::Error) -> RateError {
-        RateError::db(&self.path, e)
+        RateError::Sqlite { path: self.path.clone(), source: e }
     }
 
     /// The database file.

@@ -4,15 +4,15 @@
 
 use std::collections::HashMap;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use super::config::RateConfig;
-use cinedrone_reward::stars_to_reward;
 use serde::Serialize;
 use tokio::sync::broadcast;
 
-use super::RateError;
 use super::db::Db;
+use super::fields::{RaterName, Stars};
+use super::{Clock, RateError};
 
 /// A rating step the server can take ratings for.
 #[derive(Clone, Debug, Serialize)]
@@ -23,12 +23,12 @@ pub struct OpenStep {
     pub episode: u64,
     /// Step, from 1.
     pub step: u32,
-    /// When it opened.
+    /// When it opened (on the hub's clock).
     #[serde(skip)]
-    pub(super) opened: Instant,
-    /// When its first rating came.
+    pub(super) opened: Duration,
+    /// When its first rating came (on the hub's clock).
     #[serde(skip)]
-    pub(super) first_rating: Option<Instant>,
+    pub(super) first_rating: Option<Duration>,
     /// Its ratings so far: rater and stars.
     #[serde(skip)]
     pub(super) ratings: Vec<(String, u8)>,
@@ -62,8 +62,9 @@ pub struct Inner {
     pub done: bool,
     /// Ratings stored in all.
     pub ratings: u64,
-    /// When each rater was last seen (at most [`MAX_PRESENT`] names, the oldest dropped).
-    pub seen: HashMap<String, Instant>,
+    /// When each rater was last seen, on the hub's clock (at most [`MAX_PRESENT`] names, the
+    /// oldest dropped).
+    pub seen: HashMap<String, Duration>,
     /// Raters who have rated in this run (the database's, on a resume) or said hello over
     /// the WebSocket: the only names `/api/status?rater=` keeps present.
     pub known: std::collections::HashSet<String>,
@@ -103,6 +104,8 @@ pub struct Hub {
     /// Episodes the run is asked for.
     pub episodes: u64,
     pub(super) tx: broadcast::Sender<Broadcast>,
+    /// The run's clock.
+    pub clock: Clock,
 }
 
 /// The status the API and the WebSocket report.
@@ -212,53 +215,29 @@ pub const MAX_KNOWN: usize = 4096;
 /// Present raters listed in a status message at most.
 pub const STATUS_PRESENT: usize = 64;
 
-/// A rater's name as stored: `name` in Unicode NFC, so that "é" typed as one character or as
-/// e + a combining accent is one rater, not two. It must be 1–64 characters, without
-/// control characters, and show something: a name of only spaces or invisible characters
-/// (zero-width spaces, joiners, bidi controls, variation selectors) is refused.
-pub fn rater_name(name: &str) -> Result<String, String> {
-    use unicode_normalization::UnicodeNormalization as _;
-    let name: String = name.nfc().collect();
-    let n = name.chars().count();
-    if !(1..=64).contains(&n) {
-        return Err(format!("must be 1-64 characters, got {n}"));
-    }
-    if name.chars().any(char::is_control) {
-        return Err("must not hold control characters".into());
-    }
-    if name.chars().all(|c| c.is_whitespace() || invisible(c)) {
-        return Err("must not be blank or only invisible characters".into());
-    }
-    Ok(name)
-}
-
-/// Unicode's default-ignorable code points: characters that render as nothing.
-fn invisible(c: char) -> bool {
-    matches!(c as u32,
-        0x00AD | 0x034F | 0x061C | 0x115F | 0x1160 | 0x17B4 | 0x17B5 | 0x180B..=0x180F | 0x200B..=0x200F | 0x202A..=0x202E
-        | 0x2060..=0x206F | 0x3164 | 0xFE00..=0xFE0F | 0xFEFF | 0xFFA0 | 0xFFF0..=0xFFF8 | 0x1BCA0..=0x1BCA3 | 0x1D173..=0x1D17A | 0xE0000..=0xE0FFF)
-}
-
 /// Why a rating was refused.
-#[derive(Debug, PartialEq)]
+#[derive(Debug, thiserror::Error)]
 pub enum RatingRefused {
     /// The step is not open (unknown, still playing, or closed).
+    #[error("{0}")]
     NotOpen(String),
     /// This rater already rated the step.
+    #[error("already rated")]
     AlreadyRated,
     /// The database failed.
-    Storage(String),
+    #[error("not stored")]
+    Storage(#[source] RateError),
 }
 
 impl Hub {
     /// A hub for a run, with its database.
-    pub fn new(db: Db, cfg: RateConfig, speed: f64, world: &str, route: &str, episodes: u64) -> Result<Arc<Hub>, RateError> {
+    pub fn new(db: Db, cfg: RateConfig, speed: f64, world: &str, route: &str, episodes: u64, clock: Clock) -> Result<Arc<Hub>, RateError> {
         let curve = db.curve()?.into_iter().map(|(episode, rated, handcrafted)| CurvePoint { episode, rated, handcrafted }).collect();
         let ratings = db.rating_count()?;
         let (tx, _) = broadcast::channel(256);
         let known = db.raters()?.into_iter().collect();
         let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: Phase::Starting, awaiting: None, done: false, ratings, seen: HashMap::new(), known, curve, last_frames: vec![], stream_fps: 0.0, stop: false };
-        Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx }))
+        Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx, clock }))
     }
 
     /// The state, locked. (A panic elsewhere while holding it is a bug; the state is still
@@ -299,8 +278,8 @@ impl Hub {
     /// Marks `rater` known and present; forgets names not seen for `presence_s`, and the
     /// oldest when more than [`MAX_PRESENT`] remain.
     fn mark_present(&self, g: &mut Inner, rater: &str) {
-        let horizon = Duration::from_secs_f64(self.cfg.presence_s);
-        g.seen.retain(|_, t| t.elapsed() <= horizon);
+        let (horizon, now) = (Duration::from_secs_f64(self.cfg.presence_s), self.clock.now());
+        g.seen.retain(|_, t| now.saturating_sub(*t) <= horizon);
         if g.seen.len() >= MAX_PRESENT
             && !g.seen.contains_key(rater)
             && let Some(oldest) = g.seen.iter().min_by_key(|(_, t)| **t).map(|(n, _)| n.clone())
@@ -310,13 +289,13 @@ impl Hub {
         if g.known.len() < MAX_KNOWN || g.known.contains(rater) {
             g.known.insert(rater.to_string());
         }
-        g.seen.insert(rater.to_string(), Instant::now());
+        g.seen.insert(rater.to_string(), now);
     }
 
     /// The present raters, sorted (all of them: the step-closing rule needs every name).
     pub(super) fn present<'a>(&self, g: &'a Inner) -> Vec<&'a str> {
-        let horizon = Duration::from_secs_f64(self.cfg.presence_s);
-        let mut v: Vec<&str> = g.seen.iter().filter(|(_, t)| t.elapsed() <= horizon).map(|(n, _)| n.as_str()).collect();
+        let (horizon, now) = (Duration::from_secs_f64(self.cfg.presence_s), self.clock.now());
+        let mut v: Vec<&str> = g.seen.iter().filter(|(_, t)| now.saturating_sub(**t) <= horizon).map(|(n, _)| n.as_str()).collect();
         v.sort_unstable();
         v
     }
@@ -359,8 +338,8 @@ impl Hub {
     /// Takes a rating: refused unless `step_id` is the open step and `rater` has not rated
     /// it; otherwise committed to the database before this returns `Ok` (the server
     /// acknowledges only then).
-    pub fn rate(&self, step_id: i64, rater: &str, stars: u8) -> Result<(), RatingRefused> {
-        let reward = stars_to_reward(stars as i64).map_err(|e| RatingRefused::Storage(e.to_string()))?;
+    pub fn rate(&self, step_id: i64, rater: &RaterName, stars: Stars) -> Result<(), RatingRefused> {
+        let (rater, reward, stars) = (rater.as_str(), stars.reward(), stars.get());
         let mut g = self.lock();
         self.mark_present(&mut g, rater);
         let Some(open) = g.awaiting.as_ref().filter(|a| a.id == step_id) else {
@@ -378,11 +357,11 @@ impl Hub {
         match self.db().insert_rating(step_id, rater, stars, reward) {
             Ok(Some(_)) => {}
             Ok(None) => return Err(RatingRefused::AlreadyRated),
-            Err(e) => return Err(RatingRefused::Storage(e.to_string())),
+            Err(e) => return Err(RatingRefused::Storage(e)),
         }
         let open = g.awaiting.as_mut().expect("checked above");
         open.ratings.push((rater.to_string(), stars));
-        open.first_rating.get_or_insert_with(Instant::now);
+        open.first_rating.get_or_insert(self.clock.now());
         g.ratings += 1;
         self.publish(&g);
         drop(g);
@@ -393,6 +372,13 @@ impl Hub {
     /// Every rating as CSV.
     pub fn ratings_csv(&self) -> Result<String, RateError> {
         self.db().ratings_csv()
+    }
+
+    /// Moves a manual clock on by `d` and lets the waiting step look at it (tests; the real
+    /// clock cannot be moved).
+    pub fn advance(&self, d: Duration) {
+        self.clock.advance(d);
+        self.changed.notify_all();
     }
 
     /// Asks the training thread to stop at the next wait (the run ends with an error saying

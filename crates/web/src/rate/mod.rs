@@ -14,15 +14,17 @@
 //! a resumed run re-flies the episodes since the last checkpoint and takes the stored
 //! ratings of their steps instead of asking again.
 
+pub mod clock;
 pub mod config;
 pub mod db;
+pub mod fields;
 pub mod frame;
 pub mod hub;
 pub mod server;
 mod source;
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -30,29 +32,50 @@ use cinedrone_agent::config::RewardSourceKind;
 use cinedrone_agent::{AgentError, EpisodeLog, RewardSource, SourceContext, TrainJob, TrainReport};
 use cinedrone_sim::Geometry;
 
+pub use clock::Clock;
 pub use config::{RateConfig, RateFallback};
 use db::Db;
-pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused, rater_name};
+pub use fields::{RaterName, Stars};
+pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused};
 pub use source::HumanSource;
 
 /// What can go wrong in a rating run.
 #[derive(Debug, thiserror::Error)]
 pub enum RateError {
-    /// The database.
-    #[error("{}: {reason}", path.display())]
-    Db {
+    /// The database failed (SQLite's error is the source).
+    #[error("{}", path.display())]
+    Sqlite {
         /// The database file.
         path: PathBuf,
-        /// What went wrong.
+        /// What SQLite said.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// The database file could not be made.
+    #[error("{}", path.display())]
+    File {
+        /// The database file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The database holds another run than this one.
+    #[error("{}: {reason}", path.display())]
+    OtherRun {
+        /// The database file.
+        path: PathBuf,
+        /// What it holds.
         reason: String,
     },
     /// The server's address.
-    #[error("--bind {addr}: {reason}")]
+    #[error("--bind {addr}")]
     Bind {
         /// The address.
         addr: SocketAddr,
         /// Why it could not be used.
-        reason: String,
+        #[source]
+        source: std::io::Error,
     },
     /// A flag.
     #[error("{flag}: {reason}")]
@@ -67,12 +90,6 @@ pub enum RateError {
     Agent(#[from] AgentError),
 }
 
-impl RateError {
-    pub(crate) fn db(path: &Path, e: impl std::fmt::Display) -> RateError {
-        RateError::Db { path: path.to_path_buf(), reason: e.to_string() }
-    }
-}
-
 /// How to serve a rating run.
 #[derive(Clone, Debug)]
 pub struct RateOptions {
@@ -82,6 +99,8 @@ pub struct RateOptions {
     pub token: String,
     /// Simulated seconds per wall second (default 1.0, as the paper).
     pub speed: f64,
+    /// The run's clock: [`Clock::real`], or a test's manual one.
+    pub clock: Clock,
 }
 
 /// A running web server for a hub.
@@ -104,9 +123,9 @@ impl Served {
 
 /// Starts the web server for `hub` on `opts.bind`, on a runtime of its own.
 pub fn serve(hub: Arc<Hub>, opts: &RateOptions) -> Result<Served, RateError> {
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().thread_name("rate-http").build().map_err(|e| RateError::Bind { addr: opts.bind, reason: e.to_string() })?;
-    let listener = runtime.block_on(tokio::net::TcpListener::bind(opts.bind)).map_err(|e| RateError::Bind { addr: opts.bind, reason: e.to_string() })?;
-    let addr = listener.local_addr().map_err(|e| RateError::Bind { addr: opts.bind, reason: e.to_string() })?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().thread_name("rate-http").build().map_err(|source| RateError::Bind { addr: opts.bind, source })?;
+    let listener = runtime.block_on(tokio::net::TcpListener::bind(opts.bind)).map_err(|source| RateError::Bind { addr: opts.bind, source })?;
+    let addr = listener.local_addr().map_err(|source| RateError::Bind { addr: opts.bind, source })?;
     let app = server::router(hub, &opts.token);
     runtime.spawn(async move {
         // The server runs until the runtime is shut down; an accept error ends it.
@@ -133,7 +152,7 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
     let db_path = out.join("ratings.sqlite");
     let ckpt = out.join(cinedrone_agent::config::files::CHECKPOINT);
     if !job.resume && db_path.exists() {
-        return Err(RateError::db(&db_path, "holds the ratings of an earlier run; pass --resume to continue it, or choose another --out"));
+        return Err(RateError::OtherRun { path: db_path, reason: "holds the ratings of an earlier run; pass --resume to continue it, or choose another --out".into() });
     }
     if job.resume && ckpt.exists() {
         // The checkpoint's config is the run's; a human run says so in its [agent] table.
@@ -161,7 +180,7 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
     if let Some((w, r, s)) = db.has_run()?
         && (w != job.world.name || r != job.route || s != job.seed)
     {
-        return Err(RateError::db(&db_path, format!("holds ratings of world {w} route {r} seed {s}, this run is world {} route {} seed {}", job.world.name, job.route, job.seed)));
+        return Err(RateError::OtherRun { path: db_path, reason: format!("holds ratings of world {w} route {r} seed {s}, this run is world {} route {} seed {}", job.world.name, job.route, job.seed) });
     }
     let world_name = job.world.name.clone();
     let route = job.route.clone();
@@ -171,10 +190,10 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
     let mut db_slot = Some(db);
     let mut factory = |ctx: &SourceContext| -> Result<Box<dyn RewardSource>, AgentError> {
         let db = db_slot.take().expect("the source is made once");
-        let hub_err = |e: RateError| AgentError::Interrupted { reason: e.to_string() };
+        let hub_err = |e: RateError| AgentError::Interrupted { reason: crate::errors::chain(&e) };
         db.set_run(&world_name, &route, ctx.seed, &ctx.config.to_toml()).map_err(hub_err)?;
         let rate = RateConfig::from_train(ctx.config).map_err(AgentError::from)?;
-        let hub = Hub::new(db, rate, opts.speed, &world_name, &route, episodes).map_err(hub_err)?;
+        let hub = Hub::new(db, rate, opts.speed, &world_name, &route, episodes, opts.clock.clone()).map_err(hub_err)?;
         let served = match serve(hub.clone(), opts) {
             Ok(s) => s,
             Err(e) => {

@@ -21,14 +21,15 @@ use axum::Router;
 use axum::body::Bytes;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{DefaultBodyLimit, Query, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::json;
 
-use super::{Broadcast, Hub, RatingRefused, rater_name};
-use crate::json_body::{self, BodyError};
+use super::{Broadcast, Hub, RaterName, RatingRefused, Stars};
+use crate::errors::ApiError;
+use crate::json_body::JsonBody;
 
 /// Largest request body accepted, in bytes.
 pub const MAX_BODY: usize = 4096;
@@ -65,87 +66,52 @@ struct RaterQuery {
     rater: Option<String>,
 }
 
-async fn status(State(hub): State<Arc<Hub>>, Query(q): Query<RaterQuery>) -> Response {
+async fn status(State(hub): State<Arc<Hub>>, Query(q): Query<RaterQuery>) -> Result<Response, ApiError> {
     if let Some(r) = q.rater.as_deref() {
-        match rater_name(r) {
-            Ok(name) => hub.seen(&name),
-            Err(e) => return bad(format!("rater: {e}")),
-        }
+        let name = RaterName::try_from(r).map_err(|e| ApiError::BadRequest(format!("rater: {e}")))?;
+        hub.seen(name.as_str());
     }
-    ([(header::CONTENT_TYPE, "application/json")], hub.status_json()).into_response()
+    Ok(([(header::CONTENT_TYPE, "application/json")], hub.status_json()).into_response())
 }
 
-fn bad(reason: String) -> Response {
-    (StatusCode::BAD_REQUEST, axum::Json(json!({ "error": reason }))).into_response()
-}
-
-/// A validated rating.
-#[derive(Debug, PartialEq)]
+/// A rating, as `POST /api/ratings` takes it: each field typed, no other field allowed.
+#[derive(Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RatingIn {
     /// The step.
     pub step_id: i64,
     /// 0–5 stars.
-    pub stars: u8,
+    pub stars: Stars,
     /// Who rates.
-    pub rater: String,
+    pub rater: RaterName,
 }
 
-/// Parses and validates a rating body; the error names the field.
-pub fn parse_rating(body: &[u8]) -> Result<RatingIn, String> {
-    let map = match json_body::object(body) {
-        Ok(m) => m,
-        Err(BodyError::Bad(e) | BodyError::MediaType(e)) => return Err(e),
-    };
-    if let Some(k) = map.keys().find(|k| !matches!(k.as_str(), "step_id" | "stars" | "rater")) {
-        return Err(format!("{k}: unknown field (expected step_id, stars, rater)"));
-    }
-    let step_id = match map.get("step_id") {
-        None => return Err("step_id: missing".into()),
-        Some(x) => x.as_i64().filter(|_| x.is_i64() || x.is_u64()).ok_or_else(|| format!("step_id: must be an integer, got {x}"))?,
-    };
-    let stars = match map.get("stars") {
-        None => return Err("stars: missing".into()),
-        Some(x) => x.as_u64().filter(|s| *s <= 5).ok_or_else(|| format!("stars: must be an integer 0-5 (0 = collision), got {x}"))? as u8,
-    };
-    let rater = match map.get("rater") {
-        None => return Err("rater: missing".into()),
-        Some(Value::String(s)) => s.clone(),
-        Some(x) => return Err(format!("rater: must be a string, got {x}")),
-    };
-    let rater = rater_name(&rater).map_err(|e| format!("rater: {e}"))?;
-    Ok(RatingIn { step_id, stars, rater })
-}
-
-async fn post_rating(State(hub): State<Arc<Hub>>, headers: HeaderMap, body: Bytes) -> Response {
-    if let Err(BodyError::MediaType(e) | BodyError::Bad(e)) = json_body::require_json(&headers) {
-        return (StatusCode::UNSUPPORTED_MEDIA_TYPE, axum::Json(json!({ "error": e }))).into_response();
-    }
-    let r = match parse_rating(&body) {
-        Ok(r) => r,
-        Err(e) => return bad(e),
-    };
+async fn post_rating(State(hub): State<Arc<Hub>>, JsonBody(r): JsonBody<RatingIn>) -> Result<Response, ApiError> {
     // The commit waits for the disk (synchronous = FULL): off the async workers.
     let h = hub.clone();
     let (step_id, stars, rater) = (r.step_id, r.stars, r.rater.clone());
-    let res = tokio::task::spawn_blocking(move || h.rate(step_id, &rater, stars)).await;
-    match res {
-        Ok(Ok(())) => {
-            let reward = cinedrone_reward::stars_to_reward(stars as i64).unwrap_or(f64::NAN);
-            (StatusCode::OK, axum::Json(json!({"ok": true, "step_id": step_id, "rater": r.rater, "stars": stars, "reward": reward}))).into_response()
-        }
-        Ok(Err(RatingRefused::NotOpen(why))) => (StatusCode::CONFLICT, axum::Json(json!({ "error": why }))).into_response(),
-        Ok(Err(RatingRefused::AlreadyRated)) => (StatusCode::CONFLICT, axum::Json(json!({ "error": format!("rater {:?} already rated step {step_id}", r.rater) }))).into_response(),
-        Ok(Err(RatingRefused::Storage(why))) => (StatusCode::INTERNAL_SERVER_ERROR, axum::Json(json!({ "error": format!("not stored: {why}") }))).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, axum::Json(json!({ "error": format!("not stored: {e}") }))).into_response(),
+    let stored = tokio::task::spawn_blocking(move || h.rate(step_id, &rater, stars)).await.map_err(|e| ApiError::internal("not stored", &e))?;
+    match stored {
+        Ok(()) => Ok(axum::Json(json!({"ok": true, "step_id": step_id, "rater": r.rater, "stars": stars.get(), "reward": stars.reward()})).into_response()),
+        Err(RatingRefused::NotOpen(why)) => Err(ApiError::Conflict(why)),
+        Err(RatingRefused::AlreadyRated) => Err(ApiError::Conflict(format!("rater {:?} already rated step {step_id}", r.rater.as_str()))),
+        Err(e @ RatingRefused::Storage(_)) => Err(ApiError::internal("rating", &e)),
     }
 }
 
-async fn ratings_csv(State(hub): State<Arc<Hub>>) -> Response {
-    match tokio::task::spawn_blocking(move || hub.ratings_csv()).await {
-        Ok(Ok(csv)) => ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], csv).into_response(),
-        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-    }
+async fn ratings_csv(State(hub): State<Arc<Hub>>) -> Result<Response, ApiError> {
+    let csv = tokio::task::spawn_blocking(move || hub.ratings_csv()).await.map_err(|e| ApiError::internal("ratings", &e))?.map_err(|e| ApiError::internal("ratings", &e))?;
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], csv).into_response())
+}
+
+/// What a WebSocket client may say.
+#[derive(Debug, PartialEq, Deserialize)]
+#[serde(tag = "type", rename_all = "lowercase")]
+enum ClientMessage {
+    /// "I am here": counts `rater` present.
+    Hello { rater: RaterName },
+    /// Plays the last step again.
+    Replay,
 }
 
 async fn ws(State(hub): State<Arc<Hub>>, up: WebSocketUpgrade) -> Response {
@@ -174,22 +140,19 @@ async fn stream(hub: Arc<Hub>, mut socket: WebSocket) {
                 Err(tokio::sync::broadcast::error::RecvError::Closed) => return,
             },
             m = socket.recv() => match m {
-                Some(Ok(Message::Text(t))) => {
-                    let v: Value = serde_json::from_str(t.as_str()).unwrap_or(Value::Null);
-                    match v["type"].as_str() {
-                        Some("hello") => {
-                            if let Some(r) = v["rater"].as_str().and_then(|r| rater_name(r).ok()) {
-                                let h = hub.clone();
-                                let _ = tokio::task::spawn_blocking(move || h.hello(&r)).await;
-                            }
-                        }
-                        Some("replay") => {
-                            replay = hub.lock().last_frames.iter().cloned().collect();
-                            next = tokio::time::Instant::now();
-                        }
-                        _ => {}
+                // A message that is not one of ours (a bad name, an unknown type) is ignored:
+                // the page sends only these two.
+                Some(Ok(Message::Text(t))) => match serde_json::from_str::<ClientMessage>(t.as_str()) {
+                    Ok(ClientMessage::Hello { rater }) => {
+                        let h = hub.clone();
+                        let _ = tokio::task::spawn_blocking(move || h.hello(rater.as_str())).await;
                     }
-                }
+                    Ok(ClientMessage::Replay) => {
+                        replay = hub.lock().last_frames.iter().cloned().collect();
+                        next = tokio::time::Instant::now();
+                    }
+                    Err(_) => {}
+                },
                 Some(Ok(Message::Close(_))) | None | Some(Err(_)) => return,
                 Some(Ok(_)) => {}
             },
@@ -208,11 +171,19 @@ async fn stream(hub: Arc<Hub>, mut socket: WebSocket) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use axum::http::HeaderMap;
+
+    fn parse_rating(body: &str) -> Result<RatingIn, String> {
+        let mut h = HeaderMap::new();
+        h.insert(header::CONTENT_TYPE, "application/json".parse().unwrap());
+        crate::json_body::parse::<RatingIn>(&h, body.as_bytes()).map_err(|e| e.to_string())
+    }
 
     #[test]
     fn rating_bodies_are_validated_field_by_field() {
-        assert_eq!(parse_rating(br#"{"step_id": 3, "stars": 5, "rater": "ana"}"#), Ok(RatingIn { step_id: 3, stars: 5, rater: "ana".into() }));
-        assert_eq!(parse_rating(br#"{"step_id": 3, "stars": 0, "rater": "ana"}"#).unwrap().stars, 0);
+        let r = parse_rating(r#"{"step_id": 3, "stars": 5, "rater": "ana"}"#).unwrap();
+        assert_eq!((r.step_id, r.stars.get(), r.rater.as_str()), (3, 5, "ana"));
+        assert_eq!(parse_rating(r#"{"step_id": 3, "stars": 0, "rater": "ana"}"#).unwrap().stars.get(), 0);
         for (body, field) in [
             (r#"{"stars": 5, "rater": "a"}"#, "step_id"),
             (r#"{"step_id": 1.5, "stars": 5, "rater": "a"}"#, "step_id"),
@@ -225,15 +196,33 @@ mod tests {
             (r#"{"step_id": 1, "stars": 3, "rater": ""}"#, "rater"),
             (r#"{"step_id": 1, "stars": 3, "rater": 7}"#, "rater"),
             (r#"{"step_id": 1, "stars": 3, "rater": "a", "extra": 1}"#, "extra"),
+            (r#"{"step_id": 1, "stars": 3, "rater": "a", "rater": "b"}"#, "body"),
             ("[1, 2]", "body"),
             ("not json", "body"),
         ] {
-            let e = parse_rating(body.as_bytes()).unwrap_err();
+            let e = parse_rating(body).unwrap_err();
             assert!(e.starts_with(&format!("{field}:")), "{body}: {e}");
         }
+        assert_eq!(parse_rating(r#"{"step_id": 1, "stars": 6, "rater": "a"}"#).unwrap_err(), "stars: must be an integer 0-5 (0 = collision), got 6");
+        assert_eq!(parse_rating(r#"{"step_id": 1, "rater": "a"}"#).unwrap_err(), "stars: missing");
+        assert_eq!(parse_rating("").unwrap_err(), "step_id: missing", "an empty body is an empty object");
+        let e = parse_rating(r#"{"step_id": 1, "stars": 3, "rater": "a", "extra": 1}"#).unwrap_err();
+        assert!(e.starts_with("extra: unknown field (expected one of step_id, stars, rater"), "{e}");
         let long = format!(r#"{{"step_id": 1, "stars": 3, "rater": "{}"}}"#, "é".repeat(65));
-        assert!(parse_rating(long.as_bytes()).unwrap_err().starts_with("rater:"));
+        assert_eq!(parse_rating(&long).unwrap_err(), "rater: must be 1-64 characters, got 65");
         let ok64 = format!(r#"{{"step_id": 1, "stars": 3, "rater": "{}"}}"#, "é".repeat(64));
-        assert!(parse_rating(ok64.as_bytes()).is_ok());
+        assert!(parse_rating(&ok64).is_ok());
+        // Declared as something else than JSON: 415.
+        assert!(matches!(crate::json_body::parse::<RatingIn>(&HeaderMap::new(), b"{}"), Err(ApiError::UnsupportedMedia(_))));
+    }
+
+    #[test]
+    fn websocket_messages_are_typed() {
+        let m = |t: &str| serde_json::from_str::<ClientMessage>(t).ok();
+        assert_eq!(m(r#"{"type": "hello", "rater": "e\u0301ve"}"#), Some(ClientMessage::Hello { rater: RaterName::try_from("\u{e9}ve").unwrap() }));
+        assert_eq!(m(r#"{"type": "replay"}"#), Some(ClientMessage::Replay));
+        for bad in [r#"{"type": "hello", "rater": ""}"#, r#"{"type": "hello"}"#, r#"{"type": "admin"}"#, "{}", "hello"] {
+            assert_eq!(m(bad), None, "{bad}");
+        }
     }
 }

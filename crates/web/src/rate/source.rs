@@ -3,7 +3,7 @@
 //! mean of its ratings to the learner; a resumed run takes the stored verdicts instead.
 
 use std::sync::{Arc, OnceLock};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use super::config::RateFallback;
 use cinedrone_agent::{AgentError, EpisodeLog, Rated, RewardSource, SourceContext};
@@ -35,7 +35,7 @@ fn stopped() -> AgentError {
 }
 
 fn db_err(e: RateError) -> AgentError {
-    AgentError::Interrupted { reason: e.to_string() }
+    AgentError::Interrupted { reason: crate::errors::chain(&e) }
 }
 
 impl HumanSource {
@@ -74,7 +74,8 @@ impl HumanSource {
         let wall_len = sim_len / self.hub.speed;
         // Frames to show: one per tick at speed 1 and 10 fps; fewer when faster, never none.
         let n_show = ((wall_len * self.hub.cfg.stream_fps).round() as usize).clamp(1, frames.len());
-        let start = Instant::now();
+        let clock = &self.hub.clock;
+        let start = clock.now();
         let mut sent = vec![];
         for k in 0..n_show {
             if self.hub.lock().stop {
@@ -87,13 +88,13 @@ impl HumanSource {
             let header = FrameHeader { episode, step: out.info.step, t: f.t - t0, shot: out.info.shot.name().into(), replay: false, frame: k, frames: n_show };
             let msg = Arc::new(self.frame_message(scene, &pose, &header));
             let due = Duration::from_secs_f64(wall_len * (k + 1) as f64 / n_show as f64);
-            if let Some(wait) = due.checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
+            if let Some(wait) = due.checked_sub(clock.since(start)) {
+                clock.sleep(wait);
             }
             let _ = self.hub.tx.send(Broadcast::Frame(msg.clone()));
             sent.push(msg);
         }
-        let secs = start.elapsed().as_secs_f64();
+        let secs = clock.since(start).as_secs_f64();
         let mut g = self.hub.lock();
         g.stream_fps = if secs > 0.0 { n_show as f64 / secs } else { 0.0 };
         g.last_frames = sent;
@@ -118,11 +119,11 @@ impl HumanSource {
                 if all {
                     return Ok((Rated::Reward(0.0), Closed::Rated, CloseReason::AllRaters));
                 }
-                if open.first_rating.is_some_and(|t| t.elapsed().as_secs_f64() >= cfg.window_s) {
+                if open.first_rating.is_some_and(|t| self.hub.clock.since(t).as_secs_f64() >= cfg.window_s) {
                     return Ok((Rated::Reward(0.0), Closed::Rated, CloseReason::Window));
                 }
             } else if let Some(limit) = cfg.timeout_s
-                && open.opened.elapsed().as_secs_f64() >= limit
+                && self.hub.clock.since(open.opened).as_secs_f64() >= limit
             {
                 return Ok(match cfg.fallback {
                     RateFallback::Skip => (Rated::Skip, Closed::Skipped, CloseReason::Timeout),
@@ -190,8 +191,9 @@ impl RewardSource for HumanSource {
         self.hub.db().open_step(id).map_err(db_err)?;
         {
             let mut g = self.hub.lock();
-            let first_rating = (!ratings.is_empty()).then(Instant::now);
-            g.awaiting = Some(OpenStep { id, episode: ep, step: st, opened: Instant::now(), first_rating, ratings });
+            let now = self.hub.clock.now();
+            let first_rating = (!ratings.is_empty()).then_some(now);
+            g.awaiting = Some(OpenStep { id, episode: ep, step: st, opened: now, first_rating, ratings });
             g.phase = Phase::Awaiting;
             self.hub.publish(&g);
         }

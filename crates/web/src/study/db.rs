@@ -17,16 +17,39 @@ use super::spec::{Study, blind_label};
 /// The longest comment, in characters.
 pub const MAX_COMMENT_CHARS: usize = 2000;
 
-/// A database error, naming the file.
+/// A database error, naming the file; SQLite's or the system's error is the source.
 #[derive(Debug, thiserror::Error)]
-#[error("{path}: {reason}")]
-pub struct DbError {
-    pub path: String,
-    pub reason: String,
+pub enum DbError {
+    /// SQLite failed.
+    #[error("{path}")]
+    Sqlite {
+        /// The database file.
+        path: String,
+        /// What SQLite said.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// The database file could not be made.
+    #[error("{path}")]
+    File {
+        /// The database file.
+        path: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The database holds something the study does not know.
+    #[error("{path}: {reason}")]
+    Inconsistent {
+        /// The database file.
+        path: String,
+        /// What does not fit.
+        reason: String,
+    },
 }
 
 /// Why a ranking was refused.
-#[derive(Debug, PartialEq)]
+#[derive(Debug)]
 pub enum SubmitError {
     /// No such participant or scene: the field and the reason.
     NotFound(&'static str, String),
@@ -35,7 +58,7 @@ pub enum SubmitError {
     /// The participant has ranked this scene already (409).
     AlreadyRanked,
     /// The database failed.
-    Db(String),
+    Db(DbError),
 }
 
 /// One clip as a participant sees it: its blind label and its files.
@@ -152,8 +175,8 @@ impl Db {
     /// Opens (creating if needed) the database at `path`.
     pub fn open(path: &Path) -> Result<Db, DbError> {
         let name = path.display().to_string();
-        let e = |x: rusqlite::Error| DbError { path: name.clone(), reason: x.to_string() };
-        crate::auth::create_private_file(path).map_err(|x| DbError { path: name.clone(), reason: x.to_string() })?;
+        let e = |source: rusqlite::Error| DbError::Sqlite { path: name.clone(), source };
+        crate::auth::create_private_file(path).map_err(|source| DbError::File { path: name.clone(), source })?;
         let conn = Connection::open(path).map_err(e)?;
         conn.pragma_update(None, "journal_mode", "WAL").map_err(e)?;
         conn.pragma_update(None, "synchronous", "FULL").map_err(e)?;
@@ -165,8 +188,8 @@ impl Db {
         Ok(Db { conn, path: name })
     }
 
-    fn err(&self, x: rusqlite::Error) -> DbError {
-        DbError { path: self.path.clone(), reason: x.to_string() }
+    fn err(&self, source: rusqlite::Error) -> DbError {
+        DbError::Sqlite { path: self.path.clone(), source }
     }
 
     /// A value of the meta table.
@@ -184,9 +207,9 @@ impl Db {
     pub fn add_participant(&mut self, study: &Study, synthetic: bool, consent: bool) -> Result<String, DbError> {
         let id = crate::auth::random_token();
         let policies: Vec<String> = study.spec.policies.iter().map(|p| p.label.clone()).collect();
-        let tx = self.conn.transaction().map_err(|e| DbError { path: self.path.clone(), reason: e.to_string() })?;
         let path = self.path.clone();
-        let e = move |x: rusqlite::Error| DbError { path: path.clone(), reason: x.to_string() };
+        let e = move |source: rusqlite::Error| DbError::Sqlite { path: path.clone(), source };
+        let tx = self.conn.transaction().map_err(&e)?;
         tx.execute("INSERT INTO participants (id, created_at, synthetic, consent, order_seed) VALUES (?1, ?2, ?3, ?4, ?5)", params![id, now(), synthetic, consent, study.spec.study.order_seed as i64]).map_err(&e)?;
         let seq = tx.last_insert_rowid();
         for (si, scene) in study.spec.scenes.iter().enumerate() {
@@ -210,7 +233,7 @@ impl Db {
         let mut out = vec![];
         for row in rows {
             let (label, policy) = row.map_err(|e| self.err(e))?;
-            let clip = study.spec.clip(scene, &policy).ok_or_else(|| DbError { path: self.path.clone(), reason: format!("assignment of scene '{scene}' names policy '{policy}', which the study has no clip of") })?;
+            let clip = study.spec.clip(scene, &policy).ok_or_else(|| DbError::Inconsistent { path: self.path.clone(), reason: format!("assignment of scene '{scene}' names policy '{policy}', which the study has no clip of") })?;
             out.push(ShownClip { label, policy, file: clip.file.clone(), poster: clip.poster.clone() });
         }
         Ok(out)
@@ -238,7 +261,7 @@ impl Db {
     /// Stores one ranking: `order` the labels best first, `comments` by label. Validated in
     /// full before anything is written; committed before it returns.
     pub fn submit(&mut self, study: &Study, participant: &str, scene: &str, order: &[String], comments: &BTreeMap<String, String>) -> Result<(), SubmitError> {
-        let dberr = |e: DbError| SubmitError::Db(e.to_string());
+        let dberr = SubmitError::Db;
         if !self.has_participant(participant).map_err(dberr)? {
             return Err(SubmitError::NotFound("participant", format!("no participant '{participant}'")));
         }
@@ -267,7 +290,7 @@ impl Db {
             }
         }
         let path = self.path.clone();
-        let e = move |x: rusqlite::Error| SubmitError::Db(format!("{path}: {x}"));
+        let e = move |source: rusqlite::Error| SubmitError::Db(DbError::Sqlite { path: path.clone(), source });
         let tx = self.conn.transaction().map_err(&e)?;
         let inserted = tx.execute("INSERT INTO submissions (participant, scene, submitted_at) VALUES (?1, ?2, ?3) ON CONFLICT DO NOTHING", params![participant, scene, now()]).map_err(&e)?;
         if inserted == 0 {
@@ -357,7 +380,7 @@ mod tests {
         let ok = BTreeMap::from([("A".to_string(), "é".repeat(2000))]);
         assert_eq!(db.next_scene(&study, &id).unwrap().unwrap().scene, "s1");
         db.submit(&study, &id, "s1", &order, &ok).unwrap();
-        assert_eq!(db.submit(&study, &id, "s1", &order, &none), Err(SubmitError::AlreadyRanked));
+        assert!(matches!(db.submit(&study, &id, "s1", &order, &none), Err(SubmitError::AlreadyRanked)));
         // A fresh connection (the tab closed, the server restarted) resumes at scene 2.
         drop(db);
         let db = Db::open(&study.db_path()).unwrap();

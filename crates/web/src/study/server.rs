@@ -11,18 +11,23 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
 use axum::Router;
-use axum::body::{Body, Bytes};
-use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::body::Body;
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, Request, State};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::from_fn_with_state;
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
+use serde::Deserialize;
 use serde_json::{Value, json};
+use tower::ServiceExt as _;
+use tower_http::services::ServeFile;
 
 use super::db::{Db, DbError, SubmitError};
 use super::report::Report;
 use super::spec::Study;
 use crate::auth::require_token;
+use crate::errors::ApiError;
+use crate::json_body::JsonBody;
 
 /// The largest request body accepted (a ranking with k comments of 2,000 characters each
 /// fits many times over).
@@ -83,12 +88,10 @@ async fn with_db<T: Send + 'static>(st: &Arc<AppState>, f: impl FnOnce(&mut Db, 
     .expect("database task panicked")
 }
 
-fn json_error(code: StatusCode, msg: impl Into<String>) -> Response {
-    (code, axum::Json(json!({"error": msg.into()}))).into_response()
-}
-
-fn db_error(e: DbError) -> Response {
-    json_error(StatusCode::INTERNAL_SERVER_ERROR, format!("database: {e}"))
+impl From<DbError> for ApiError {
+    fn from(e: DbError) -> ApiError {
+        ApiError::internal("database", &e)
+    }
 }
 
 /// The router: participant routes behind `token`, admin routes behind `admin_token`.
@@ -121,24 +124,16 @@ async fn study_info(State(st): State<Arc<AppState>>) -> Response {
     axum::Json(json!({"scenes": st.study.spec.scenes.len(), "clips_per_scene": st.study.spec.policies.len(), "duration_s": st.study.spec.study.duration_s})).into_response()
 }
 
-/// Parses a JSON object body, declared as JSON and without a repeated key; empty means `{}`.
-fn object(headers: &HeaderMap, body: &Bytes) -> Result<serde_json::Map<String, Value>, Response> {
-    use crate::json_body::{BodyError, object, require_json};
-    if body.iter().all(|b| b.is_ascii_whitespace()) {
-        return Ok(Default::default());
-    }
-    require_json(headers).and_then(|()| object(body)).map_err(|e| match e {
-        BodyError::MediaType(e) => json_error(StatusCode::UNSUPPORTED_MEDIA_TYPE, e),
-        BodyError::Bad(e) => json_error(StatusCode::BAD_REQUEST, e),
-    })
-}
-
-fn optional_bool(m: &serde_json::Map<String, Value>, key: &str) -> Result<bool, Response> {
-    match m.get(key) {
-        None | Some(Value::Null) => Ok(false),
-        Some(Value::Bool(b)) => Ok(*b),
-        Some(_) => Err(json_error(StatusCode::BAD_REQUEST, format!("{key}: must be true or false"))),
-    }
+/// `POST /api/participants` and `/api/admin/participants`: `{"consent": true}`, and on the
+/// admin side `"synthetic"` too.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewParticipant {
+    #[serde(default)]
+    consent: bool,
+    /// Read only to refuse it on the participant side (any value).
+    #[serde(default)]
+    synthetic: Option<serde_json::Value>,
 }
 
 /// `POST /api/participants` `{"consent": true}` → `{"id"}`. Consent is required: a person who
@@ -146,49 +141,35 @@ fn optional_bool(m: &serde_json::Map<String, Value>, key: &str) -> Result<bool, 
 /// participant's to set (only `study simulate`, through the admin API, makes synthetic
 /// participants), and each client may create only so many participants (see
 /// [`CreationLimit`]).
-async fn new_participant(State(st): State<Arc<AppState>>, ConnectInfo(client): ConnectInfo<SocketAddr>, headers: HeaderMap, body: Bytes) -> Response {
+async fn new_participant(State(st): State<Arc<AppState>>, ConnectInfo(client): ConnectInfo<SocketAddr>, body: Result<JsonBody<NewParticipant>, ApiError>) -> Result<Response, ApiError> {
+    // The limit first, so that bad bodies count too.
     if let Err(wait_s) = st.creations.take(client.ip()) {
-        let mut r = json_error(StatusCode::TOO_MANY_REQUESTS, format!("too many new participants from {}: try again in {wait_s} s", client.ip()));
-        r.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(wait_s));
-        return r;
+        return Err(ApiError::TooMany { reason: format!("too many new participants from {}: try again in {wait_s} s", client.ip()), retry_after_s: wait_s });
     }
-    let m = match object(&headers, &body) {
-        Ok(m) => m,
-        Err(r) => return r,
-    };
-    if m.contains_key("synthetic") {
-        return json_error(StatusCode::FORBIDDEN, "synthetic: only `cinedrone study simulate` (the admin API) makes synthetic participants");
+    let JsonBody(p) = body?;
+    if p.synthetic.is_some() {
+        return Err(ApiError::Forbidden("synthetic: only `cinedrone study simulate` (the admin API) makes synthetic participants".into()));
     }
-    add_participant(&st, &m, false).await
+    add_participant(&st, p.consent, false).await
 }
 
 /// `POST /api/admin/participants` `{"consent": true, "synthetic": true}` (admin token): the
 /// simulator's participants, marked synthetic.
-async fn new_admin_participant(State(st): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
-    let m = match object(&headers, &body) {
-        Ok(m) => m,
-        Err(r) => return r,
+async fn new_admin_participant(State(st): State<Arc<AppState>>, JsonBody(p): JsonBody<NewParticipant>) -> Result<Response, ApiError> {
+    let synthetic = match p.synthetic {
+        None | Some(Value::Null) => false,
+        Some(Value::Bool(b)) => b,
+        Some(_) => return Err(ApiError::BadRequest("synthetic: must be true or false".into())),
     };
-    let synthetic = match optional_bool(&m, "synthetic") {
-        Ok(s) => s,
-        Err(r) => return r,
-    };
-    add_participant(&st, &m, synthetic).await
+    add_participant(&st, p.consent, synthetic).await
 }
 
-async fn add_participant(st: &Arc<AppState>, m: &serde_json::Map<String, Value>, synthetic: bool) -> Response {
-    if let Some(k) = m.keys().find(|k| !["consent", "synthetic"].contains(&k.as_str())) {
-        return json_error(StatusCode::BAD_REQUEST, format!("{k}: unknown field (fields: consent)"));
+async fn add_participant(st: &Arc<AppState>, consent: bool, synthetic: bool) -> Result<Response, ApiError> {
+    if !consent {
+        return Err(ApiError::BadRequest("consent: must be true (rankings are kept only with the participant's consent)".into()));
     }
-    match optional_bool(m, "consent") {
-        Ok(true) => {}
-        Ok(false) => return json_error(StatusCode::BAD_REQUEST, "consent: must be true (rankings are kept only with the participant's consent)"),
-        Err(r) => return r,
-    }
-    match with_db(st, move |db, study| db.add_participant(study, synthetic, true)).await {
-        Ok(id) => (StatusCode::OK, axum::Json(json!({"id": id}))).into_response(),
-        Err(e) => db_error(e),
-    }
+    let id = with_db(st, move |db, study| db.add_participant(study, synthetic, true)).await?;
+    Ok(axum::Json(json!({"id": id})).into_response())
 }
 
 /// How many participants one client (an IP address) may create: a bucket of
@@ -227,141 +208,81 @@ impl CreationLimit {
 }
 
 /// `GET /api/participants/{id}/next` → the next scene to rank, or `{"done": true}`.
-async fn next(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Response {
+async fn next(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let r = with_db(&st, move |db, study| -> Result<Option<Option<super::db::NextScene>>, DbError> {
         if !db.has_participant(&id)? {
             return Ok(None);
         }
         db.next_scene(study, &id).map(Some)
     })
-    .await;
+    .await?;
     let n = st.study.spec.scenes.len();
     match r {
-        Err(e) => db_error(e),
-        Ok(None) => json_error(StatusCode::NOT_FOUND, "participant: no such participant"),
-        Ok(Some(None)) => axum::Json(json!({"done": true, "scenes": n})).into_response(),
-        Ok(Some(Some(next))) => {
+        None => Err(ApiError::NotFound("participant: no such participant".into())),
+        Some(None) => Ok(axum::Json(json!({"done": true, "scenes": n})).into_response()),
+        Some(Some(next)) => {
             let clips: Vec<Value> = next.clips.iter().map(|c| json!({"label": c.label, "url": format!("/clips/{}", c.file), "poster": format!("/clips/{}", c.poster)})).collect();
-            axum::Json(json!({"scene": next.scene, "index": next.index, "scenes": n, "clips": clips})).into_response()
+            Ok(axum::Json(json!({"scene": next.scene, "index": next.index, "scenes": n, "clips": clips})).into_response())
         }
     }
+}
+
+/// `POST /api/rankings`: one scene's ranking, every field typed, no other field allowed.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RankingIn {
+    participant: String,
+    scene: String,
+    /// The clip labels, best first.
+    order: Vec<String>,
+    /// Comments by label (optional).
+    #[serde(default)]
+    comments: Option<BTreeMap<String, String>>,
 }
 
 /// `POST /api/rankings` `{"participant", "scene", "order": [labels best first], "comments": {label: text}}`.
-async fn rank(State(st): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
-    let m = match object(&headers, &body) {
-        Ok(m) => m,
-        Err(r) => return r,
-    };
-    let bad = |f: &str, why: &str| json_error(StatusCode::BAD_REQUEST, format!("{f}: {why}"));
-    if let Some(k) = m.keys().find(|k| !["participant", "scene", "order", "comments"].contains(&k.as_str())) {
-        return bad(k, "unknown field (fields: participant, scene, order, comments)");
-    }
-    let Some(participant) = m.get("participant").and_then(Value::as_str).map(str::to_string) else {
-        return bad("participant", "required, a participant id string");
-    };
-    let Some(scene) = m.get("scene").and_then(Value::as_str).map(str::to_string) else {
-        return bad("scene", "required, a scene id string");
-    };
-    let Some(order) = m.get("order").and_then(Value::as_array) else {
-        return bad("order", "required, an array of the clip labels, best first");
-    };
-    let Some(order) = order.iter().map(|v| v.as_str().map(str::to_string)).collect::<Option<Vec<String>>>() else {
-        return bad("order", "every entry must be a label string");
-    };
-    let mut comments = BTreeMap::new();
-    match m.get("comments") {
-        None | Some(Value::Null) => {}
-        Some(Value::Object(c)) => {
-            for (k, v) in c {
-                let Some(t) = v.as_str() else {
-                    return bad(&format!("comments.{k}"), "must be a string");
-                };
-                comments.insert(k.clone(), t.to_string());
-            }
-        }
-        Some(_) => return bad("comments", "must be an object of label: text"),
-    }
-    match with_db(&st, move |db, study| db.submit(study, &participant, &scene, &order, &comments)).await {
-        Ok(()) => axum::Json(json!({"ok": true})).into_response(),
-        Err(SubmitError::Invalid(f, why)) => bad(&f, &why),
-        Err(SubmitError::NotFound(f, why)) => json_error(StatusCode::NOT_FOUND, format!("{f}: {why}")),
-        Err(SubmitError::AlreadyRanked) => json_error(StatusCode::CONFLICT, "scene: this participant has ranked this scene already"),
-        Err(SubmitError::Db(e)) => json_error(StatusCode::INTERNAL_SERVER_ERROR, format!("database: {e}")),
+async fn rank(State(st): State<Arc<AppState>>, JsonBody(r): JsonBody<RankingIn>) -> Result<Response, ApiError> {
+    let comments = r.comments.unwrap_or_default();
+    match with_db(&st, move |db, study| db.submit(study, &r.participant, &r.scene, &r.order, &comments)).await {
+        Ok(()) => Ok(axum::Json(json!({"ok": true})).into_response()),
+        Err(SubmitError::Invalid(f, why)) => Err(ApiError::BadRequest(format!("{f}: {why}"))),
+        Err(SubmitError::NotFound(f, why)) => Err(ApiError::NotFound(format!("{f}: {why}"))),
+        Err(SubmitError::AlreadyRanked) => Err(ApiError::Conflict("scene: this participant has ranked this scene already".into())),
+        Err(SubmitError::Db(e)) => Err(e.into()),
     }
 }
 
-/// A parsed `Range: bytes=...` header: `Some((start, end_inclusive))`, `Err(())` when it is
-/// unsatisfiable, `None` when absent or not a single byte range (served whole, as RFC 9110
-/// allows).
-fn parse_range(h: Option<&HeaderValue>, len: u64) -> Option<Result<(u64, u64), ()>> {
-    let spec = h?.to_str().ok()?.trim().strip_prefix("bytes=")?;
-    if spec.contains(',') {
-        return None;
-    }
-    let (a, b) = spec.split_once('-')?;
-    let (a, b) = (a.trim(), b.trim());
-    let r = if a.is_empty() {
-        let n: u64 = b.parse().ok()?;
-        if n == 0 || len == 0 {
-            return Some(Err(()));
-        }
-        (len.saturating_sub(n), len - 1)
-    } else {
-        let start: u64 = a.parse().ok()?;
-        let end = if b.is_empty() { len.saturating_sub(1) } else { b.parse::<u64>().ok()?.min(len.saturating_sub(1)) };
-        if start >= len || end < start {
-            return Some(Err(()));
-        }
-        (start, end)
-    };
-    Some(Ok(r))
-}
-
-/// What a clip request read: the file's length, the range asked for, the bytes to send.
-type ClipRead = (u64, Option<Result<(u64, u64), ()>>, Vec<u8>);
-
-/// `GET /clips/{file}`: a clip or poster of the study, whole or a byte range.
-async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, headers: HeaderMap) -> Response {
+/// `GET /clips/{file}`: a clip or poster of the study, whole or a byte range, served by
+/// tower-http's `ServeFile` (Range, 206 and 416, streaming). It serves the file opened at the
+/// start through `/proc/self/fd/N`, the kernel's handle of that open file, so a path swapped
+/// for a link (or deleted) since changes nothing.
+///
+/// The blinding (issue 22, item 1) reaches the headers: no `Last-Modified`, and the
+/// request's date conditions are dropped before `ServeFile` sees them, since the order the
+/// clips were rendered in (their times) could tell the policies apart.
+async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, mut req: Request) -> Result<Response, ApiError> {
+    use std::os::fd::AsRawFd;
     let Some((file, mime)) = st.files.get(&name).cloned() else {
-        return json_error(StatusCode::NOT_FOUND, "file: not a clip of this study");
+        return Err(ApiError::NotFound("file: not a clip of this study".into()));
     };
-    let range = headers.get(header::RANGE).cloned();
-    // Plain blocking file reads off the async threads: clips are a few MB and read in ranges,
-    // by position, so concurrent requests share the one open file.
-    let read = tokio::task::spawn_blocking(move || -> std::io::Result<ClipRead> {
-        use std::os::unix::fs::FileExt;
-        let len = file.metadata()?.len();
-        let r = parse_range(range.as_ref(), len);
-        let buf = match r {
-            Some(Err(())) => vec![],
-            Some(Ok((start, end))) => {
-                let mut buf = vec![0u8; (end - start + 1) as usize];
-                file.read_exact_at(&mut buf, start)?;
-                buf
-            }
-            None => {
-                let mut buf = vec![0u8; len as usize];
-                file.read_exact_at(&mut buf, 0)?;
-                buf
-            }
-        };
-        Ok((len, r, buf))
-    })
-    .await
-    .expect("file task panicked");
-    let (len, range, buf) = match read {
-        Ok(x) => x,
-        Err(e) => {
-            return json_error(StatusCode::INTERNAL_SERVER_ERROR, format!("file: {name}: {e}"));
-        }
-    };
-    let base = |code: StatusCode| Response::builder().status(code).header(header::CONTENT_TYPE, mime).header(header::ACCEPT_RANGES, "bytes").header(header::CACHE_CONTROL, "private, max-age=3600").header(header::REFERRER_POLICY, "no-referrer");
-    match range {
-        Some(Err(())) => base(StatusCode::RANGE_NOT_SATISFIABLE).header(header::CONTENT_RANGE, format!("bytes */{len}")).body(Body::empty()).expect("valid response"),
-        Some(Ok((start, end))) => base(StatusCode::PARTIAL_CONTENT).header(header::CONTENT_RANGE, format!("bytes {start}-{end}/{len}")).header(header::CONTENT_LENGTH, buf.len()).body(Body::from(buf)).expect("valid response"),
-        None => base(StatusCode::OK).header(header::CONTENT_LENGTH, buf.len()).body(Body::from(buf)).expect("valid response"),
+    for h in [header::IF_MODIFIED_SINCE, header::IF_UNMODIFIED_SINCE, header::IF_RANGE] {
+        req.headers_mut().remove(h);
     }
+    let served = ServeFile::new(format!("/proc/self/fd/{}", file.as_raw_fd())).oneshot(req).await;
+    let mut r = match served {
+        Ok(r) => r.map(Body::new),
+        Err(never) => match never {},
+    };
+    // The file is held open, so only a broken system fails to open it again.
+    if r.status().is_server_error() || r.status() == StatusCode::NOT_FOUND {
+        return Err(ApiError::Internal(format!("file: {name}: could not be read")));
+    }
+    let h = r.headers_mut();
+    h.remove(header::LAST_MODIFIED);
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(mime));
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("private, max-age=3600"));
+    h.insert(header::REFERRER_POLICY, HeaderValue::from_static("no-referrer"));
+    Ok(r)
 }
 
 async fn report_of(st: &Arc<AppState>) -> Result<(Report, Vec<super::db::ParticipantRow>), DbError> {
@@ -374,46 +295,21 @@ async fn report_of(st: &Arc<AppState>) -> Result<(Report, Vec<super::db::Partici
 }
 
 /// `GET /admin`: the report so far and every participant's progress.
-async fn admin_page(State(st): State<Arc<AppState>>) -> Response {
-    match report_of(&st).await {
-        Err(e) => db_error(e),
-        Ok((report, parts)) => {
-            let n = st.study.spec.scenes.len();
-            let mut extra = String::from("<h2>Participants</h2><table><tr><th>#</th><th>id</th><th>scenes ranked</th><th>synthetic</th></tr>");
-            for p in &parts {
-                extra.push_str(&format!("<tr><td>{}</td><td><code>{}</code></td><td>{} / {n}</td><td>{}</td></tr>", p.seq, super::report::xml(&p.id[..8.min(p.id.len())]), p.scenes_ranked, if p.synthetic { "yes" } else { "" }));
-            }
-            extra.push_str("</table>");
-            let mut r = Html(report.html("User study: results so far", &extra)).into_response();
-            r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
-            r
-        }
+async fn admin_page(State(st): State<Arc<AppState>>) -> Result<Response, ApiError> {
+    let (report, parts) = report_of(&st).await?;
+    let n = st.study.spec.scenes.len();
+    let mut extra = String::from("<h2>Participants</h2><table><tr><th>#</th><th>id</th><th>scenes ranked</th><th>synthetic</th></tr>");
+    for p in &parts {
+        extra.push_str(&format!("<tr><td>{}</td><td><code>{}</code></td><td>{} / {n}</td><td>{}</td></tr>", p.seq, super::report::xml(&p.id[..8.min(p.id.len())]), p.scenes_ranked, if p.synthetic { "yes" } else { "" }));
     }
+    extra.push_str("</table>");
+    let mut r = Html(report.html("User study: results so far", &extra)).into_response();
+    r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    Ok(r)
 }
 
 /// `GET /api/admin/report`: the report as JSON.
-async fn admin_report(State(st): State<Arc<AppState>>) -> Response {
-    match report_of(&st).await {
-        Err(e) => db_error(e),
-        Ok((report, _)) => axum::Json(report).into_response(),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ranges() {
-        let h = |s: &str| HeaderValue::from_str(s).unwrap();
-        assert_eq!(parse_range(None, 100), None);
-        assert_eq!(parse_range(Some(&h("bytes=0-9")), 100), Some(Ok((0, 9))));
-        assert_eq!(parse_range(Some(&h("bytes=90-")), 100), Some(Ok((90, 99))));
-        assert_eq!(parse_range(Some(&h("bytes=-10")), 100), Some(Ok((90, 99))));
-        assert_eq!(parse_range(Some(&h("bytes=50-1000")), 100), Some(Ok((50, 99))));
-        assert_eq!(parse_range(Some(&h("bytes=100-")), 100), Some(Err(())));
-        assert_eq!(parse_range(Some(&h("bytes=5-2")), 100), Some(Err(())));
-        assert_eq!(parse_range(Some(&h("bytes=0-1,5-6")), 100), None);
-        assert_eq!(parse_range(Some(&h("items=0-1")), 100), None);
-    }
+async fn admin_report(State(st): State<Arc<AppState>>) -> Result<Response, ApiError> {
+    let (report, _) = report_of(&st).await?;
+    Ok(axum::Json(report).into_response())
 }

@@ -9,7 +9,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use cinedrone_agent::{TrainConfig, TrainJob, TrainReport};
-use cinedrone_web::rate::{Hub, RateError, RateOptions};
+use cinedrone_web::rate::{Clock, Hub, RateError, RateOptions};
 use serde_json::Value;
 
 use super::cdp::http;
@@ -72,11 +72,21 @@ pub fn quick_config(window_s: f64) -> TrainConfig {
     cfg
 }
 
-/// Starts a rating run of `episodes` on blockworld-train / path at `speed`.
+/// Starts a rating run of `episodes` on blockworld-train / path at `speed`, on the real clock.
 pub fn start(cfg: TrainConfig, episodes: u64, speed: f64) -> Run {
+    start_with(cfg, episodes, speed, Clock::real())
+}
+
+/// The same on a manual clock: playback takes no real time, and windows and timeouts pass
+/// only when the test moves the clock (`run.hub.advance`).
+pub fn start_manual(cfg: TrainConfig, episodes: u64, speed: f64) -> Run {
+    start_with(cfg, episodes, speed, Clock::manual())
+}
+
+fn start_with(cfg: TrainConfig, episodes: u64, speed: f64, clock: Clock) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let job = TrainJob { world: cinedrone_world::generate::builtin("blockworld-train").unwrap(), route: "path".into(), config: Some(cfg), seed: 5, episodes, out: dir.path().join("run"), resume: false };
-    let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: TOKEN.into(), speed };
+    let opts = RateOptions { bind: "127.0.0.1:0".parse().unwrap(), token: TOKEN.into(), speed, clock };
     let (tx, rx) = std::sync::mpsc::channel();
     let handle = std::thread::spawn(move || cinedrone_web::rate::run(job, &opts, &mut |s, hub| tx.send((s.addr, hub.clone())).unwrap(), &mut |_, _| {}));
     let (addr, hub) = rx.recv_timeout(Duration::from_secs(120)).expect("the rating server started");
