@@ -280,6 +280,8 @@ pub struct TrainConfig {
     /// which `cinedrone_web::rate::RateConfig` reads and checks; the agent does not look
     /// inside. A rating run writes it back resolved; empty otherwise.
     pub rate: toml::Table,
+    /// Training across many worlds (`[mix]`); off by default.
+    pub mix: crate::mix::MixConfig,
 }
 
 /// Reads table `name` of `table` (removing it) into `T`, with errors that name the key.
@@ -325,10 +327,12 @@ impl TrainConfig {
         let agent: AgentConfig = take_table(&mut table, "agent", path)?;
         let raters: RatersConfig = take_table(&mut table, "raters", path)?;
         let rate: toml::Table = take_table(&mut table, "rate", path)?;
+        let mix: crate::mix::MixConfig = take_table(&mut table, "mix", path)?;
         agent.validate().map_err(with_path)?;
         raters.validate().map_err(with_path)?;
+        mix.validate().map_err(with_path)?;
         let sim = if table.is_empty() { Config::default() } else { Config::from_toml(&toml::to_string(&table).expect("a TOML table serialises"), path)? };
-        Ok(TrainConfig { sim, agent, raters, rate })
+        Ok(TrainConfig { sim, agent, raters, rate, mix })
     }
 
     /// Reads and checks a training config file.
@@ -337,14 +341,17 @@ impl TrainConfig {
         Self::from_toml(&text, Some(path))
     }
 
-    /// Every part as one TOML document (the simulator's tables, then `[agent]`, `[raters]`
-    /// and `[rate]`).
+    /// Every part as one TOML document (the simulator's tables, then `[agent]`, `[raters]`,
+    /// and `[rate]` and `[mix]` when they are used).
     pub fn to_toml(&self) -> String {
         let agent = toml::to_string(&self.agent).expect("an agent config always serialises");
         let raters = toml::to_string(&self.raters).expect("a raters config always serialises");
         let mut text = format!("{}\n[agent]\n{agent}\n[raters]\n{raters}", self.sim.to_toml());
         if !self.rate.is_empty() {
             text.push_str(&format!("\n[rate]\n{}", toml::to_string(&self.rate).expect("a TOML table serialises")));
+        }
+        if self.mix.is_on() {
+            text.push_str(&format!("\n[mix]\n{}", toml::to_string(&self.mix).expect("a mix config always serialises")));
         }
         text
     }
@@ -353,7 +360,8 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.sim.validate()?;
         self.agent.validate()?;
-        self.raters.validate()
+        self.raters.validate()?;
+        self.mix.validate()
     }
 }
 
@@ -433,6 +441,18 @@ mod tests {
         assert_eq!(TrainConfig::from_toml("[raters]\nnoise = [-1.0]\n", None).unwrap_err().field, "raters.noise");
         assert_eq!(TrainConfig::from_toml("rate = 1\n", None).unwrap_err().field, "rate");
         assert_eq!(TrainConfig::from_toml("[agent]\nreward_source = \"crowd\"\n", None).unwrap_err().field, "agent.reward_source");
+    }
+
+    #[test]
+    fn the_mix_table_round_trips_and_is_checked() {
+        let mut c = TrainConfig::default();
+        assert!(!c.to_toml().contains("[mix]"), "a one-world run's config says nothing of a mix");
+        c.mix.worlds = vec!["bigmap@0-899".into(), "neighborhood@3:roam".into()];
+        c.mix.switch_every_episodes = 25;
+        assert_eq!(TrainConfig::from_toml(&c.to_toml(), None).unwrap(), c);
+        let e = TrainConfig::from_toml("[mix]\nworlds = [\"bigmap@1200\"]\n", Some(Path::new("m.toml"))).unwrap_err();
+        assert!(e.to_string().starts_with("m.toml: mix.worlds[0]:") && e.reason.contains("held out"), "{e}");
+        assert_eq!(TrainConfig::from_toml("[mix]\nswitch_every_episodes = 0\n", None).unwrap_err().field, "mix.switch_every_episodes");
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //!   people through `cinedrone rate`);
 //! - [`log`]: what each episode gave, `metrics.csv` and the reward curve's points;
 //! - [`run`]: a whole training run in a directory, as `cinedrone train` does it;
+//! - [`mix`]: training across many generated worlds (`[mix]`), drawn per slot of episodes;
 //! - [`plot`]: the reward curve;
 //! - [`denormals`]: flush-to-zero while training, so Adam's tiny moments cost nothing.
 //!
@@ -25,6 +26,7 @@ pub mod denormals;
 pub mod dqn;
 pub mod error;
 pub mod log;
+pub mod mix;
 pub mod net;
 pub mod plot;
 pub mod policy;

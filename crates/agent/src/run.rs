@@ -105,6 +105,14 @@ fn write_progress(out: &Path, dqn: &Dqn, cfg: &TrainConfig, world: &str, route: 
     checkpoint::save(&out.join(files::CHECKPOINT), dqn, cfg, world, route)
 }
 
+/// The environment of slot `slot` of a `[mix]` run of seed `seed`.
+pub fn mix_env(cfg: &TrainConfig, seed: u64, slot: u64) -> Result<Env, AgentError> {
+    let (name, draw) = cfg.mix.pick(seed, slot);
+    let world = cinedrone_world::generate::builtin(&name)?;
+    let route = draw.route(&world.route_names());
+    Ok(Env::new(Arc::new(Geometry::new(world, &cfg.sim)), Arc::new(cfg.sim.clone()), &route)?)
+}
+
 /// Runs `job` with the reward source its config names ([`builtin_source`]), calling
 /// `on_episode` after every episode.
 pub fn train(job: TrainJob, on_episode: &mut dyn FnMut(&EpisodeLog, &Dqn)) -> Result<TrainReport, AgentError> {
@@ -228,7 +236,14 @@ fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, stop: &d
     let t = Instant::now();
     // Denormals flushed for the loop only (see `denormals`); restored before returning.
     let flush = crate::denormals::FlushDenormals::new(cfg.agent.flush_denormals);
+    let mut slot = None;
     while dqn.episode < job.episodes {
+        // With a [mix], each slot of episodes flies the world and route drawn for it.
+        if cfg.mix.is_on() && slot != Some(cfg.mix.slot(dqn.episode)) {
+            let s = cfg.mix.slot(dqn.episode);
+            env = mix_env(&cfg, job.seed, s)?;
+            slot = Some(s);
+        }
         let log = dqn.run_episode_with(&mut env, source.as_mut())?;
         on_episode(&log, &dqn);
         if dqn.episode < job.episodes && stop() {
@@ -246,7 +261,11 @@ fn train_locked<'s>(job: TrainJob, make_source: &mut SourceFactory<'s>, stop: &d
     }
     write_progress(&out, &dqn, &cfg, &world_name, &job.route)?;
     let per_point = cfg.agent.curve_episodes_per_point;
-    let title = format!("{world_name} / {}: DQN training, seed {}, reward: {source_name}", job.route, job.seed);
+    let title = if cfg.mix.is_on() {
+        format!("a mix of {} world kinds, a new draw every {} episodes: DQN training, seed {}, reward: {source_name}", cfg.mix.worlds.len(), cfg.mix.switch_every_episodes, job.seed)
+    } else {
+        format!("{world_name} / {}: DQN training, seed {}, reward: {source_name}", job.route, job.seed)
+    };
     if let Err(e) = plot::reward_curve(&dqn.log, per_point, &title, &out.join(files::CURVE_SVG), &out.join(files::CURVE_PNG)) {
         warnings.push(format!("reward curve not drawn: {e}"));
     }

@@ -18,6 +18,7 @@ pub mod rate;
 pub mod reproduce;
 #[cfg(feature = "web")]
 pub mod study;
+pub mod suite;
 pub mod train;
 pub mod worlds;
 
@@ -44,6 +45,9 @@ pub enum Cmd {
     Map(maps::MapArgs),
     /// Evaluate policies on a world and route and print the evaluation record.
     Eval(eval::EvalArgs),
+    /// Score policies against the exact oracle on a fixed suite of worlds no policy trains on:
+    /// `validation` (for choosing knobs) or `heldout` (for scoring).
+    Suite(suite::SuiteArgs),
     /// Train the DQN shot-selection agent on a world and route (paper Algorithm 1).
     Train(train::TrainArgs),
     /// Train the DQN from live star ratings: a web page streams the drone camera, people rate
@@ -114,6 +118,7 @@ pub fn run_with(cli: Cli, stop: &(dyn Fn() -> bool + Sync)) -> anyhow::Result<()
         Cmd::Export(a) => worlds::export(a),
         Cmd::Map(a) => maps::run(a),
         Cmd::Eval(a) => eval::run(a),
+        Cmd::Suite(a) => suite::run(a),
         Cmd::Train(a) => train::run(a, stop),
         #[cfg(feature = "web")]
         Cmd::Rate(a) => rate::run(a),

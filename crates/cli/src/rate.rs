@@ -36,10 +36,12 @@ pub struct RateArgs {
 }
 
 pub fn run(args: RateArgs) -> Result<()> {
-    let (world, route, config) = args.run.resolve(None)?;
+    let r = args.run.resolve(None, None)?;
+    let (world_name, route) = (r.world.name.clone(), r.route.clone());
     let a = &args;
     // The [rate] table is checked here, where the file's name is known.
-    if let Some(cfg) = &config {
+    if let Some(cfg) = &r.config {
+        anyhow::ensure!(!cfg.mix.is_on(), "{}: mix: a rating run films one world and route (people rate what they watch); leave [mix] out", a.run.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "--config".into()));
         cinedrone_web::rate::RateConfig::from_train(cfg).map_err(|mut e| {
             e.path = a.run.config.clone();
             e
@@ -50,7 +52,7 @@ pub fn run(args: RateArgs) -> Result<()> {
         eprintln!("{w}");
     }
     let opts = RateOptions { bind: a.bind, token, speed: a.speed, clock: Default::default() };
-    let job = a.run.job(world, &route, config);
+    let job = a.run.job(r);
     let report = cinedrone_web::rate::run(
         job,
         &opts,
@@ -86,7 +88,7 @@ pub fn run(args: RateArgs) -> Result<()> {
     let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
     println!(
         "trained {} / {} from human ratings, seed {}: {} episodes{from} in {:.1} s; last {} episodes: rated reward/step {:.4}, hand-crafted {:.4}",
-        a.run.world, route, a.run.seed, report.episodes, report.wall_s, report.config.agent.curve_episodes_per_point, report.final_reward_per_step, report.final_handcrafted_per_step
+        world_name, route, a.run.seed, report.episodes, report.wall_s, report.config.agent.curve_episodes_per_point, report.final_reward_per_step, report.final_handcrafted_per_step
     );
     println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT, "ratings.sqlite"].map(|f| a.run.out.join(f).display().to_string()).join(", "));
     Ok(())

@@ -18,15 +18,16 @@ use crate::common::load_world;
 /// The flags of a training run, shared by `train` and `rate`.
 #[derive(Args)]
 pub struct RunArgs {
-    /// Built-in world name or path to a NAME.world.toml file.
+    /// Built-in world name or path to a NAME.world.toml file (required unless a --preset
+    /// names one).
     #[arg(long)]
-    pub world: String,
-    /// Route (default: the world's first route).
+    pub world: Option<String>,
+    /// Route (default: the preset's, else the world's first route).
     #[arg(long)]
     pub route: Option<String>,
-    /// Train until this many episodes are done.
-    #[arg(long, default_value_t = 300)]
-    pub episodes: u64,
+    /// Train until this many episodes are done (default: the preset's, else 300).
+    #[arg(long)]
+    pub episodes: Option<u64>,
     /// Seed of the run: initial weights, exploration and episode i's start (seeded from it and i).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -47,21 +48,95 @@ pub struct RunArgs {
     pub resume: bool,
 }
 
+/// A named training setup: world, route, episodes and config in one word
+/// (`train --preset NAME`). Flags given beside it win; a `--config` file is laid over its
+/// config key by key.
+pub struct Preset {
+    /// The name `--preset` takes.
+    pub name: &'static str,
+    /// What it is for.
+    pub about: &'static str,
+    /// World.
+    pub world: &'static str,
+    /// Route.
+    pub route: &'static str,
+    /// Episodes.
+    pub episodes: u64,
+    /// The config (TOML).
+    pub config: &'static str,
+}
+
+/// The presets.
+pub const PRESETS: &[Preset] = &[
+    Preset { name: "paper", about: "the paper's DQN on its training map (the reproduction default)", world: "blockworld-train", route: "path", episodes: 300, config: "" },
+    Preset {
+        name: "generalist",
+        about: "a director for worlds it has never seen: generated layouts of every kind, a fresh one every few episodes, fixed and roaming routes (issue 25)",
+        world: "blockworld-train",
+        route: "path",
+        episodes: GENERALIST_EPISODES,
+        config: include_str!("../presets/generalist.toml"),
+    },
+];
+
+/// Episodes of the `generalist` preset.
+pub const GENERALIST_EPISODES: u64 = 3000;
+
+/// The preset called `name`.
+pub fn preset(name: &str) -> Result<&'static Preset> {
+    PRESETS.iter().find(|p| p.name == name).with_context(|| format!("--preset {name}: unknown preset ({})", PRESETS.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")))
+}
+
+/// A preset's config with a user's config file laid over it, key by key within each table.
+fn preset_config(p: &Preset, file: Option<&std::path::Path>) -> Result<TrainConfig> {
+    let mut table: toml::Table = p.config.parse().with_context(|| format!("preset {}: its config", p.name))?;
+    let Some(file) = file else {
+        return Ok(TrainConfig::from_toml(p.config, None).with_context(|| format!("preset {}", p.name))?);
+    };
+    let text = std::fs::read_to_string(file).with_context(|| format!("{}: cannot read", file.display()))?;
+    let user: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", file.display(), e.message()))?;
+    for (k, v) in user {
+        match (table.get_mut(&k), v) {
+            (Some(toml::Value::Table(base)), toml::Value::Table(over)) => base.extend(over),
+            (_, v) => {
+                table.insert(k, v);
+            }
+        }
+    }
+    Ok(TrainConfig::from_toml(&toml::to_string(&table).expect("a TOML table serialises"), Some(file))?)
+}
+
+/// What a run's flags resolve to.
+pub struct Resolved {
+    /// The world.
+    pub world: cinedrone_world::World,
+    /// The route.
+    pub route: String,
+    /// The explicit config (`None`: the defaults, or a resumed run's checkpoint's).
+    pub config: Option<TrainConfig>,
+    /// Episodes.
+    pub episodes: u64,
+}
+
 impl RunArgs {
-    /// The world, the route (the world's first when not given) and, when a file, a planner or
-    /// `reward` is given, the explicit config: without one a fresh run takes the defaults and
-    /// a resumed run its checkpoint's.
-    pub fn resolve(&self, reward: Option<RewardSourceKind>) -> Result<(cinedrone_world::World, String, Option<TrainConfig>)> {
-        anyhow::ensure!(self.episodes >= 1, "--episodes: must be at least 1");
-        let world = load_world(&self.world)?;
-        let route = match &self.route {
-            Some(r) => r.clone(),
-            None => world.route_names().into_iter().next().expect("every world has roam"),
+    /// The world, the route (the preset's, else the world's first), the episodes and, when a
+    /// preset, a file, a planner or `reward` is given, the explicit config: without one a
+    /// fresh run takes the defaults and a resumed run its checkpoint's.
+    pub fn resolve(&self, reward: Option<RewardSourceKind>, preset: Option<&Preset>) -> Result<Resolved> {
+        let episodes = self.episodes.or(preset.map(|p| p.episodes)).unwrap_or(300);
+        anyhow::ensure!(episodes >= 1, "--episodes: must be at least 1");
+        let world_name = self.world.as_deref().or(preset.map(|p| p.world)).context("--world is required (or a --preset that names one)")?;
+        let world = load_world(world_name)?;
+        let route = match (&self.route, preset) {
+            (Some(r), _) => r.clone(),
+            (None, Some(p)) if self.world.is_none() => p.route.to_string(),
+            _ => world.route_names().into_iter().next().expect("every world has roam"),
         };
-        let config = if self.config.is_some() || self.planner.is_some() || reward.is_some() {
-            let mut cfg = match &self.config {
-                Some(p) => TrainConfig::from_file(p)?,
-                None => TrainConfig::default(),
+        let config = if preset.is_some() || self.config.is_some() || self.planner.is_some() || reward.is_some() {
+            let mut cfg = match (preset, &self.config) {
+                (Some(p), f) => preset_config(p, f.as_deref())?,
+                (None, Some(p)) => TrainConfig::from_file(p)?,
+                (None, None) => TrainConfig::default(),
             };
             if let Some(name) = &self.planner {
                 cfg.sim.planner.kind = PlannerKind::parse(name).map_err(anyhow::Error::msg)?;
@@ -73,12 +148,12 @@ impl RunArgs {
         } else {
             None
         };
-        Ok((world, route, config))
+        Ok(Resolved { world, route, config, episodes })
     }
 
     /// The job these flags ask for.
-    pub fn job(&self, world: cinedrone_world::World, route: &str, config: Option<TrainConfig>) -> TrainJob {
-        TrainJob { world, route: route.to_string(), config, seed: self.seed, episodes: self.episodes, out: self.out.clone(), resume: self.resume }
+    pub fn job(&self, r: Resolved) -> TrainJob {
+        TrainJob { world: r.world, route: r.route, config: r.config, seed: self.seed, episodes: r.episodes, out: self.out.clone(), resume: self.resume }
     }
 }
 
@@ -91,6 +166,10 @@ pub struct TrainArgs {
     /// handcrafted. Live human ratings: `cinedrone rate`.
     #[arg(long)]
     reward: Option<String>,
+    /// A named setup of world, route, episodes and config: `paper` (the paper's DQN on its
+    /// training map) or `generalist` (many generated worlds, for worlds never seen).
+    #[arg(long)]
+    preset: Option<String>,
 }
 
 pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
@@ -102,11 +181,14 @@ pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
         None => None,
     };
     let a = &args.run;
-    let (world, route, config) = a.resolve(reward)?;
-    let pb = ProgressBar::new(a.episodes);
+    let preset = args.preset.as_deref().map(preset).transpose()?;
+    let resolved = a.resolve(reward, preset)?;
+    let (world_name, route, episodes) = (resolved.world.name.clone(), resolved.route.clone(), resolved.episodes);
+    let mix = resolved.config.as_ref().is_some_and(|c| c.mix.is_on());
+    let pb = ProgressBar::new(episodes);
     pb.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}").expect("valid template").progress_chars("=> "));
     pb.set_prefix("train");
-    let job = a.job(world, &route, config);
+    let job = a.job(resolved);
     let report = cinedrone_agent::train_stoppable(job, &mut cinedrone_agent::run::builtin_source, stop, &mut |log, dqn| {
         if pb.position() == 0 && log.episode > 0 {
             pb.set_position(log.episode);
@@ -124,10 +206,9 @@ pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
     }
     let from = report.resumed_from.map(|e| format!(" (resumed at episode {e})")).unwrap_or_default();
     let source = if report.config.agent.reward_source == RewardSourceKind::Handcrafted { String::new() } else { format!(" from {}; hand-crafted reward/step {:.4}", report.source, report.final_handcrafted_per_step) };
+    let scene = if mix { format!("a mix of worlds ({})", report.config.mix.worlds.join(", ")) } else { format!("{world_name} / {route}") };
     println!(
-        "trained {} / {}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}{source}",
-        a.world,
-        route,
+        "trained {scene}, planner {}, seed {}: {} episodes{from} in {:.1} s; last {} episodes: reward/step {:.4}{source}",
         report.config.sim.planner.kind.name(),
         a.seed,
         report.episodes,

@@ -185,3 +185,73 @@ fn bad_training_input_exits_2_and_leaves_nothing_behind() {
     fails_with(&train(&file, &cfg, 2, &[]), &["notes.txt", "not a directory"]);
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
 }
+
+#[test]
+fn a_mix_run_flies_many_worlds_resumes_to_the_same_model_and_refuses_held_out_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("mix.toml");
+    std::fs::write(&cfg, format!("{SMALL}\n[mix]\nworlds = [\"blockworld-train@0-899\", \"bigmap@0-899:block|roam\"]\nswitch_every_episodes = 2\n")).unwrap();
+    let cfg = cfg.display().to_string();
+    let whole = dir.path().join("whole");
+    let out = ok(&train(&whole, &cfg, 6, &[]));
+    assert!(out.contains("trained a mix of worlds (blockworld-train@0-899, bigmap@0-899:block|roam)"), "{out}");
+    let written = std::fs::read_to_string(whole.join("config.toml")).unwrap();
+    assert!(written.contains("[mix]") && written.contains("switch_every_episodes = 2"), "{written}");
+    // Interrupted after 4 episodes (in the middle of the draws) and resumed: the same model.
+    let part = dir.path().join("part");
+    ok(&train(&part, &cfg, 4, &[]));
+    ok(&train(&part, &cfg, 6, &["--resume"]));
+    assert_eq!(std::fs::read(whole.join("model.safetensors")).unwrap(), std::fs::read(part.join("model.safetensors")).unwrap());
+    // Seeds from 1000 are the held-out suite's.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[mix]\nworlds = [\"neighborhood@0-1500\"]\n").unwrap();
+    fails_with(&cinedrone(&["train", "--world", "blockworld-train", "--config", bad.to_str().unwrap(), "--out", dir.path().join("x").to_str().unwrap()]), &["bad.toml: mix.worlds[0]:", "held out"]);
+}
+
+#[test]
+fn the_generalist_preset_needs_no_world_and_flags_and_files_win() {
+    let dir = tempfile::tempdir().unwrap();
+    // The preset's config with the small network and short episodes laid over it.
+    let cfg = small_config(dir.path());
+    let out = dir.path().join("g");
+    let o = cinedrone(&["train", "--preset", "generalist", "--episodes", "3", "--seed", "2", "--config", &cfg, "--out", out.to_str().unwrap()]);
+    let text = ok(&o);
+    assert!(text.contains("trained a mix of worlds (") && text.contains(": 3 episodes"), "{text}");
+    let written = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    // From the preset: the mix; from the file: the small network and the direct planner.
+    assert!(written.contains("[mix]") && written.contains("map_hidden = [16]") && written.contains("kind = \"direct\""), "{written}");
+    fails_with(&cinedrone(&["train", "--preset", "nothing", "--out", dir.path().join("n").to_str().unwrap()]), &["--preset nothing: unknown preset (paper, generalist)"]);
+    fails_with(&cinedrone(&["train", "--out", dir.path().join("n").to_str().unwrap()]), &["--world is required"]);
+}
+
+#[test]
+fn the_suite_scores_against_the_oracle_and_caches() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let args = ["suite", "--suite", "heldout", "--policy", "front", "--episodes", "1", "--seeds", "3", "--config", &small_config(dir.path()), "--cache", cache.to_str().unwrap(), "--json"];
+    let o = cinedrone(&args);
+    let v: serde_json::Value = serde_json::from_str(&ok(&o)).unwrap();
+    let cells = v["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 14);
+    assert!(cells.iter().all(|c| c["world"].as_str().unwrap().split('@').nth(1).is_some_and(|s| (1000..2000).contains(&s.parse::<u64>().unwrap()))), "held-out seeds only");
+    for c in cells {
+        let get = |key: &str, p: &str| c[key].as_array().unwrap().iter().find(|x| x[0] == p).unwrap()[1].clone();
+        let oracle = get("reward_per_step", "oracle").as_f64().unwrap();
+        // The oracle is exact over all shot sequences: nothing beats it on its episodes.
+        for p in ["front", "random", "back"] {
+            let r = get("reward_per_step", p).as_f64().unwrap();
+            assert!(r <= oracle + 1e-9, "{p} above the oracle: {c}");
+            // A share only where the oracle's reward is above 0.
+            let share = get("of_oracle", p).as_f64();
+            assert_eq!(share.is_some(), oracle > 0.0, "{c}");
+            assert!(share.is_none_or(|s| (s - r / oracle).abs() < 1e-12), "{c}");
+        }
+    }
+    let s = &v["summaries"][0];
+    assert_eq!((s["policy"].as_str(), s["cells"].as_u64()), (Some("front"), Some(14)));
+    // A second run takes every record from the cache: the same numbers, nothing flown.
+    let again = cinedrone(&args);
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&ok(&again)).unwrap(), v);
+    assert!(!stderr(&again).contains("suite heldout:"), "{}", stderr(&again));
+    fails_with(&cinedrone(&["suite", "--suite", "test", "--policy", "back"]), &["--suite test: unknown suite (validation, heldout)"]);
+}

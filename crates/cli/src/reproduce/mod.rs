@@ -17,7 +17,7 @@
 //! binary runs the jobs), [`runner`] (the child processes), [`results`] (the typed records
 //! and tables), [`report`] (markdown and HTML), [`paper`] (the published numbers, as data).
 
-mod cache;
+pub(crate) mod cache;
 mod paper;
 mod plan;
 mod report;
