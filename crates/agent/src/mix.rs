@@ -113,7 +113,7 @@ impl MixConfig {
     /// [`MixConfig::pick_route`] once the world is built.
     pub fn pick(&self, run_seed: u64, slot: u64) -> (String, Draw) {
         let entries: Vec<MixEntry> = self.worlds.iter().map(|w| MixEntry::parse(w).expect("validated")).collect();
-        let mut rng = ChaCha8Rng::seed_from_u64(run_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ slot.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ 0x6D69_78);
+        let mut rng = ChaCha8Rng::seed_from_u64(run_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ slot.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ 0x006D_6978);
         let e = &entries[rng.random_range(0..entries.len())];
         let world = match e.seeds {
             None => e.base.clone(),

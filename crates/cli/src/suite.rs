@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use cinedrone_sim::EvalRecord;
 use clap::Args;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::common::{load_config, load_world};
@@ -80,7 +80,7 @@ pub struct SuiteArgs {
 }
 
 /// One cell's result: the records of every policy, per seed.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Cell {
     /// World.
     pub world: String,
@@ -96,14 +96,14 @@ pub struct Cell {
 }
 
 /// A policy's summary over the suite.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Summary {
     /// The policy.
     pub policy: String,
-    /// Mean of its per-cell share of the oracle.
-    pub mean_of_oracle: f64,
-    /// Its worst cell's share, and that cell.
-    pub worst_of_oracle: f64,
+    /// Mean of its per-cell share of the oracle (`None` when no cell has one).
+    pub mean_of_oracle: Option<f64>,
+    /// Its worst cell's share.
+    pub worst_of_oracle: Option<f64>,
     /// The worst cell, `world / route`.
     pub worst_cell: String,
     /// Cells where it beats random / back.
@@ -118,7 +118,7 @@ pub struct Summary {
 }
 
 /// The whole result, as `--json` prints it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct SuiteResult {
     /// The suite's name.
     pub suite: String,
@@ -254,8 +254,8 @@ fn summarise(policy: &str, cells: &[Cell]) -> Summary {
     let worst = shares.iter().min_by(|a, b| a.0.total_cmp(&b.0));
     Summary {
         policy: policy.to_string(),
-        mean_of_oracle: shares.iter().map(|s| s.0).sum::<f64>() / shares.len() as f64,
-        worst_of_oracle: worst.map_or(f64::NAN, |w| w.0),
+        mean_of_oracle: (!shares.is_empty()).then(|| shares.iter().map(|s| s.0).sum::<f64>() / shares.len() as f64),
+        worst_of_oracle: worst.map(|w| w.0),
         worst_cell: worst.map_or_else(|| "-".into(), |w| w.1.clone()),
         cells_with_share: shares.len(),
         beats_random: cells.iter().filter(|c| get(c, policy) > get(c, "random")).count(),
@@ -299,8 +299,8 @@ pub fn table(r: &SuiteResult) -> String {
             s,
             "{}: mean {:.1} % of the oracle, worst {:.1} % ({}) over {} cells with a share; beats random in {}/{} cells, back in {}/{}",
             short(&m.policy),
-            m.mean_of_oracle * 100.0,
-            m.worst_of_oracle * 100.0,
+            m.mean_of_oracle.unwrap_or(f64::NAN) * 100.0,
+            m.worst_of_oracle.unwrap_or(f64::NAN) * 100.0,
             m.worst_cell,
             m.cells_with_share,
             m.beats_random,

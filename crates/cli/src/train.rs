@@ -91,7 +91,7 @@ pub fn preset(name: &str) -> Result<&'static Preset> {
 fn preset_config(p: &Preset, file: Option<&std::path::Path>) -> Result<TrainConfig> {
     let mut table: toml::Table = p.config.parse().with_context(|| format!("preset {}: its config", p.name))?;
     let Some(file) = file else {
-        return Ok(TrainConfig::from_toml(p.config, None).with_context(|| format!("preset {}", p.name))?);
+        return TrainConfig::from_toml(p.config, None).with_context(|| format!("preset {}", p.name));
     };
     let text = std::fs::read_to_string(file).with_context(|| format!("{}: cannot read", file.display()))?;
     let user: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", file.display(), e.message()))?;

@@ -29,17 +29,26 @@ pub struct Scale {
     pub clips: usize,
     /// Episodes per point of the reward curves.
     pub curve_bin: usize,
+    /// Training episodes of the `generalist` preset (its own: 3000).
+    #[serde(default)]
+    pub general_train: u64,
+    /// Episodes per cell and evaluation seed of the held-out suite (issue 25: 50).
+    #[serde(default)]
+    pub suite_eval: usize,
+    /// Evaluation seeds of the held-out suite (`--eval-seed` and the ones after it).
+    #[serde(default)]
+    pub suite_seeds: usize,
 }
 
 impl Scale {
     /// The scale of a run with these flags.
     pub fn of(a: &ReproduceArgs) -> Scale {
         if a.smoke {
-            Scale { block_train: 2, bigmap_train: 2, hood_train: 2, hood_roam: 2, eval: 2, oracle: 1, clips: 0, curve_bin: 1 }
+            Scale { block_train: 2, bigmap_train: 2, hood_train: 2, hood_roam: 2, eval: 2, oracle: 1, clips: 0, curve_bin: 1, general_train: 2, suite_eval: 1, suite_seeds: 1 }
         } else if a.quick {
-            Scale { block_train: 100, bigmap_train: 200, hood_train: 100, hood_roam: 200, eval: 20, oracle: 4, clips: 1, curve_bin: 10 }
+            Scale { block_train: 100, bigmap_train: 200, hood_train: 100, hood_roam: 200, eval: 20, oracle: 4, clips: 1, curve_bin: 10, general_train: 300, suite_eval: 4, suite_seeds: 1 }
         } else {
-            Scale { block_train: 300, bigmap_train: 1500, hood_train: 500, hood_roam: 2000, eval: 100, oracle: 20, clips: 3, curve_bin: 30 }
+            Scale { block_train: 300, bigmap_train: 1500, hood_train: 500, hood_roam: 2000, eval: 100, oracle: 20, clips: 3, curve_bin: 30, general_train: crate::train::GENERALIST_EPISODES, suite_eval: 50, suite_seeds: 2 }
         }
     }
 }
@@ -78,6 +87,11 @@ pub struct Plan {
     pub block: Vec<Trained>,
     pub bigmap: BTreeMap<String, Trained>,
     pub hood: BTreeMap<String, Trained>,
+    /// The `generalist` preset's policy (trained on the first seed).
+    pub generalist: Trained,
+    /// The held-out suite's result file (`cinedrone suite --out`), and the policies it scores.
+    pub suite: PathBuf,
+    pub suite_policies: Vec<String>,
     /// Evaluations: (world, route, planner, "main" or "oracle") → record file.
     pub evals: BTreeMap<(String, String, String, &'static str), PathBuf>,
     /// The Autzen world file, if there is one to use, and how it was found.
@@ -119,6 +133,9 @@ impl Plan {
             block: vec![],
             bigmap: BTreeMap::new(),
             hood: BTreeMap::new(),
+            generalist: Trained { world: String::new(), route: String::new(), seed: first, episodes: 0, dir: PathBuf::new() },
+            suite: PathBuf::new(),
+            suite_policies: vec![],
             evals: BTreeMap::new(),
             autzen: None,
             autzen_note: String::new(),
@@ -140,6 +157,13 @@ impl Plan {
         p.hood.insert("train".into(), t);
         let t = p.train("neighborhood", "roam", scale.hood_roam, first)?;
         p.hood.insert("roam".into(), t);
+        // The generalising director (issue 25): `train --preset generalist`.
+        let args = vec![s("train"), s("--preset"), s("generalist"), s("--episodes"), scale.general_train.to_string(), s("--seed"), first.to_string()];
+        let dir = p.cache.path("train", &format!("generalist-e{}-s{first}", scale.general_train), &args, Some(crate::train::preset("generalist")?.config), &[], "");
+        let mut full = args;
+        full.extend([s("--out"), dir.display().to_string()]);
+        p.trainings.push(Job { name: format!("train generalist s{first}"), args: full, out: dir.clone(), is_dir: true });
+        p.generalist = Trained { world: "generalist".into(), route: "mix".into(), seed: first, episodes: scale.general_train, dir };
 
         // The Autzen world: imported from the shared LiDAR file, else the one in docs/.
         let las = a.autzen.clone().or_else(|| ["../shared/data/autzen/autzen_trim.las", "shared/data/autzen/autzen_trim.las"].iter().map(PathBuf::from).find(|p| p.is_file()));
@@ -196,6 +220,23 @@ impl Plan {
         if let Some(autzen) = p.autzen.clone() {
             p.eval(&autzen.display().to_string(), "roam", "chomp", &general, scale.eval)?;
         }
+
+        // The held-out suite (issue 25): the generalist, the paper's block-world policy and the
+        // neighborhood roam policy against the oracle, on worlds none of them trained on.
+        let suite_seeds: Vec<String> = (0..scale.suite_seeds as u64).map(|k| (a.eval_seed + k).to_string()).collect();
+        p.suite_policies = vec![p.generalist.policy(), p.block[0].policy(), p.hood["roam"].policy()];
+        let mut args = vec![s("suite"), s("--suite"), s("heldout"), s("--policy"), p.suite_policies.join(","), s("--episodes"), scale.suite_eval.to_string(), s("--seeds"), suite_seeds.join(",")];
+        let mut inputs = vec![];
+        if let Some(az) = &p.autzen {
+            args.extend([s("--world-file"), az.display().to_string()]);
+            inputs.extend(p.world_digests.get(&az.display().to_string()).cloned());
+        }
+        let out = p.cache.path("eval", &format!("suite-heldout-n{}", scale.suite_eval), &args, None, &inputs, ".json");
+        let records = p.cache.root.join("suite-records");
+        let mut full = args;
+        full.extend([s("--cache"), records.display().to_string(), s("--out"), out.display().to_string()]);
+        p.later.push(Job { name: "suite heldout".into(), args: full, out: out.clone(), is_dir: false });
+        p.suite = out;
 
         // Maps with trajectories and clips.
         let shows = [("blockworld-test1", "path", p.block[0].dir.clone()), ("bigmap", "pillar", p.bigmap["pillar"].dir.clone()), ("neighborhood", "test", p.hood["train"].dir.clone())];

@@ -8,7 +8,7 @@ use base64::Engine;
 
 use super::FRESH_WORLD;
 use super::plan::Plan;
-use super::results::{Behaviour, Curve, Gap, Results, Row};
+use super::results::{Behaviour, Curve, Gap, Generalisation, Results, Row};
 use cinedrone_render::chart::{Series, line_chart_svg};
 use cinedrone_render::html::escape as html_escape;
 
@@ -62,6 +62,37 @@ fn md_gaps(gaps: &[Gap]) -> String {
     let mut out = String::from("| world | route | planner | trained | oracle | trained / oracle |\n|---|---|---|---|---|---|\n");
     for g in gaps {
         let _ = writeln!(out, "| {} | {} | {} | {} | {} | {:.1} % |", g.world, g.route, g.planner, fmt(g.trained), fmt(g.oracle), g.ratio * 100.0);
+    }
+    out
+}
+
+/// The held-out suite: one row per cell, reward per step (share of the oracle) per policy,
+/// then each trained policy's mean and worst share.
+fn md_generalisation(g: &Generalisation) -> String {
+    let mut out = String::from("| world | route |");
+    for p in &g.policies {
+        let _ = write!(out, " {p} |");
+    }
+    out.push_str("\n|---|---|");
+    out.push_str(&"---|".repeat(g.policies.len()));
+    out.push('\n');
+    for r in &g.rows {
+        let _ = write!(out, "| {} | {} |", r.world, r.route);
+        for (p, (v, f)) in g.policies.iter().zip(r.reward.iter().zip(&r.of_oracle)) {
+            match f {
+                Some(f) if p != "oracle" => {
+                    let _ = write!(out, " {} ({:.0} %) |", fmt(*v), f * 100.0);
+                }
+                _ => {
+                    let _ = write!(out, " {} |", fmt(*v));
+                }
+            }
+        }
+        out.push('\n');
+    }
+    for m in &g.summaries {
+        let pct = |x: Option<f64>| x.map_or_else(|| "–".into(), |x| format!("{:.1} %", x * 100.0));
+        let _ = writeln!(out, "| **{}** | mean {} of the oracle, worst {} ({}) | beats random in {}/{} cells, back in {}/{} |", m.policy, pct(m.mean_of_oracle), pct(m.worst_of_oracle), m.worst_cell, m.beats_random, m.cells, m.beats_back, m.cells);
     }
     out
 }
@@ -136,6 +167,15 @@ pub fn report(p: &Plan, results: &Results, wall_s: f64) -> Result<(String, Strin
         ("Table II: bigmap, one policy per route (and the `long` policy on every route)", md_table(&results.table2)),
         ("Table III: neighborhood test route", md_table(&results.table3)),
         ("Optimality gap: trained / oracle on the oracle's episodes", md_gaps(&results.oracle_gap)),
+        (
+            &*format!(
+                "Generalisation: the held-out suite (generated layouts of generator seeds 1000–1999, which no training may draw{}), {} episodes a cell and seed, evaluation seeds {:?}; reward per step (share of the oracle's)",
+                if p.autzen.is_some() { ", and Autzen" } else { "" },
+                results.generalisation.episodes,
+                results.generalisation.seeds
+            ),
+            md_generalisation(&results.generalisation),
+        ),
         ("Fig. 6: behaviours", md_behaviours(&fig6.behaviours)),
         (&*format!("Fig. 6: worlds no policy trained on ({FRESH_WORLD} roam, a fresh neighborhood layout; bigmap roam, whose routes some policies trained on; Autzen: {})", fig6.autzen), md_behaviours(&fig6.generalisation)),
     ];

@@ -161,6 +161,35 @@ pub struct Fig6 {
     pub autzen: String,
 }
 
+/// The generalisation table (issue 25): the held-out suite's cells, each policy's reward per
+/// step and share of the oracle, from `cinedrone suite`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Generalisation {
+    /// Episodes per cell and seed.
+    pub episodes: usize,
+    /// Evaluation seeds.
+    pub seeds: Vec<u64>,
+    /// The policies, by label, in the order of every row's values.
+    pub policies: Vec<String>,
+    /// One row per cell.
+    pub rows: Vec<GeneralisationRow>,
+    /// Each trained policy over the suite.
+    pub summaries: Vec<crate::suite::Summary>,
+}
+
+/// One cell of the generalisation table.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct GeneralisationRow {
+    /// World (a file's name without `.world.toml`).
+    pub world: String,
+    /// Route.
+    pub route: String,
+    /// Reward per step of each policy.
+    pub reward: Vec<f64>,
+    /// Its share of the oracle's (`None` where the oracle's is not above 0).
+    pub of_oracle: Vec<Option<f64>>,
+}
+
 /// Job counts of a run.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct JobCounts {
@@ -212,6 +241,8 @@ pub struct Results {
     pub table3: Vec<Row>,
     /// Trained against the oracle.
     pub oracle_gap: Vec<Gap>,
+    /// Worlds no policy trained on: the held-out suite (issue 25).
+    pub generalisation: Generalisation,
     /// Fig. 6.
     pub fig6: Fig6,
     /// How they were made.
@@ -311,8 +342,21 @@ pub fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Results> {
     if let Some(az) = &p.autzen {
         worlds.push((az.display().to_string(), "roam".into()));
     }
-    let trainings = || p.block.iter().chain(p.bigmap.values()).chain(p.hood.values());
-    let named = |policy: &str| -> String { trainings().find(|t| t.policy() == policy).map_or_else(|| policy.to_string(), |t| format!("trained {}/{} s{}", t.world, t.route, t.seed)) };
+    let trainings = || p.block.iter().chain(p.bigmap.values()).chain(p.hood.values()).chain(std::iter::once(&p.generalist));
+    let named =
+        |policy: &str| -> String { trainings().find(|t| t.policy() == policy).map_or_else(|| policy.to_string(), |t| if t.world == "generalist" { format!("generalist s{}", t.seed) } else { format!("trained {}/{} s{}", t.world, t.route, t.seed) }) };
+    let suite: crate::suite::SuiteResult = serde_json::from_str(&std::fs::read_to_string(&p.suite).with_context(|| format!("{}: reading", p.suite.display()))?).with_context(|| format!("{}: not a suite result", p.suite.display()))?;
+    let generalisation = Generalisation {
+        episodes: suite.episodes,
+        seeds: suite.seeds.clone(),
+        policies: suite.cells.first().map(|c| c.reward_per_step.iter().map(|(n, _)| named(n)).collect()).unwrap_or_default(),
+        rows: suite.cells.iter().map(|c| GeneralisationRow { world: world_label(&c.world), route: c.route.clone(), reward: c.reward_per_step.iter().map(|x| x.1).collect(), of_oracle: c.of_oracle.iter().map(|x| x.1).collect() }).collect(),
+        summaries: suite
+            .summaries
+            .iter()
+            .map(|m| crate::suite::Summary { policy: named(&m.policy), worst_cell: world_label(m.worst_cell.split(" / ").next().unwrap_or("")) + " / " + m.worst_cell.split(" / ").nth(1).unwrap_or(""), ..m.clone() })
+            .collect(),
+    };
     for ((w, r, planner, tag), path) in &p.evals {
         if *tag != ne {
             continue;
@@ -352,6 +396,7 @@ pub fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Results> {
         table2,
         table3,
         oracle_gap: gaps,
+        generalisation,
         fig6: Fig6 { reward_curves: curves, behaviours, generalisation: general, autzen: p.autzen_note.clone() },
         meta: Meta {
             code_version: p.cache.version.clone(),
