@@ -168,6 +168,10 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
     // The world and route are checked (by a throwaway environment) before anything is made.
     let probe_cfg = job.config.clone().unwrap_or_default();
     probe_cfg.validate().map_err(AgentError::from)?;
+    if probe_cfg.mix.is_on() {
+        // The page shows the world the raters rate; a mix would fly others behind it.
+        return Err(RateError::Flag { flag: "--config", reason: "mix: a rating run films one world and route; leave [mix] out".into() });
+    }
     // The [rate] table, resolved into the run's config (so its config.toml says every
     // setting); a resumed run keeps its checkpoint's.
     let rate_cfg = RateConfig::from_train(&probe_cfg).map_err(AgentError::from)?;
