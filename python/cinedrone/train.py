@@ -30,13 +30,18 @@ def _config_file(config: Any, tmp: str) -> Optional[str]:
     raise CinedroneError(f"config: must be a path to a TOML file or a dict, got {type(config).__name__}")
 
 
-def train(world: str, route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None) -> str:
+def train(world: Optional[str], route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None, preset: Optional[str] = None) -> str:
     """Trains the DQN as ``cinedrone train`` does and returns the run directory (model,
-    resolved config, metrics.csv, reward curves). Ctrl-C stops it after the episode in
+    resolved config, metrics.csv, reward curves). ``preset="generalist"`` trains across
+    generated worlds (``world`` may then be None). Ctrl-C stops it after the episode in
     flight with its checkpoint saved (``resume=True`` continues it to the same model) and
     raises KeyboardInterrupt."""
     with tempfile.TemporaryDirectory() as tmp:
-        args = ["train", "--world", os.fspath(world), "--out", os.fspath(out), "--seed", str(int(seed))]
+        args = ["train", "--out", os.fspath(out), "--seed", str(int(seed))]
+        if world is not None:
+            args += ["--world", os.fspath(world)]
+        if preset is not None:
+            args += ["--preset", preset]
         if route is not None:
             args += ["--route", route]
         if episodes is not None:

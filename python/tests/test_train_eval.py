@@ -16,6 +16,13 @@ def test_train_then_evaluate(tmp_path):
     assert -1.0 <= rec["mean_reward_per_step"] <= 10.0
 
 
+def test_the_generalist_preset_trains_across_worlds(tmp_path):
+    out = tmp_path / "gen"
+    cinedrone.train(None, None, out, episodes=2, seed=1, preset="generalist", config={"agent": {"batch_size": 8}, "time": {"steps_per_episode": 2}})
+    written = open(os.path.join(out, "config.toml")).read()
+    assert "[mix]" in written and "mirror_replay = true" in written and "batch_size = 8" in written
+
+
 def test_callable_equals_builtin():
     # A Python policy that always films from behind scores exactly what `back` scores.
     builtin = cinedrone.evaluate("blockworld-train", "path", "back", episodes=3, seed=8)
