@@ -251,6 +251,10 @@ fn clips_are_served_with_range_requests_and_nothing_else_is() {
         assert!((code, n) == (200, len) || (code, n) == (206, 10), "{probe}: {code} {n} {head}");
         assert!(!head.contains("last-modified"), "{head}");
     }
+    // Several ranges at once: tower-http serves no multipart ranges, and says so (416) in
+    // the JSON error shape.
+    let (code, head, _) = get_raw(addr, "/clips/clip0.mp4", "Range: bytes=0-1,5-6\r\n");
+    assert!(code == 416 && head.contains("content-type: application/json"), "{head}");
     // A HEAD says the length without the bytes.
     let (code, head) = head_raw(addr, "/clips/clip0.mp4");
     assert!(code == 200 && head.contains(&format!("content-length: {len}")), "{head}");

@@ -277,9 +277,14 @@ async fn clip(State(st): State<Arc<AppState>>, Path(name): Path<String>, mut req
     if r.status().is_server_error() || r.status() == StatusCode::NOT_FOUND {
         return Err(ApiError::Internal(format!("file: {name}: could not be read")));
     }
+    let ok = r.status().is_success();
     let h = r.headers_mut();
     h.remove(header::LAST_MODIFIED);
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(mime));
+    // The bytes' type on 200 and 206; a refusal (416, a multipart range) stays text, which
+    // the error middleware turns into the JSON shape.
+    if ok {
+        h.insert(header::CONTENT_TYPE, HeaderValue::from_static(mime));
+    }
     h.insert(header::CACHE_CONTROL, HeaderValue::from_static("private, max-age=3600"));
     h.insert(header::REFERRER_POLICY, HeaderValue::from_static("no-referrer"));
     Ok(r)
