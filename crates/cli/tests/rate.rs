@@ -191,6 +191,13 @@ fn bad_reward_flags_and_rate_options_exit_2() {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("bad.toml: rate.window_s:"), "{err}");
+    // A rating run films one world: a [mix] is refused, not flown behind the raters' backs.
+    let mix = dir.path().join("mix.toml");
+    std::fs::write(&mix, "[mix]\nworlds = [\"bigmap@0-9\"]\n").unwrap();
+    let o = cinedrone(&["rate", "--world", "blockworld-train", "--bind", "127.0.0.1:0", "--out", out.to_str().unwrap(), "--config", mix.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("mix.toml: mix: a rating run films one world"), "{err}");
     for (flag, value, needle) in [("--speed", "0", "--speed"), ("--token", "short", "--token"), ("--route", "nowhere", "nowhere")] {
         let o = cinedrone(&["rate", "--world", "blockworld-train", "--bind", "127.0.0.1:0", "--out", out.to_str().unwrap(), flag, value]);
         assert_eq!(o.status.code(), Some(2), "{flag} {value}");
