@@ -11,7 +11,6 @@ use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{HeaderMap, header};
 use serde::de::{Deserialize, DeserializeOwned, Deserializer, MapAccess, SeqAccess, Visitor};
-use serde_json::{Map, Value};
 
 use crate::errors::ApiError;
 
@@ -38,7 +37,12 @@ pub fn parse<T: DeserializeOwned>(headers: &HeaderMap, body: &[u8]) -> Result<T,
         b"{}"
     } else {
         require_json(headers).map_err(ApiError::from)?;
-        object(body).map_err(ApiError::from)?;
+        unique_keys(body).map_err(ApiError::from)?;
+        // serde reads a struct from an array too, field by position: `[3, 5, "ana"]` would
+        // be a rating. Bodies are objects.
+        if body.iter().find(|b| !b.is_ascii_whitespace()) != Some(&b'{') {
+            return Err(ApiError::BadRequest("body: must be a JSON object".into()));
+        }
         body
     };
     serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body)).map_err(|e| ApiError::BadRequest(field_error(&e)))
@@ -98,15 +102,11 @@ pub fn require_json(headers: &HeaderMap) -> Result<(), BodyError> {
     }
 }
 
-/// The body as a JSON object; a repeated key at any depth is an error naming it.
-pub fn object(body: &[u8]) -> Result<Map<String, Value>, BodyError> {
+/// Refuses a body that is not JSON or repeats a key at any depth (naming it); whether it
+/// is an object of the right fields is the typed deserialisation's to say.
+pub fn unique_keys(body: &[u8]) -> Result<(), BodyError> {
     let mut de = serde_json::Deserializer::from_slice(body);
-    Unique::deserialize(&mut de).map_err(|e| BodyError::Bad(if e.to_string().starts_with("duplicate key") { format!("body: {e}") } else { format!("body: not JSON ({e})") }))?;
-    match serde_json::from_slice::<Value>(body) {
-        Ok(Value::Object(m)) => Ok(m),
-        Ok(_) => Err(BodyError::Bad("body: must be a JSON object".into())),
-        Err(e) => Err(BodyError::Bad(format!("body: not JSON ({e})"))),
-    }
+    Unique::deserialize(&mut de).and_then(|_| de.end()).map_err(|e| BodyError::Bad(if e.to_string().starts_with("duplicate key") { format!("body: {e}") } else { format!("body: not JSON ({e})") }))
 }
 
 /// A JSON value read only to find repeated keys.
@@ -166,11 +166,22 @@ mod tests {
 
     #[test]
     fn a_repeated_key_at_any_depth_is_refused_and_named() {
-        assert_eq!(object(br#"{"rater": "ana", "stars": 3, "rater": "bob"}"#), Err(BodyError::Bad("body: duplicate key \"rater\" at line 1 column 36".into())));
-        assert!(matches!(object(br#"{"comments": {"A": "x", "A": "y"}}"#), Err(BodyError::Bad(e)) if e.contains("duplicate key \"A\"")));
-        assert!(object(br#"{"order": ["A", "A"], "c": {"a": 1}, "d": {"a": 2}}"#).is_ok(), "repeated values and keys in different objects are fine");
-        assert!(matches!(object(b"[1]"), Err(BodyError::Bad(e)) if e.contains("must be a JSON object")));
-        assert!(matches!(object(b"{"), Err(BodyError::Bad(e)) if e.contains("not JSON")));
+        assert_eq!(unique_keys(br#"{"rater": "ana", "stars": 3, "rater": "bob"}"#), Err(BodyError::Bad("body: duplicate key \"rater\" at line 1 column 36".into())));
+        assert!(matches!(unique_keys(br#"{"comments": {"A": "x", "A": "y"}}"#), Err(BodyError::Bad(e)) if e.contains("duplicate key \"A\"")));
+        assert!(unique_keys(br#"{"order": ["A", "A"], "c": {"a": 1}, "d": {"a": 2}}"#).is_ok(), "repeated values and keys in different objects are fine");
+        assert!(matches!(unique_keys(b"{"), Err(BodyError::Bad(e)) if e.contains("not JSON")));
+        assert!(matches!(unique_keys(b"{} x"), Err(BodyError::Bad(e)) if e.contains("not JSON")), "trailing characters");
+        // A body that is JSON but not an object is refused by the typed read.
+        #[derive(Debug, serde::Deserialize)]
+        #[allow(dead_code)]
+        struct T {
+            a: u8,
+        }
+        let mut h = HeaderMap::new();
+        h.insert(header::CONTENT_TYPE, "application/json".parse().unwrap());
+        assert!(matches!(parse::<T>(&h, b"[1]"), Err(ApiError::BadRequest(e)) if e.starts_with("body: must be a JSON object")));
+        assert!(matches!(parse::<T>(&h, b" 7"), Err(ApiError::BadRequest(e)) if e.starts_with("body: must be a JSON object")));
+        assert_eq!(parse::<T>(&h, b" {\"a\": 2}").unwrap().a, 2);
     }
 
     #[test]

@@ -198,6 +198,8 @@ mod tests {
             (r#"{"step_id": 1, "stars": 3, "rater": "a", "extra": 1}"#, "extra"),
             (r#"{"step_id": 1, "stars": 3, "rater": "a", "rater": "b"}"#, "body"),
             ("[1, 2]", "body"),
+            // By position, serde would read it as a rating: bodies are objects.
+            (r#"[3, 5, "ana"]"#, "body"),
             ("not json", "body"),
         ] {
             let e = parse_rating(body).unwrap_err();
