@@ -10,6 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
+use cinedrone_reward::raters::Panel;
 use cinedrone_sim::{Config, ConfigError};
 use cinedrone_world::Range;
 use serde::{Deserialize, Serialize};
@@ -230,6 +231,11 @@ pub struct RatersConfig {
     /// Each rater's noise, the standard deviation of a Gaussian in stars: one value per rater,
     /// or one for all (default [0.5]; each within [0, 4]).
     pub noise: Vec<f64>,
+    /// The formula the panel judges by (default "a"; "b" is the second panel of
+    /// `cinedrone_reward::raters::quality_b`, with other preferences). Written only when not
+    /// "a", so older runs' configs keep their bytes.
+    #[serde(skip_serializing_if = "is_panel_a")]
+    pub panel: Panel,
     /// Seed of the raters' noise (default 0); the draws of rater k at a step are seeded from
     /// it, k, the episode and the step, so they do not depend on anything else in the run.
     pub seed: u64,
@@ -237,8 +243,12 @@ pub struct RatersConfig {
 
 impl Default for RatersConfig {
     fn default() -> Self {
-        RatersConfig { count: 3, bias: vec![0.0, 0.4, -0.4], noise: vec![0.5], seed: 0 }
+        RatersConfig { count: 3, bias: vec![0.0, 0.4, -0.4], noise: vec![0.5], panel: Panel::A, seed: 0 }
     }
+}
+
+fn is_panel_a(p: &Panel) -> bool {
+    *p == Panel::A
 }
 
 impl RatersConfig {
@@ -263,7 +273,7 @@ impl RatersConfig {
     /// Rater `k`'s bias and noise.
     pub fn rater(&self, k: usize) -> cinedrone_reward::raters::Rater {
         let pick = |l: &Vec<f64>| if l.len() == 1 { l[0] } else { l[k] };
-        cinedrone_reward::raters::Rater { bias: pick(&self.bias), noise: pick(&self.noise) }
+        cinedrone_reward::raters::Rater { panel: self.panel, bias: pick(&self.bias), noise: pick(&self.noise) }
     }
 }
 

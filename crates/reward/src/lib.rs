@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod model;
 pub mod raters;
 
 /// What the camera saw in one frame (10 Hz), as the reward needs it.

@@ -17,6 +17,11 @@
 //! standard deviation, round to the nearest star and clamp to 1–5. A step in which the drone
 //! crashed always gets 0 (the SPEC's collision rating), whatever the noise.
 //!
+//! A second panel, [`Panel::B`], judges by another formula (see [`quality_b`]): other
+//! preferences for angle and size, the worst moment of occlusion, longer holds. It exists so
+//! that a reward model can be tested against raters it was never designed around: the model's
+//! features are generic frame statistics, not panel A's three terms.
+//!
 //! **Invariant:** like the rest of this crate the model is pure: the noise is an argument (a
 //! standard normal draw the caller makes from its own seeded generator).
 
@@ -33,9 +38,42 @@ pub struct StepView<'a> {
     pub switch_180: bool,
 }
 
+/// Which formula a panel's raters judge a step by.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Panel {
+    /// Framing against θ_opt ± θ_tol, size in the reward's bounds, mean visibility; best
+    /// after 2 steps ([`quality`]).
+    #[default]
+    A,
+    /// Lower angles, a preferred size, the worst moment of occlusion; best after 3 steps
+    /// ([`quality_b`]).
+    B,
+}
+
+impl Panel {
+    /// The step's quality in [0, 1] by this panel's formula.
+    pub fn quality(self, cfg: &RewardConfig, step: &StepView) -> f64 {
+        match self {
+            Panel::A => quality(cfg, step),
+            Panel::B => quality_b(step),
+        }
+    }
+
+    /// Its name in config files (`a` or `b`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Panel::A => "a",
+            Panel::B => "b",
+        }
+    }
+}
+
 /// One emulated rater's temperament.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Rater {
+    /// The formula the rater judges by.
+    pub panel: Panel,
     /// Added to every opinion before rounding, in stars.
     pub bias: f64,
     /// Standard deviation of the rater's noise, in stars.
@@ -79,13 +117,60 @@ pub fn quality(cfg: &RewardConfig, step: &StepView) -> f64 {
     (per_frame * rhythm(step.count) * cut).clamp(0.0, 1.0)
 }
 
+/// Panel B's rhythm factor: a shot held 3 steps is best.
+pub fn rhythm_b(count: u32) -> f64 {
+    match count {
+        0 | 1 => 0.8,
+        2 => 0.95,
+        3 => 1.0,
+        4 => 0.9,
+        _ => 0.7,
+    }
+}
+
+/// Panel B's quality of a step in [0, 1], independent of the reward's config. Per frame:
+/// - angle: `exp(−½((θ − 12°)/10°)²)`, a lower camera than θ_opt and no hard tolerance;
+/// - size: `exp(−½(log10(pr / 0.7 %) / 0.3)²)`, a preferred size instead of bounds (an actor
+///   hidden entirely scores 0);
+///
+/// the frame score is `0.45·angle + 0.35·size`. The step adds `0.2·(1 − worst occlusion)`:
+/// one bad moment spoils the shot. The sum is scaled by [`rhythm_b`] and by 0.65 for a 180°
+/// switch.
+pub fn quality_b(step: &StepView) -> f64 {
+    if step.frames.is_empty() {
+        return 0.0;
+    }
+    let per_frame: f64 = step
+        .frames
+        .iter()
+        .map(|m| {
+            let angle = (-0.5 * ((m.tilt.to_degrees() - 12.0) / 10.0).powi(2)).exp();
+            let size = if m.presence > 0.0 { (-0.5 * ((m.presence / 0.007).log10() / 0.3).powi(2)).exp() } else { 0.0 };
+            0.45 * angle + 0.35 * size
+        })
+        .sum::<f64>()
+        / step.frames.len() as f64;
+    let worst = step.frames.iter().map(|m| m.occlusion).fold(0.0f64, f64::max).clamp(0.0, 1.0);
+    let cut = if step.switch_180 { 0.65 } else { 1.0 };
+    ((per_frame + 0.2 * (1.0 - worst)) * rhythm_b(step.count) * cut).clamp(0.0, 1.0)
+}
+
+/// The rater's opinion of the step in stars before noise and rounding, `1 + 4·quality +
+/// bias` clamped to 1–5; `None` for a crash (always 0 stars).
+pub fn opinion(cfg: &RewardConfig, step: &StepView, rater: &Rater) -> Option<f64> {
+    if step.frames.iter().any(|f| f.collision) {
+        return None;
+    }
+    Some((1.0 + 4.0 * rater.panel.quality(cfg, step) + rater.bias).clamp(1.0, 5.0))
+}
+
 /// The stars `rater` gives the step, with `normal` a standard normal draw: 0 for a crash,
 /// otherwise `round(1 + 4·quality + bias + noise·normal)` clamped to 1–5.
 pub fn stars(cfg: &RewardConfig, step: &StepView, rater: &Rater, normal: f64) -> u8 {
     if step.frames.iter().any(|f| f.collision) {
         return 0;
     }
-    let opinion = 1.0 + 4.0 * quality(cfg, step) + rater.bias + rater.noise * normal;
+    let opinion = 1.0 + 4.0 * rater.panel.quality(cfg, step) + rater.bias + rater.noise * normal;
     if opinion.is_nan() {
         return 1;
     }
@@ -106,7 +191,7 @@ mod tests {
         let frames = vec![frame(20.0, 0.01, 0.0); 60];
         let view = StepView { frames: &frames, count: 2, switch_180: false };
         assert!((quality(&cfg, &view) - 1.0).abs() < 1e-12);
-        let calm = Rater { bias: 0.0, noise: 0.0 };
+        let calm = Rater { panel: Panel::A, bias: 0.0, noise: 0.0 };
         assert_eq!(stars(&cfg, &view, &calm, 0.0), 5);
         // A cut after one step: 0.85 → 1 + 3.4 = 4.4 → 4 stars.
         let view1 = StepView { count: 1, ..view };
@@ -115,7 +200,7 @@ mod tests {
         // Across the line of action: 0.85·0.8 = 0.68 → 3.72 → 4; with a −0.3 bias → 3.
         let flip = StepView { switch_180: true, ..view1 };
         assert!((quality(&cfg, &flip) - 0.68).abs() < 1e-12);
-        assert_eq!(stars(&cfg, &flip, &Rater { bias: -0.3, noise: 0.0 }, 0.0), 3);
+        assert_eq!(stars(&cfg, &flip, &Rater { panel: Panel::A, bias: -0.3, noise: 0.0 }, 0.0), 3);
     }
 
     #[test]
@@ -130,7 +215,30 @@ mod tests {
         let frames = vec![frame(80.0, 0.0, 1.0); 10];
         let view = StepView { frames: &frames, count: 6, switch_180: true };
         assert_eq!(quality(&cfg, &view), 0.0);
-        assert_eq!(stars(&cfg, &view, &Rater { bias: -2.0, noise: 1.0 }, -3.0), 1);
+        assert_eq!(stars(&cfg, &view, &Rater { panel: Panel::A, bias: -2.0, noise: 1.0 }, -3.0), 1);
+    }
+
+    #[test]
+    fn panel_b_by_hand() {
+        let cfg = RewardConfig::default();
+        // 12° and 0.7 % are panel B's ideal: 0.45 + 0.35 + 0.2 = 1 per frame, held 3 steps.
+        let frames = vec![frame(12.0, 0.007, 0.0); 20];
+        let view = StepView { frames: &frames, count: 3, switch_180: false };
+        assert!((Panel::B.quality(&cfg, &view) - 1.0).abs() < 1e-12);
+        // Panel A sees the same step as 8° off θ_opt and held one step too long.
+        assert!((Panel::A.quality(&cfg, &view) - (0.5 * (1.0 - 8.0 / 15.0) + 0.5) * 0.9).abs() < 1e-12);
+        // A cut after one step across the line: 0.8 · 0.65.
+        let flip = StepView { count: 1, switch_180: true, ..view };
+        assert!((quality_b(&flip) - 0.52).abs() < 1e-12);
+        // Twice the size on the log scale (0.3 decades): size exp(-1/2); one frame half
+        // hidden costs 0.2 · 0.5 for the whole step.
+        let mut frames = vec![frame(12.0, 0.007 * 10f64.powf(0.3), 0.0); 20];
+        frames[7].occlusion = 0.5;
+        let q = quality_b(&StepView { frames: &frames, count: 3, switch_180: false });
+        assert!((q - (0.45 + 0.35 * (-0.5f64).exp() + 0.1)).abs() < 1e-12, "{q}");
+        let b = Rater { panel: Panel::B, bias: 0.3, noise: 0.0 };
+        assert_eq!(opinion(&cfg, &view, &b), Some(5.0));
+        assert!((opinion(&cfg, &flip, &b).unwrap() - (1.0 + 4.0 * 0.52 + 0.3)).abs() < 1e-12);
     }
 
     #[test]
@@ -140,7 +248,7 @@ mod tests {
         frames[29].collision = true;
         let view = StepView { frames: &frames, count: 2, switch_180: false };
         for normal in [-5.0, 0.0, 5.0] {
-            assert_eq!(stars(&cfg, &view, &Rater { bias: 2.0, noise: 1.0 }, normal), 0);
+            assert_eq!(stars(&cfg, &view, &Rater { panel: Panel::A, bias: 2.0, noise: 1.0 }, normal), 0);
         }
     }
 
@@ -149,8 +257,8 @@ mod tests {
         let cfg = RewardConfig::default();
         let frames = vec![frame(20.0, 0.01, 0.0); 10];
         let view = StepView { frames: &frames, count: 1, switch_180: false }; // opinion 4.4
-        assert_eq!(stars(&cfg, &view, &Rater { bias: 0.4, noise: 0.0 }, 0.0), 5);
-        assert_eq!(stars(&cfg, &view, &Rater { bias: 0.0, noise: 0.5 }, -2.0), 3);
-        assert_eq!(stars(&cfg, &view, &Rater { bias: 0.0, noise: 0.5 }, 10.0), 5);
+        assert_eq!(stars(&cfg, &view, &Rater { panel: Panel::A, bias: 0.4, noise: 0.0 }, 0.0), 5);
+        assert_eq!(stars(&cfg, &view, &Rater { panel: Panel::A, bias: 0.0, noise: 0.5 }, -2.0), 3);
+        assert_eq!(stars(&cfg, &view, &Rater { panel: Panel::A, bias: 0.0, noise: 0.5 }, 10.0), 5);
     }
 }
