@@ -84,8 +84,13 @@ pub struct AgentConfig {
     /// Where the step reward comes from (default "handcrafted"): "handcrafted" (the paper's
     /// Eq. 1–5), "raters" (the synthetic rater panel of `[raters]`, `train --reward raters`)
     /// or "human" (live star ratings, set by `cinedrone rate`). Algorithm 1 and every other
-    /// value here are the same whichever it is.
+    /// value here are the same whichever it is. "model" is a fitted reward model
+    /// (`reward_model`, `train --reward model:RM`).
     pub reward_source: RewardSourceKind,
+    /// The reward model file of `reward_source = "model"` (`cinedrone reward fit --out RM`);
+    /// absent otherwise (default absent).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reward_model: Option<String>,
 
     // --- bookkeeping ------------------------------------------------------------------
     /// A resumable checkpoint is written after every this many episodes (default 25).
@@ -124,6 +129,7 @@ impl Default for AgentConfig {
             max_batches_per_update: 0,
             mirror_replay: false,
             reward_source: RewardSourceKind::Handcrafted,
+            reward_model: None,
             checkpoint_every_episodes: 25,
             curve_episodes_per_point: 30,
             flush_denormals: true,
@@ -167,6 +173,12 @@ impl AgentConfig {
                 return err(field, "must be at least 1".into());
             }
         }
+        match (self.reward_source, &self.reward_model) {
+            (RewardSourceKind::Model, None) => return err("reward_model", "reward_source = \"model\" needs the model's file (reward_model = \"RM\", or --reward model:RM)".into()),
+            (RewardSourceKind::Model, Some(p)) if p.trim().is_empty() => return err("reward_model", "must name a file".into()),
+            (k, Some(_)) if k != RewardSourceKind::Model => return err("reward_model", format!("is only read with reward_source = \"model\", not \"{}\"", k.name())),
+            _ => {}
+        }
         if self.replay_capacity > 10_000_000 {
             return err("replay_capacity", format!("must be at most 10000000, got {}", self.replay_capacity));
         }
@@ -195,6 +207,8 @@ pub enum RewardSourceKind {
     Raters,
     /// Live ratings from people (`cinedrone rate`).
     Human,
+    /// A fitted reward model (`[agent] reward_model`).
+    Model,
 }
 
 impl RewardSourceKind {
@@ -204,6 +218,7 @@ impl RewardSourceKind {
             RewardSourceKind::Handcrafted => "handcrafted",
             RewardSourceKind::Raters => "raters",
             RewardSourceKind::Human => "human",
+            RewardSourceKind::Model => "model",
         }
     }
     /// Parses a name.
@@ -212,7 +227,8 @@ impl RewardSourceKind {
             "handcrafted" => Ok(RewardSourceKind::Handcrafted),
             "raters" => Ok(RewardSourceKind::Raters),
             "human" => Ok(RewardSourceKind::Human),
-            _ => Err(format!("unknown reward source '{s}' (handcrafted, raters, human)")),
+            "model" => Ok(RewardSourceKind::Model),
+            _ => Err(format!("unknown reward source '{s}' (handcrafted, raters, human, model)")),
         }
     }
 }
@@ -292,6 +308,8 @@ pub struct TrainConfig {
     pub rate: toml::Table,
     /// Training across many worlds (`[mix]`); off by default.
     pub mix: crate::mix::MixConfig,
+    /// Asking raters only where a reward model is unsure (`[assist]`); off by default.
+    pub assist: crate::assist::AssistConfig,
 }
 
 /// Reads table `name` of `table` (removing it) into `T`, with errors that name the key.
@@ -338,11 +356,13 @@ impl TrainConfig {
         let raters: RatersConfig = take_table(&mut table, "raters", path)?;
         let rate: toml::Table = take_table(&mut table, "rate", path)?;
         let mix: crate::mix::MixConfig = take_table(&mut table, "mix", path)?;
+        let assist: crate::assist::AssistConfig = take_table(&mut table, "assist", path)?;
         agent.validate().map_err(with_path)?;
+        assist.validate(agent.reward_source).map_err(with_path)?;
         raters.validate().map_err(with_path)?;
         mix.validate().map_err(with_path)?;
         let sim = if table.is_empty() { Config::default() } else { Config::from_toml(&toml::to_string(&table).expect("a TOML table serialises"), path)? };
-        Ok(TrainConfig { sim, agent, raters, rate, mix })
+        Ok(TrainConfig { sim, agent, raters, rate, mix, assist })
     }
 
     /// Reads and checks a training config file.
@@ -363,6 +383,9 @@ impl TrainConfig {
         if self.mix.is_on() {
             text.push_str(&format!("\n[mix]\n{}", toml::to_string(&self.mix).expect("a mix config always serialises")));
         }
+        if self.assist.is_on() {
+            text.push_str(&format!("\n{}", toml::to_string(&AssistTable { assist: &self.assist }).expect("an assist config always serialises")));
+        }
         text
     }
 
@@ -371,8 +394,15 @@ impl TrainConfig {
         self.sim.validate()?;
         self.agent.validate()?;
         self.raters.validate()?;
+        self.assist.validate(self.agent.reward_source)?;
         self.mix.validate()
     }
+}
+
+/// `[assist]` with its nested `[assist.model]`, for `to_toml`.
+#[derive(Serialize)]
+struct AssistTable<'a> {
+    assist: &'a crate::assist::AssistConfig,
 }
 
 /// Where a training run's files live, relative to its output directory.
@@ -394,7 +424,7 @@ pub mod files {
     pub const LOCK: &str = ".lock";
     /// The files a run writes atomically, whose `.NAME.PID.tmp` scratch files a run killed
     /// mid-write leaves behind (the next run removes them).
-    pub const WRITTEN: [&str; 6] = [MODEL, CONFIG, METRICS, CHECKPOINT, CURVE_SVG, CURVE_PNG];
+    pub const WRITTEN: [&str; 8] = [MODEL, CONFIG, METRICS, CHECKPOINT, CURVE_SVG, CURVE_PNG, crate::assist::files::MODEL, crate::assist::files::DECISIONS];
 }
 
 /// `dir/name`.

@@ -12,6 +12,8 @@
 //! - [`policy`]: [`DqnPolicy`], the trained greedy policy for `cinedrone eval`;
 //! - [`reward_source`]: where step rewards come from (hand-crafted, synthetic raters, or
 //!   people through `cinedrone rate`);
+//! - [`assist`]: a fitted reward model as the reward (`--reward model:RM`), and the loop that
+//!   asks raters only where the model is unsure (`[assist]`);
 //! - [`log`]: what each episode gave, `metrics.csv` and the reward curve's points;
 //! - [`run`]: a whole training run in a directory, as `cinedrone train` does it;
 //! - [`mix`]: training across many generated worlds (`[mix]`), drawn per slot of episodes;
@@ -20,6 +22,7 @@
 //!
 //! Everything runs on burn's Flex CPU backend on one thread and is deterministic for a seed.
 
+pub mod assist;
 pub mod checkpoint;
 pub mod config;
 pub mod denormals;

@@ -90,9 +90,18 @@ pub type SourceFactory<'s> = dyn FnMut(&SourceContext) -> Result<Box<dyn RewardS
 /// The reward source of a `cinedrone train` run: the hand-crafted reward, or the synthetic
 /// raters; live human ratings need the web server of `cinedrone rate`.
 pub fn builtin_source(ctx: &SourceContext) -> Result<Box<dyn RewardSource>, AgentError> {
-    match ctx.config.agent.reward_source {
+    let cfg = ctx.config;
+    if cfg.assist.is_on() && ctx.episodes_done > 0 {
+        return Err(AgentError::Config(cinedrone_sim::ConfigError { path: None, field: "assist".into(), reason: "an assisted training run cannot be resumed yet: start it again into a new --out".into() }));
+    }
+    match cfg.agent.reward_source {
         RewardSourceKind::Handcrafted => Ok(Box::new(Handcrafted)),
-        RewardSourceKind::Raters => Ok(Box::new(SyntheticRaters::new(&ctx.config.raters, &ctx.config.sim.reward))),
+        RewardSourceKind::Raters if cfg.assist.is_on() => {
+            let panel = Box::new(SyntheticRaters::new(&cfg.raters, &cfg.sim.reward));
+            Ok(Box::new(crate::assist::Assisted::new(&cfg.assist, &cfg.sim.reward, panel, ctx.episodes, cfg.sim.time.steps_per_episode).recording_into(ctx.out)))
+        }
+        RewardSourceKind::Raters => Ok(Box::new(SyntheticRaters::new(&cfg.raters, &cfg.sim.reward))),
+        RewardSourceKind::Model => Ok(Box::new(crate::assist::ModelReward::open(Path::new(cfg.agent.reward_model.as_deref().unwrap_or_default()))?)),
         RewardSourceKind::Human => Err(AgentError::Config(cinedrone_sim::ConfigError { path: None, field: "agent.reward_source".into(), reason: "\"human\" needs people rating live: run `cinedrone rate` (train takes handcrafted or raters)".into() })),
     }
 }

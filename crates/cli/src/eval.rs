@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Result;
-use cinedrone_sim::{EvalRecord, evaluate};
+use cinedrone_sim::EvalRecord;
+use cinedrone_sim::eval::evaluate_runs;
 use clap::Args;
 
 use crate::common::{SceneArgs, load_world, make_env, policy_factory, progress};
@@ -30,6 +31,21 @@ pub struct EvalArgs {
     /// Also write the record(s) to this JSON file, and the resolved config beside it.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also score every policy by a synthetic rater panel's noise-free opinion (field
+    /// `panel_reward_per_step`: the raters' mean opinion before noise and rounding, mapped
+    /// to a reward, −1 for a crash): `a` (the default [raters] panel), `b` (the second panel,
+    /// presets/panel-b.toml) or a config file with a [raters] table.
+    #[arg(long)]
+    panel: Option<String>,
+}
+
+/// The [raters] panel `--panel` names.
+pub fn panel_config(arg: &str) -> Result<cinedrone_agent::config::RatersConfig> {
+    Ok(match arg {
+        "a" => cinedrone_agent::config::RatersConfig::default(),
+        "b" => cinedrone_agent::TrainConfig::from_toml(crate::reward::PANEL_B, None)?.raters,
+        path => cinedrone_agent::TrainConfig::from_file(std::path::Path::new(path))?.raters,
+    })
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -38,8 +54,19 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let cfg = a.scene.config()?;
     let config_toml = cfg.to_toml();
     let policies = policy_list(&a.policy)?;
-    let (records, secs) = evaluate_policies(world, cfg, a.scene.route.as_deref(), &policies, a.episodes, a.seed, true)?;
-    let json = if records.len() == 1 { serde_json::to_string(&records[0])? } else { serde_json::to_string(&serde_json::json!({ "records": records }))? };
+    let panel = a.panel.as_deref().map(panel_config).transpose().map_err(|e| e.context(format!("--panel {}", a.panel.as_deref().unwrap_or_default())))?;
+    let reward_cfg = cfg.reward.clone();
+    let (records, secs, runs) = evaluate_policies_runs(world, cfg, a.scene.route.as_deref(), &policies, a.episodes, a.seed, true)?;
+    let mut values: Vec<serde_json::Value> = records.iter().map(serde_json::to_value).collect::<Result<_, _>>()?;
+    let mut panel_scores = vec![];
+    if let Some(p) = &panel {
+        for (v, r) in values.iter_mut().zip(&runs) {
+            let score = crate::reward::panel_reward_per_step(p, &reward_cfg, r);
+            v["panel_reward_per_step"] = serde_json::json!(score);
+            panel_scores.push(score);
+        }
+    }
+    let json = if values.len() == 1 { serde_json::to_string(&values[0])? } else { serde_json::to_string(&serde_json::json!({ "records": values }))? };
     if let Some(out) = &a.out {
         // The record and its config as a unit: both files or neither.
         use std::io::Write;
@@ -52,6 +79,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         println!("{json}");
     } else {
         print_table(&records, &secs);
+        for (r, p) in records.iter().zip(&panel_scores) {
+            println!("{:<10} panel opinion/step {p:+.4} (synthetic panel {})", r.policy, a.panel.as_deref().unwrap_or_default());
+        }
     }
     Ok(())
 }
@@ -60,21 +90,29 @@ pub fn run(a: EvalArgs) -> Result<()> {
 /// them (the Python package's `evaluate` calls this too), with each policy's wall seconds;
 /// `bars` draws a progress bar per policy.
 pub fn evaluate_policies(world: cinedrone_world::World, cfg: cinedrone_sim::Config, route: Option<&str>, policies: &[&str], episodes: usize, seed: u64, bars: bool) -> Result<(Vec<EvalRecord>, Vec<f64>)> {
+    let (records, secs, _) = evaluate_policies_runs(world, cfg, route, policies, episodes, seed, bars)?;
+    Ok((records, secs))
+}
+
+/// [`evaluate_policies`] with every policy's episodes as flown.
+pub fn evaluate_policies_runs(world: cinedrone_world::World, cfg: cinedrone_sim::Config, route: Option<&str>, policies: &[&str], episodes: usize, seed: u64, bars: bool) -> Result<(Vec<EvalRecord>, Vec<f64>, Vec<Vec<Vec<cinedrone_sim::StepInfo>>>)> {
     anyhow::ensure!(episodes >= 1, "--episodes: must be at least 1");
     let world_name = world.name.clone();
     let env = make_env(world, cfg, route)?;
     let factories = policies.iter().map(|p| policy_factory(p)).collect::<Result<Vec<_>>>()?;
     let mut records = vec![];
     let mut secs = vec![];
+    let mut all_runs = vec![];
     for (name, make) in policies.iter().zip(&factories) {
         let pb = if bars { progress(episodes as u64, name) } else { indicatif::ProgressBar::hidden() };
         let t = Instant::now();
-        let rec = evaluate(&env, &world_name, name, make.as_ref(), episodes, seed, &|| pb.inc(1));
+        let (rec, runs) = evaluate_runs(&env, &world_name, name, make.as_ref(), episodes, seed, &|| pb.inc(1));
         pb.finish_and_clear();
         secs.push(t.elapsed().as_secs_f64());
         records.push(rec);
+        all_runs.push(runs);
     }
-    Ok((records, secs))
+    Ok((records, secs, all_runs))
 }
 
 fn print_table(records: &[EvalRecord], secs: &[f64]) {

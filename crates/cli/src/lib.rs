@@ -16,6 +16,9 @@ pub mod maps;
 #[cfg(feature = "web")]
 pub mod rate;
 pub mod reproduce;
+pub mod reward;
+#[cfg(feature = "web")]
+pub mod reward_fit;
 #[cfg(feature = "web")]
 pub mod study;
 pub mod suite;
@@ -58,6 +61,10 @@ pub enum Cmd {
     /// the unattended timeout and its fallback.
     #[cfg(feature = "web")]
     Rate(rate::RateArgs),
+    /// Reward models learnt from people: fit one to star ratings and study rankings
+    /// (`reward fit`), or measure policy quality against the number of ratings asked
+    /// (`reward curve`).
+    Reward(reward::RewardArgs),
     /// Measure the speed of the simulator, the planner, the camera renderer or the DQN.
     Bench(bench::BenchArgs),
     /// Film one episode as the drone's camera sees it: an MP4, a GIF or a folder of PNG frames.
@@ -122,6 +129,7 @@ pub fn run_with(cli: Cli, stop: &(dyn Fn() -> bool + Sync)) -> anyhow::Result<()
         Cmd::Train(a) => train::run(a, stop),
         #[cfg(feature = "web")]
         Cmd::Rate(a) => rate::run(a),
+        Cmd::Reward(a) => reward::run(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Film(a) => film::run(a),
         Cmd::Snapshot(a) => film::snapshot(a),

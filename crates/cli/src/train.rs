@@ -161,28 +161,72 @@ impl RunArgs {
 pub struct TrainArgs {
     #[command(flatten)]
     run: RunArgs,
-    /// Reward source: handcrafted (the paper's Eq. 1-5) or raters (the synthetic rater panel
-    /// of the config's [raters] table; labelled synthetic). Default from the config:
-    /// handcrafted. Live human ratings: `cinedrone rate`.
+    /// Reward source: handcrafted (the paper's Eq. 1-5), raters (the synthetic rater panel
+    /// of the config's [raters] table; labelled synthetic) or model:RM (a reward model file
+    /// from `cinedrone reward fit`). Default from the config: handcrafted. Live human
+    /// ratings: `cinedrone rate`.
     #[arg(long)]
     reward: Option<String>,
+    /// Ask the raters only where a reward model is unsure, and let the model reward the
+    /// other steps (the config's [assist] table; needs --reward raters). Writes
+    /// DIR/reward_model.json and DIR/assist.csv.
+    #[arg(long)]
+    assist: bool,
+    /// With --assist: most steps the raters are asked to rate.
+    #[arg(long, requires = "assist")]
+    budget: Option<usize>,
+    /// With --assist: which steps to ask, `uncertain` (the model's doubt) or `random`.
+    #[arg(long, requires = "assist")]
+    query: Option<String>,
     /// A named setup of world, route, episodes and config: `paper` (the paper's DQN on its
     /// training map) or `generalist` (many generated worlds, for worlds never seen).
     #[arg(long)]
     preset: Option<String>,
 }
 
+/// `--reward NAME` or `--reward model:RM`: the source, and the model file of the latter.
+pub fn parse_reward(r: Option<&str>) -> Result<(Option<RewardSourceKind>, Option<String>)> {
+    let Some(r) = r else { return Ok((None, None)) };
+    if let Some(path) = r.strip_prefix("model:") {
+        anyhow::ensure!(!path.is_empty(), "--reward model:RM: name the reward model's file after `model:`");
+        // Read it now, so a bad file is refused before the run directory is made.
+        cinedrone_agent::assist::load_model(std::path::Path::new(path)).with_context(|| format!("--reward {r}"))?;
+        return Ok((Some(RewardSourceKind::Model), Some(path.to_string())));
+    }
+    match RewardSourceKind::parse(r).map_err(|e| anyhow::anyhow!("--reward: {e}"))? {
+        RewardSourceKind::Human => anyhow::bail!("--reward human: live ratings need people watching; run `cinedrone rate`"),
+        RewardSourceKind::Model => anyhow::bail!("--reward model: name the file, as --reward model:RM"),
+        k => Ok((Some(k), None)),
+    }
+}
+
 pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
-    let reward = match &args.reward {
-        Some(r) => match RewardSourceKind::parse(r).map_err(|e| anyhow::anyhow!("--reward: {e}"))? {
-            RewardSourceKind::Human => anyhow::bail!("--reward human: live ratings need people watching; run `cinedrone rate`"),
-            k => Some(k),
-        },
-        None => None,
-    };
+    let (reward, model_file) = parse_reward(args.reward.as_deref())?;
     let a = &args.run;
     let preset = args.preset.as_deref().map(preset).transpose()?;
-    let resolved = a.resolve(reward, preset)?;
+    let mut resolved = a.resolve(reward, preset)?;
+    if let Some(cfg) = resolved.config.as_mut() {
+        if let Some(f) = &model_file {
+            cfg.agent.reward_model = Some(f.clone());
+        }
+    }
+    if args.assist {
+        let cfg = resolved.config.get_or_insert_with(TrainConfig::default);
+        anyhow::ensure!(cfg.agent.reward_source == RewardSourceKind::Raters, "--assist asks raters: it needs --reward raters (people: `cinedrone rate --assist`)");
+        if let Some(b) = args.budget {
+            anyhow::ensure!(b >= 1, "--budget: must be at least 1 rating");
+            cfg.assist.budget = b;
+        }
+        anyhow::ensure!(cfg.assist.budget >= 1, "--assist needs --budget N (or [assist] budget in the config)");
+        if let Some(q) = &args.query {
+            cfg.assist.query = match q.as_str() {
+                "uncertain" => cinedrone_agent::assist::Query::Uncertain,
+                "random" => cinedrone_agent::assist::Query::Random,
+                _ => anyhow::bail!("--query {q}: must be `uncertain` or `random`"),
+            };
+        }
+        cfg.validate()?;
+    }
     let (world_name, route, episodes) = (resolved.world.name.clone(), resolved.route.clone(), resolved.episodes);
     let mix = resolved.config.as_ref().is_some_and(|c| c.mix.is_on());
     let pb = ProgressBar::new(episodes);

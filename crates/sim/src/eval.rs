@@ -117,6 +117,12 @@ fn clearance_bin(c: f64) -> usize {
 /// Evaluates the policies `make_policy` builds (one per episode, so episodes can run in
 /// parallel) over `episodes` episodes. `on_episode` is called as each one finishes.
 pub fn evaluate(template: &Env, world: &str, policy_name: &str, make_policy: &(dyn Fn() -> Box<dyn Policy> + Sync), episodes: usize, seed: u64, on_episode: &(dyn Fn() + Sync)) -> EvalRecord {
+    evaluate_runs(template, world, policy_name, make_policy, episodes, seed, on_episode).0
+}
+
+/// [`evaluate`], also returning every episode's steps (to score them another way: a rater
+/// panel's opinion, say).
+pub fn evaluate_runs(template: &Env, world: &str, policy_name: &str, make_policy: &(dyn Fn() -> Box<dyn Policy> + Sync), episodes: usize, seed: u64, on_episode: &(dyn Fn() + Sync)) -> (EvalRecord, Vec<Vec<StepInfo>>) {
     let runs: Vec<Vec<StepInfo>> = (0..episodes as u64)
         .into_par_iter()
         .map(|i| {
@@ -127,7 +133,7 @@ pub fn evaluate(template: &Env, world: &str, policy_name: &str, make_policy: &(d
             steps
         })
         .collect();
-    summarize(template, world, policy_name, &runs, seed)
+    (summarize(template, world, policy_name, &runs, seed), runs)
 }
 
 /// Mean and population standard deviation of `v`; (0, 0) for none.

@@ -56,6 +56,8 @@ CREATE TABLE IF NOT EXISTS steps (
     opened_at REAL,
     closed_at REAL,
     close_reason TEXT,
+    switch_180 INTEGER,
+    metrics TEXT,
     UNIQUE (episode, step)
 );
 CREATE TABLE IF NOT EXISTS ratings (
@@ -102,6 +104,95 @@ pub struct NewStep<'a> {
     pub reward: cinedrone_reward::RewardBreakdown,
     /// Frames of the step in the episode: [start, end).
     pub frames: (u64, u64),
+    /// Whether the shot changed by 180°.
+    pub switch_180: bool,
+    /// What the camera saw in each frame (for fitting a reward model: `reward fit`).
+    pub metrics: &'a [cinedrone_reward::FrameMetrics],
+}
+
+/// The columns a database made before reward models lacks, added when it is opened.
+const ADDED_COLUMNS: [(&str, &str); 2] = [("switch_180", "INTEGER"), ("metrics", "TEXT")];
+
+/// A step's frame metrics as stored: `[[tilt, presence, occlusion, collision], ...]`.
+pub fn metrics_json(m: &[cinedrone_reward::FrameMetrics]) -> String {
+    let rows: Vec<serde_json::Value> = m.iter().map(|f| serde_json::json!([f.tilt, f.presence, f.occlusion, f.collision as u8])).collect();
+    serde_json::Value::Array(rows).to_string()
+}
+
+/// Reads [`metrics_json`] back.
+pub fn parse_metrics(text: &str) -> Result<Vec<cinedrone_reward::FrameMetrics>, String> {
+    let rows: Vec<(f64, f64, f64, u8)> = serde_json::from_str(text).map_err(|e| format!("frame metrics are not [[tilt, presence, occlusion, collision], ...]: {e}"))?;
+    Ok(rows.into_iter().map(|(tilt, presence, occlusion, c)| cinedrone_reward::FrameMetrics { tilt, presence, occlusion, collision: c != 0 }).collect())
+}
+
+/// A rated step as a reward model is fitted to it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RatedRow {
+    /// Episode.
+    pub episode: u64,
+    /// Step in the episode.
+    pub step: u32,
+    /// Shot flown and the one before.
+    pub shot: String,
+    pub prev_shot: String,
+    /// Repetition count.
+    pub count: u32,
+    /// Whether it switched by 180°.
+    pub switch_180: bool,
+    /// Its frames' metrics.
+    pub metrics: Vec<cinedrone_reward::FrameMetrics>,
+    /// Every rating's stars.
+    pub stars: Vec<u8>,
+}
+
+/// The rated steps of the rating database at `path` (which is only read): every step with
+/// at least one rating, with its frames. Steps recorded before frames were stored are left
+/// out and counted in the second value.
+pub fn read_rated_steps(path: &Path) -> Result<(Vec<RatedRow>, usize), RateError> {
+    use rusqlite::OpenFlags;
+    let sq = |source| RateError::Sqlite { path: path.to_path_buf(), source };
+    if !path.is_file() {
+        return Err(RateError::File { path: path.to_path_buf(), source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such ratings database") });
+    }
+    let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_NO_MUTEX).map_err(sq)?;
+    let tables: Vec<String> = conn.prepare("SELECT name FROM sqlite_master WHERE type = 'table'").and_then(|mut st| st.query_map([], |r| r.get(0))?.collect()).map_err(sq)?;
+    if !(tables.iter().any(|t| t == "steps") && tables.iter().any(|t| t == "ratings")) {
+        return Err(RateError::Inconsistent { path: path.to_path_buf(), reason: "not a ratings database of `cinedrone rate` (it has no steps and ratings tables)".into() });
+    }
+    let cols: Vec<String> = conn.prepare("SELECT name FROM pragma_table_info('steps')").and_then(|mut st| st.query_map([], |r| r.get(0))?.collect()).map_err(sq)?;
+    let has = |c: &str| cols.iter().any(|x| x == c);
+    let select = if has("metrics") && has("switch_180") { "s.switch_180, s.metrics" } else { "NULL, NULL" };
+    let sql = format!("SELECT s.id, s.episode, s.step, s.shot, s.prev_shot, s.count, {select}, r.stars FROM steps s JOIN ratings r ON r.step_id = s.id ORDER BY s.id, r.id");
+    let mut st = conn.prepare(&sql).map_err(sq)?;
+    let rows = st
+        .query_map([], |r| {
+            Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)? as u64, r.get::<_, u32>(2)?, r.get::<_, String>(3)?, r.get::<_, String>(4)?, r.get::<_, u32>(5)?, r.get::<_, Option<i64>>(6)?, r.get::<_, Option<String>>(7)?, r.get::<_, i64>(8)?))
+        })
+        .map_err(sq)?;
+    let mut out: Vec<RatedRow> = vec![];
+    let mut last_id = None;
+    let mut without = 0;
+    for row in rows {
+        let (id, episode, step, shot, prev_shot, count, switch, metrics, stars) = row.map_err(sq)?;
+        if !(0..=5).contains(&stars) {
+            return Err(RateError::Inconsistent { path: path.to_path_buf(), reason: format!("step {id}: a rating of {stars} stars (0-5)") });
+        }
+        if last_id == Some(id) {
+            if let Some(r) = out.last_mut() {
+                r.stars.push(stars as u8);
+            }
+            continue;
+        }
+        last_id = Some(id);
+        let (Some(switch), Some(metrics)) = (switch, metrics) else {
+            without += 1;
+            continue;
+        };
+        let metrics = parse_metrics(&metrics).map_err(|reason| RateError::Inconsistent { path: path.to_path_buf(), reason: format!("step {id}: {reason}") })?;
+        out.push(RatedRow { episode, step, shot, prev_shot, count, switch_180: switch != 0, metrics, stars: vec![stars as u8] });
+    }
+    // Steps without metrics were counted once per rating above only at their first row.
+    Ok((out, without))
 }
 
 /// The database.
@@ -123,6 +214,13 @@ impl Db {
         db.conn.pragma_update(None, "synchronous", "FULL").map_err(|e| db.err(e))?;
         db.conn.pragma_update(None, "foreign_keys", "ON").map_err(|e| db.err(e))?;
         db.conn.execute_batch(SCHEMA).map_err(|e| db.err(e))?;
+        // A database from before reward models gains the new (nullable) columns.
+        let cols: Vec<String> = db.conn.prepare("SELECT name FROM pragma_table_info('steps')").and_then(|mut st| st.query_map([], |r| r.get(0))?.collect()).map_err(|e| db.err(e))?;
+        for (name, ty) in ADDED_COLUMNS {
+            if !cols.iter().any(|c| c == name) {
+                db.conn.execute_batch(&format!("ALTER TABLE steps ADD COLUMN {name} {ty}")).map_err(|e| db.err(e))?;
+            }
+        }
         Ok(db)
     }
 
@@ -185,9 +283,24 @@ impl Db {
     pub fn insert_step(&self, s: &NewStep) -> Result<i64, RateError> {
         self.conn
             .execute(
-                "INSERT INTO steps (episode, step, shot, prev_shot, count, handcrafted, r_avg, alpha, r_discounted, collided, frame_start, frame_end, status)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, 'playing')",
-                params![s.episode as i64, s.step, s.shot, s.prev_shot, s.count, s.reward.total, s.reward.r_avg, s.reward.alpha, s.reward.r_discounted, s.reward.collided as i64, s.frames.0 as i64, s.frames.1 as i64],
+                "INSERT INTO steps (episode, step, shot, prev_shot, count, handcrafted, r_avg, alpha, r_discounted, collided, frame_start, frame_end, status, switch_180, metrics)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, 'playing', ?13, ?14)",
+                params![
+                    s.episode as i64,
+                    s.step,
+                    s.shot,
+                    s.prev_shot,
+                    s.count,
+                    s.reward.total,
+                    s.reward.r_avg,
+                    s.reward.alpha,
+                    s.reward.r_discounted,
+                    s.reward.collided as i64,
+                    s.frames.0 as i64,
+                    s.frames.1 as i64,
+                    s.switch_180 as i64,
+                    metrics_json(s.metrics)
+                ],
             )
             .map_err(|e| self.err(e))?;
         Ok(self.conn.last_insert_rowid())
@@ -261,7 +374,7 @@ mod tests {
     fn a_second_rating_by_the_same_rater_is_known_by_its_constraint_code() {
         let dir = tempfile::tempdir().unwrap();
         let db = Db::open(&dir.path().join("ratings.sqlite")).unwrap();
-        let step = NewStep { episode: 1, step: 1, shot: "back", prev_shot: "back", count: 1, reward: Default::default(), frames: (0, 60) };
+        let step = NewStep { episode: 1, step: 1, shot: "back", prev_shot: "back", count: 1, reward: Default::default(), frames: (0, 60), switch_180: false, metrics: &[] };
         let id = db.insert_step(&step).unwrap();
         assert!(db.insert_rating(id, "ana", 4, 0.625).unwrap().is_some());
         assert_eq!(db.insert_rating(id, "ana", 2, -0.125).unwrap(), None, "the UNIQUE (step_id, rater) constraint");

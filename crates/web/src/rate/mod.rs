@@ -68,6 +68,14 @@ pub enum RateError {
         /// What it holds.
         reason: String,
     },
+    /// A database whose contents are not what a rating run writes.
+    #[error("{}: {reason}", path.display())]
+    Inconsistent {
+        /// The database file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// The server's address.
     #[error("--bind {addr}")]
     Bind {

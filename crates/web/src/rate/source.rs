@@ -179,7 +179,18 @@ impl RewardSource for HumanSource {
         let (id, ratings) = match &stored {
             Some(row) => (row.id, self.hub.db().ratings_of(row.id).map_err(db_err)?),
             None => {
-                let new = NewStep { episode: ep, step: st, shot, prev_shot: out.info.prev_shot.name(), count: out.info.count, reward: out.info.reward, frames: (first, first + out.info.frames.len() as u64) };
+                let metrics: Vec<_> = out.info.frames.iter().map(|f| f.metrics).collect();
+                let new = NewStep {
+                    episode: ep,
+                    step: st,
+                    shot,
+                    prev_shot: out.info.prev_shot.name(),
+                    count: out.info.count,
+                    reward: out.info.reward,
+                    frames: (first, first + out.info.frames.len() as u64),
+                    switch_180: out.info.switch_180,
+                    metrics: &metrics,
+                };
                 (self.hub.db().insert_step(&new).map_err(db_err)?, vec![])
             }
         };
