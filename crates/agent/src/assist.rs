@@ -69,13 +69,17 @@ pub struct AssistConfig {
     pub refit_growth: f64,
     /// Seed of the model's fits and the random queries (default 0).
     pub seed: u64,
+    /// After each fit, give every transition in the replay that the model rewarded the new
+    /// model's reward (default true), as Christiano et al. recompute r̂; off, a transition
+    /// keeps the reward of the model of its day.
+    pub relabel: bool,
     /// How the model is fitted (`[assist.model]`).
     pub model: ModelConfig,
 }
 
 impl Default for AssistConfig {
     fn default() -> Self {
-        AssistConfig { budget: 0, query: Query::Uncertain, random_share: 0.2, warmup: 20, refit_growth: 0.25, seed: 0, model: ModelConfig::default() }
+        AssistConfig { budget: 0, query: Query::Uncertain, random_share: 0.2, warmup: 20, refit_growth: 0.25, seed: 0, relabel: true, model: ModelConfig::default() }
     }
 }
 
@@ -233,9 +237,21 @@ pub struct Assisted {
     pub decisions: Vec<Decision>,
     /// (episode, ratings) at each fit.
     pub fits: Vec<(u64, usize)>,
+    /// Every reward given, in order: the raters' (or a crash's), fixed, or the model's, from
+    /// these features.
+    given: Vec<Given>,
+    /// Whether a fit since the last [`RewardSource::relabeled`] changed the model's rewards.
+    refitted: bool,
     /// Where the run's record goes (`DIR/reward_model.json`, `DIR/assist.csv`), if anywhere.
     out: Option<PathBuf>,
     episodes: u64,
+}
+
+/// A reward the loop gave, as it can be recomputed.
+#[derive(Clone, Debug)]
+enum Given {
+    Fixed(f32),
+    Model(model::Features),
 }
 
 /// The files of an assisted run, in its directory.
@@ -264,6 +280,8 @@ impl Assisted {
             threshold: 0.0,
             decisions: vec![],
             fits: vec![],
+            given: vec![],
+            refitted: false,
             out: None,
             episodes,
         }
@@ -343,6 +361,7 @@ impl Assisted {
         self.model = Some(m);
         self.fitted_at = self.data.ratings.len();
         self.fits.push((episode, self.fitted_at));
+        self.refitted = true;
         Ok(())
     }
 }
@@ -360,6 +379,7 @@ impl RewardSource for Assisted {
         if input.collided() {
             let d = Decision { episode, step, why: Why::Crash, predicted: None, spread: None, rated: None, reward: -1.0 };
             self.decisions.push(d);
+            self.given.push(Given::Fixed(-1.0));
             return Ok(Rated::Reward(-1.0));
         }
         let x = model::features(&self.reward_cfg, &input);
@@ -402,7 +422,24 @@ impl RewardSource for Assisted {
             }
         };
         self.decisions.push(Decision { episode, step, why, predicted: prediction.map(|p| p.mean), spread: prediction.map(|p| p.spread), rated, reward });
+        self.given.push(if rated.is_some() { Given::Fixed(reward as f32) } else { Given::Model(x) });
         Ok(Rated::Reward(reward))
+    }
+
+    fn relabeled(&mut self) -> Option<Vec<f32>> {
+        if !(self.cfg.relabel && std::mem::take(&mut self.refitted)) {
+            return None;
+        }
+        let m = self.model.as_ref()?;
+        Some(
+            self.given
+                .iter()
+                .map(|g| match g {
+                    Given::Fixed(r) => *r,
+                    Given::Model(x) => m.predict_features(x).mean as f32,
+                })
+                .collect(),
+        )
     }
 
     fn episode_end(&mut self, log: &EpisodeLog) -> Result<(), AgentError> {

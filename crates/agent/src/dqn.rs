@@ -172,6 +172,10 @@ impl Dqn {
                 break;
             }
         }
+        // A source whose rewards changed (a refitted reward model) rewrites the replay's first.
+        if let Some(rewards) = source.relabeled() {
+            self.replay.relabel(if self.cfg.mirror_replay { 2 } else { 1 }, &rewards);
+        }
         // learn
         let (loss, updates) = if (i + 1).is_multiple_of(self.cfg.update_every_episodes) { self.learn() } else { (None, 0) };
         // log

@@ -69,6 +69,31 @@ impl Replay {
         &self.items[i]
     }
 
+    /// Gives every held transition a new reward: `rewards[k]` is the reward of the k-th
+    /// rewarded step since the replay was new, each stored as `per_reward` transitions in a
+    /// row (2 with `mirror_replay`). Transitions already dropped are skipped. Returns how many
+    /// were changed; 0 when `rewards` is shorter than what the replay holds (a mismatch the
+    /// caller's bookkeeping would have to explain, so nothing is touched).
+    pub fn relabel(&mut self, per_reward: usize, rewards: &[f32]) -> usize {
+        let per = per_reward.max(1);
+        let pushes = rewards.len() * per;
+        if pushes < self.items.len() {
+            return 0;
+        }
+        let full = self.items.len() == self.capacity;
+        let mut changed = 0;
+        for (j, t) in self.items.iter_mut().enumerate() {
+            // Push index of slot j: in order while filling; once full, `next` is the oldest.
+            let p = if full { pushes - self.capacity + (j + self.capacity - self.next) % self.capacity } else { j };
+            let r = rewards[p / per];
+            if t.r != r {
+                t.r = r;
+                changed += 1;
+            }
+        }
+        changed
+    }
+
     /// Writes the replay in a compact binary form.
     pub fn write_to(&self, w: &mut impl Write) -> io::Result<()> {
         w.write_all(&(self.capacity as u64).to_le_bytes())?;
@@ -149,5 +174,28 @@ mod tests {
         let back = Replay::read_from(&mut buf.as_slice()).unwrap();
         assert_eq!(back, r);
         assert!(Replay::read_from(&mut &buf[..buf.len() - 1]).is_err());
+    }
+
+    #[test]
+    fn relabel_finds_each_transition_of_a_wrapped_ring() {
+        // 5 rewarded steps, each stored twice (mirrored), in a ring of 7: pushes 3..9 remain.
+        let mut r = Replay::new(7);
+        for k in 0..5u8 {
+            r.push(t(k));
+            r.push(t(k));
+        }
+        let rewards = [10.0, 11.0, 12.0, 13.0, 14.0];
+        assert_eq!(r.relabel(2, &rewards), 7);
+        // Pushes 7, 8, 9 overwrote slots 0-2; slots 3-6 still hold pushes 3-6. Push p is
+        // rewarded step p / 2.
+        let got: Vec<f32> = (0..7).map(|j| r.get(j).r).collect();
+        assert_eq!(got, vec![13.0, 14.0, 14.0, 11.0, 12.0, 12.0, 13.0]);
+        assert_eq!(r.relabel(2, &rewards[..2]), 0, "too few rewards: nothing is touched");
+        let mut f = Replay::new(10);
+        for k in 0..3u8 {
+            f.push(t(k));
+        }
+        assert_eq!(f.relabel(1, &[1.0, 2.0, 3.0]), 3);
+        assert_eq!((f.get(0).r, f.get(2).r), (1.0, 3.0));
     }
 }

@@ -49,6 +49,14 @@ pub trait RewardSource {
     fn episode_end(&mut self, _log: &EpisodeLog) -> Result<(), AgentError> {
         Ok(())
     }
+
+    /// The rewards of every step this source has rewarded so far (in the order it gave
+    /// them), when they have changed since they were given: a reward model refitted since,
+    /// say. The learner then rewrites the rewards its replay holds before it learns. `None`
+    /// (the default) when nothing changed.
+    fn relabeled(&mut self) -> Option<Vec<f32>> {
+        None
+    }
 }
 
 /// The paper's hand-crafted reward, as the environment computes it.

@@ -93,6 +93,17 @@ pub fn make_env(world: World, cfg: Config, route: Option<&str>) -> Result<Env> {
 /// A factory for the policy named `name`: a built-in, or a trained model (a `cinedrone
 /// train` output directory or its `model.safetensors`), loaded once and cloned per episode.
 pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sync>> {
+    // `oracle:panel-a`, `oracle:panel-b`, `oracle:panel=FILE`: the exact best sequence by a
+    // synthetic panel's noise-free opinion (a diagnosis of rater-trained policies).
+    if let Some(panel) = name.strip_prefix("oracle:panel-").or_else(|| name.strip_prefix("oracle:panel=")) {
+        let raters = crate::eval::panel_config(panel).with_context(|| format!("policy '{name}'"))?;
+        let name = name.to_string();
+        return Ok(Box::new(move || {
+            let (raters, reward) = (raters.clone(), cinedrone_sim::Config::default().reward);
+            let score: cinedrone_sim::policy::StepScore = std::sync::Arc::new(move |step| crate::reward::panel_step_reward(&raters, &reward, step));
+            Box::new(cinedrone_sim::policy::ScoredOracle::new(&name, score)) as Box<dyn Policy>
+        }));
+    }
     if builtin_policy(name).is_none() {
         if cinedrone_agent::policy::looks_like_model(name) {
             let policy = cinedrone_agent::DqnPolicy::load(Path::new(name)).with_context(|| format!("loading policy '{name}'"))?;

@@ -104,13 +104,17 @@ fn list<T: std::str::FromStr>(flag: &str, s: &str) -> Result<Vec<T>> {
 pub fn panel_reward_per_step(panel: &RatersConfig, reward: &RewardConfig, runs: &[Vec<StepInfo>]) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     for step in runs.iter().flatten() {
-        let metrics: Vec<_> = step.frames.iter().map(|f| f.metrics).collect();
-        let view = StepView { frames: &metrics, count: step.count, switch_180: step.switch_180 };
-        let r = (0..panel.count).map(|k| raters::opinion(reward, &view, &panel.rater(k)).map_or(-1.0, |o| -0.5 + 0.375 * (o - 1.0))).sum::<f64>() / panel.count as f64;
-        sum += r;
+        sum += panel_step_reward(panel, reward, step);
         n += 1;
     }
     if n == 0 { 0.0 } else { sum / n as f64 }
+}
+
+/// One step's noise-free panel reward (see [`panel_reward_per_step`]).
+pub fn panel_step_reward(panel: &RatersConfig, reward: &RewardConfig, step: &StepInfo) -> f64 {
+    let metrics: Vec<_> = step.frames.iter().map(|f| f.metrics).collect();
+    let view = StepView { frames: &metrics, count: step.count, switch_180: step.switch_180 };
+    (0..panel.count).map(|k| raters::opinion(reward, &view, &panel.rater(k)).map_or(-1.0, |o| -0.5 + 0.375 * (o - 1.0))).sum::<f64>() / panel.count as f64
 }
 
 /// One trained (or reference) policy's scores.

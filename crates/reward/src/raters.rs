@@ -117,14 +117,15 @@ pub fn quality(cfg: &RewardConfig, step: &StepView) -> f64 {
     (per_frame * rhythm(step.count) * cut).clamp(0.0, 1.0)
 }
 
-/// Panel B's rhythm factor: a shot held 3 steps is best.
+/// Panel B's rhythm factor: a shot held 3 steps is best, and a shot held on and on bores
+/// (so never cutting, the `back` policy, is not nearly as good as cutting well).
 pub fn rhythm_b(count: u32) -> f64 {
     match count {
-        0 | 1 => 0.8,
+        0 | 1 => 0.75,
         2 => 0.95,
         3 => 1.0,
-        4 => 0.9,
-        _ => 0.7,
+        4 => 0.7,
+        _ => 0.5,
     }
 }
 
@@ -227,9 +228,9 @@ mod tests {
         assert!((Panel::B.quality(&cfg, &view) - 1.0).abs() < 1e-12);
         // Panel A sees the same step as 8° off θ_opt and held one step too long.
         assert!((Panel::A.quality(&cfg, &view) - (0.5 * (1.0 - 8.0 / 15.0) + 0.5) * 0.9).abs() < 1e-12);
-        // A cut after one step across the line: 0.8 · 0.65.
+        // A cut after one step across the line: 0.75 · 0.65.
         let flip = StepView { count: 1, switch_180: true, ..view };
-        assert!((quality_b(&flip) - 0.52).abs() < 1e-12);
+        assert!((quality_b(&flip) - 0.4875).abs() < 1e-12);
         // Twice the size on the log scale (0.3 decades): size exp(-1/2); one frame half
         // hidden costs 0.2 · 0.5 for the whole step.
         let mut frames = vec![frame(12.0, 0.007 * 10f64.powf(0.3), 0.0); 20];
@@ -238,7 +239,7 @@ mod tests {
         assert!((q - (0.45 + 0.35 * (-0.5f64).exp() + 0.1)).abs() < 1e-12, "{q}");
         let b = Rater { panel: Panel::B, bias: 0.3, noise: 0.0 };
         assert_eq!(opinion(&cfg, &view, &b), Some(5.0));
-        assert!((opinion(&cfg, &flip, &b).unwrap() - (1.0 + 4.0 * 0.52 + 0.3)).abs() < 1e-12);
+        assert!((opinion(&cfg, &flip, &b).unwrap() - (1.0 + 4.0 * 0.4875 + 0.3)).abs() < 1e-12);
     }
 
     #[test]

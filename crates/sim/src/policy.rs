@@ -148,6 +148,70 @@ fn search(env: &Env, depth: usize) -> (f64, Vec<Shot>) {
     best
 }
 
+/// A step's score for [`ScoredOracle`]: any pure function of what the step flew.
+pub type StepScore = std::sync::Arc<dyn Fn(&crate::env::StepInfo) -> f64 + Send + Sync>;
+
+/// The oracle of another objective: the exact best of all 4^steps sequences by the sum of
+/// `score` over the steps (exhaustive, prefixes shared, the top two levels in parallel), for
+/// objectives the α bound of [`best_sequence`] does not hold for, such as a rater panel's
+/// opinion. It answers what the best a policy that follows that objective can do, and what
+/// such a policy gives up on the hand-crafted reward.
+pub struct ScoredOracle {
+    name: String,
+    score: StepScore,
+    plan: Vec<Shot>,
+    next: usize,
+}
+
+impl ScoredOracle {
+    /// An oracle of `score`, named `name` in records.
+    pub fn new(name: &str, score: StepScore) -> ScoredOracle {
+        ScoredOracle { name: name.into(), score, plan: vec![], next: 0 }
+    }
+}
+
+fn scored_search(env: &Env, depth: usize, score: &StepScore) -> (f64, Vec<Shot>) {
+    if env.done() {
+        return (0.0, vec![]);
+    }
+    let branch = |shot: Shot| {
+        let mut child = env.clone();
+        let out = child.step(shot);
+        let (rest, mut seq) = if out.done() { (0.0, vec![]) } else { scored_search(&child, depth + 1, score) };
+        seq.insert(0, shot);
+        (score(&out.info) + rest, seq)
+    };
+    let results: Vec<(f64, Vec<Shot>)> = if depth < 2 { Shot::ALL.par_iter().map(|s| branch(*s)).collect() } else { Shot::ALL.iter().map(|s| branch(*s)).collect() };
+    let mut best = results[0].clone();
+    for r in results.into_iter().skip(1) {
+        if r.0 > best.0 {
+            best = r;
+        }
+    }
+    best
+}
+
+impl Policy for ScoredOracle {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn reset(&mut self, _seed: u64) {
+        self.plan.clear();
+        self.next = 0;
+    }
+    fn search(&mut self, env: &Env) {
+        let k = env.step_index() as usize;
+        self.plan = vec![Shot::Back; k];
+        self.plan.extend(scored_search(env, 0, &self.score).1);
+        self.next = k;
+    }
+    fn act(&mut self, _obs: &Observation) -> Shot {
+        let shot = self.plan.get(self.next).copied().unwrap_or(Shot::Back);
+        self.next += 1;
+        shot
+    }
+}
+
 /// U(k, c): the most that k more steps can earn when the shot flown has been repeated c
 /// times: each step earns at most α of its count (Eq. 3–4 with R_avg ≤ 1; a crash earns
 /// at most 0 and ends the episode), and the count either grows (same shot) or restarts.
