@@ -91,12 +91,18 @@ impl AssistConfig {
 
     /// Checks every value; with the loop on, the reward must come from raters or people.
     pub fn validate(&self, source: RewardSourceKind) -> Result<(), cinedrone_sim::ConfigError> {
+        if self.is_on() && !matches!(source, RewardSourceKind::Raters | RewardSourceKind::Human) {
+            return Err(cinedrone_sim::ConfigError { path: None, field: "assist.budget".into(), reason: format!("asks raters, so the reward must come from raters or people (reward_source \"raters\" or \"human\"), not \"{}\"", source.name()) });
+        }
+        self.validate_values()
+    }
+
+    /// Checks every value but not the reward source (a file's `[assist]` may be meant for
+    /// `--reward raters` or `cinedrone rate`, which set the source after it is read).
+    pub fn validate_values(&self) -> Result<(), cinedrone_sim::ConfigError> {
         let err = |field: &str, reason: String| Err(cinedrone_sim::ConfigError { path: None, field: format!("assist.{field}"), reason });
         if !self.is_on() {
             return Ok(());
-        }
-        if !matches!(source, RewardSourceKind::Raters | RewardSourceKind::Human) {
-            return err("budget", format!("asks raters, so the reward must come from raters or people (reward_source \"raters\" or \"human\"), not \"{}\"", source.name()));
         }
         if self.budget > 10_000_000 {
             return err("budget", format!("must be at most 10000000 ratings, got {}", self.budget));
@@ -164,20 +170,48 @@ impl RewardSource for ModelReward {
     }
 }
 
+/// What the loop tells whoever rates about a step: why it is asked (or not), what the model
+/// thought, how much of the budget is spent.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Ask {
+    /// Why the step is asked or not.
+    pub why: Why,
+    /// The model's prediction, if it has one.
+    pub predicted: Option<f64>,
+    /// Its doubt.
+    pub spread: Option<f64>,
+    /// Steps asked so far, this one included when it is asked.
+    pub asked: usize,
+    /// The budget.
+    pub budget: usize,
+}
+
 /// Whoever rates the steps the assisted loop asks about.
 pub trait Labeller {
-    /// A short name ("raters (synthetic, 3)", "people").
+    /// A short name ("raters (synthetic, 3)", "human ratings").
     fn name(&self) -> String;
-    /// The reward raters give step `out` of `episode`, or `None` if nobody did (a person
-    /// walked away: the model rewards it instead).
-    fn label(&mut self, episode: u64, out: &StepOutcome) -> Result<Option<f64>, AgentError>;
+    /// Episode `episode` (from 0) starts from `seed`.
+    fn episode_start(&mut self, _episode: u64, _seed: u64) -> Result<(), AgentError> {
+        Ok(())
+    }
+    /// The reward raters give step `out` of `episode`, asked for the reason in `ask`, or
+    /// `None` if nobody did (a person walked away: the model rewards it instead).
+    fn label(&mut self, episode: u64, out: &StepOutcome, ask: &Ask) -> Result<Option<f64>, AgentError>;
+    /// Step `out` was not asked: the model (or, for a crash, the rule) gave it `reward`.
+    fn not_asked(&mut self, _episode: u64, _out: &StepOutcome, _ask: &Ask, _reward: f64) -> Result<(), AgentError> {
+        Ok(())
+    }
+    /// The episode has been learnt from and logged.
+    fn episode_end(&mut self, _log: &EpisodeLog) -> Result<(), AgentError> {
+        Ok(())
+    }
 }
 
 impl Labeller for crate::reward_source::SyntheticRaters {
     fn name(&self) -> String {
         RewardSource::name(self)
     }
-    fn label(&mut self, episode: u64, out: &StepOutcome) -> Result<Option<f64>, AgentError> {
+    fn label(&mut self, episode: u64, out: &StepOutcome, _ask: &Ask) -> Result<Option<f64>, AgentError> {
         match RewardSource::reward(self, episode, out)? {
             Rated::Reward(r) => Ok(Some(r)),
             Rated::Skip => Ok(None),
@@ -216,8 +250,9 @@ pub struct Decision {
     pub spread: Option<f64>,
     /// The raters' reward, if they were asked and answered.
     pub rated: Option<f64>,
-    /// The reward the transition was stored with.
-    pub reward: f64,
+    /// The reward the transition was stored with (`None`: not stored, nobody answered and
+    /// there was no model yet).
+    pub reward: Option<f64>,
 }
 
 /// The assisted loop as a reward source.
@@ -245,10 +280,38 @@ pub struct Assisted {
     /// Where the run's record goes (`DIR/reward_model.json`, `DIR/assist.csv`), if anywhere.
     out: Option<PathBuf>,
     episodes: u64,
+    /// Episodes between the learner's checkpoints: the loop's state is saved at the same
+    /// episodes, so a resumed run resumes both.
+    checkpoint_every: u64,
+}
+
+/// The loop's whole state after some episodes (`DIR/assist-state-N.json`).
+#[derive(Serialize, Deserialize)]
+struct State {
+    version: u32,
+    episodes_done: u64,
+    steps_seen: u64,
+    ratings: Vec<(model::Features, f64, u64)>,
+    fitted_at: usize,
+    model: Option<RewardModel>,
+    recent: Vec<model::Features>,
+    /// `None`: ask nobody by doubt (an infinite threshold, which JSON cannot hold).
+    threshold: Option<f64>,
+    decisions: Vec<Decision>,
+    fits: Vec<(u64, usize)>,
+    given: Vec<Given>,
+    refitted: bool,
+}
+
+const STATE_VERSION: u32 = 1;
+
+/// The state file after `n` episodes.
+pub fn state_file(dir: &Path, n: u64) -> PathBuf {
+    dir.join(format!("assist-state-{n}.json"))
 }
 
 /// A reward the loop gave, as it can be recomputed.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 enum Given {
     Fixed(f32),
     Model(model::Features),
@@ -284,13 +347,80 @@ impl Assisted {
             refitted: false,
             out: None,
             episodes,
+            checkpoint_every: u64::MAX,
         }
     }
 
-    /// Also write the model and the decisions into `dir` after every fit and at the end.
-    pub fn recording_into(mut self, dir: &Path) -> Assisted {
+    /// Also write the model and the decisions into `dir` after every fit and at the end,
+    /// and the loop's state every `checkpoint_every` episodes (the learner's checkpoints).
+    pub fn recording_into(mut self, dir: &Path, checkpoint_every: u64) -> Assisted {
         self.out = Some(dir.to_path_buf());
+        self.checkpoint_every = checkpoint_every.max(1);
         self
+    }
+
+    /// Continues from the state saved after `episodes_done` episodes in the recording
+    /// directory (a resumed run; nothing to load at 0).
+    pub fn resume(mut self, episodes_done: u64) -> Result<Assisted, AgentError> {
+        let Some(dir) = self.out.clone() else { return Ok(self) };
+        if episodes_done == 0 {
+            return Ok(self);
+        }
+        let path = state_file(&dir, episodes_done);
+        let bad = |reason: String| AgentError::Checkpoint { path: path.clone(), reason };
+        let text = std::fs::read_to_string(&path).map_err(|e| bad(format!("the assisted loop's state at the checkpoint (episode {episodes_done}) cannot be read: {e}")))?;
+        let st: State = serde_json::from_str(&text).map_err(|e| bad(format!("not an assisted loop's state: {e}")))?;
+        if st.version != STATE_VERSION || st.episodes_done != episodes_done {
+            return Err(bad(format!("holds version {} after {} episodes; the checkpoint is at {episodes_done}", st.version, st.episodes_done)));
+        }
+        if let Some(m) = &st.model {
+            m.validate().map_err(|e| bad(format!("model: {}: {}", e.field, e.reason)))?;
+        }
+        self.steps_seen = st.steps_seen;
+        self.data = FitData { ratings: st.ratings.into_iter().map(|(x, reward, group)| RatedStep { x, reward, group }).collect(), preferences: vec![] };
+        self.fitted_at = st.fitted_at;
+        self.model = st.model;
+        self.recent = st.recent.into();
+        self.threshold = st.threshold.unwrap_or(f64::INFINITY);
+        self.decisions = st.decisions;
+        self.fits = st.fits;
+        self.given = st.given;
+        self.refitted = st.refitted;
+        Ok(self)
+    }
+
+    fn save_state(&self, done: u64) -> Result<(), AgentError> {
+        let Some(dir) = &self.out else { return Ok(()) };
+        let st = State {
+            version: STATE_VERSION,
+            episodes_done: done,
+            steps_seen: self.steps_seen,
+            ratings: self.data.ratings.iter().map(|r| (r.x, r.reward, r.group)).collect(),
+            fitted_at: self.fitted_at,
+            model: self.model.clone(),
+            recent: self.recent.iter().copied().collect(),
+            threshold: self.threshold.is_finite().then_some(self.threshold),
+            decisions: self.decisions.clone(),
+            fits: self.fits.clone(),
+            given: self.given.clone(),
+            refitted: self.refitted,
+        };
+        crate::weights::atomic_write(&state_file(dir, done), serde_json::to_string(&st).expect("the state serialises").as_bytes())?;
+        // Keep this state and the one before (the checkpoint on disk may still be that one
+        // if the run dies before it writes the next).
+        let prev = done.saturating_sub(self.checkpoint_every);
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if let Some(n) = name.strip_prefix("assist-state-").and_then(|n| n.strip_suffix(".json")).and_then(|n| n.parse::<u64>().ok())
+                    && n != done
+                    && n != prev
+                {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The decisions as CSV.
@@ -299,7 +429,7 @@ impl Assisted {
         let mut s = String::from("episode,step,why,predicted,spread,rated,reward\n");
         for d in &self.decisions {
             let why = serde_json::to_value(d.why).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
-            s.push_str(&format!("{},{},{why},{},{},{},{}\n", d.episode, d.step, opt(d.predicted), opt(d.spread), opt(d.rated), if d.reward.is_nan() { String::new() } else { format!("{:.6}", d.reward) }));
+            s.push_str(&format!("{},{},{why},{},{},{},{}\n", d.episode, d.step, opt(d.predicted), opt(d.spread), opt(d.rated), opt(d.reward)));
         }
         s
     }
@@ -367,6 +497,10 @@ impl Assisted {
 }
 
 impl RewardSource for Assisted {
+    fn episode_start(&mut self, episode: u64, seed: u64) -> Result<(), AgentError> {
+        self.labeller.episode_start(episode, seed)
+    }
+
     fn name(&self) -> String {
         format!("{} assisted by a reward model ({} budget {})", self.labeller.name(), if self.cfg.query == Query::Uncertain { "uncertain" } else { "random" }, self.cfg.budget)
     }
@@ -377,9 +511,11 @@ impl RewardSource for Assisted {
         self.steps_seen += 1;
         let step = out.info.step;
         if input.collided() {
-            let d = Decision { episode, step, why: Why::Crash, predicted: None, spread: None, rated: None, reward: -1.0 };
+            let d = Decision { episode, step, why: Why::Crash, predicted: None, spread: None, rated: None, reward: Some(-1.0) };
             self.decisions.push(d);
             self.given.push(Given::Fixed(-1.0));
+            let ask = Ask { why: Why::Crash, predicted: None, spread: None, asked: self.asked(), budget: self.cfg.budget };
+            self.labeller.not_asked(episode, out, &ask, -1.0)?;
             return Ok(Rated::Reward(-1.0));
         }
         let x = model::features(&self.reward_cfg, &input);
@@ -408,7 +544,9 @@ impl RewardSource for Assisted {
         if self.recent.len() > RECENT {
             self.recent.pop_front();
         }
-        let rated = if why == Why::Model { None } else { self.labeller.label(episode, out)? };
+        let asked_now = self.asked() + (why != Why::Model) as usize;
+        let ask = Ask { why, predicted: prediction.map(|p| p.mean), spread: prediction.map(|p| p.spread), asked: asked_now, budget: self.cfg.budget };
+        let rated = if why == Why::Model { None } else { self.labeller.label(episode, out, &ask)? };
         if let Some(r) = rated {
             self.data.ratings.push(RatedStep { x, reward: r.clamp(model::REWARD_RANGE.0, model::REWARD_RANGE.1), group: episode });
         }
@@ -417,12 +555,15 @@ impl RewardSource for Assisted {
             (Some(r), _) => r,
             (None, Some(p)) => p.mean,
             (None, None) => {
-                self.decisions.push(Decision { episode, step, why, predicted: None, spread: None, rated: None, reward: f64::NAN });
+                self.decisions.push(Decision { episode, step, why, predicted: None, spread: None, rated: None, reward: None });
                 return Ok(Rated::Skip);
             }
         };
-        self.decisions.push(Decision { episode, step, why, predicted: prediction.map(|p| p.mean), spread: prediction.map(|p| p.spread), rated, reward });
+        self.decisions.push(Decision { episode, step, why, predicted: prediction.map(|p| p.mean), spread: prediction.map(|p| p.spread), rated, reward: Some(reward) });
         self.given.push(if rated.is_some() { Given::Fixed(reward as f32) } else { Given::Model(x) });
+        if rated.is_none() {
+            self.labeller.not_asked(episode, out, &ask, reward)?;
+        }
         Ok(Rated::Reward(reward))
     }
 
@@ -444,7 +585,9 @@ impl RewardSource for Assisted {
 
     fn episode_end(&mut self, log: &EpisodeLog) -> Result<(), AgentError> {
         let n = self.data.ratings.len();
-        let grown = n >= self.cfg.warmup.min(self.cfg.budget).max(2) && n >= self.fitted_at + 5.max((self.fitted_at as f64 * self.cfg.refit_growth).ceil() as usize);
+        // The first fit once the warmup's ratings are in; then whenever they have grown by
+        // `refit_growth` (and at least 5).
+        let grown = if self.fitted_at == 0 { n >= self.cfg.warmup.min(self.cfg.budget).max(2) } else { n >= self.fitted_at + 5.max((self.fitted_at as f64 * self.cfg.refit_growth).ceil() as usize) };
         let last = self.asked() >= self.cfg.budget && n > self.fitted_at && n >= 2;
         if grown || last {
             self.refit(log.episode)?;
@@ -453,7 +596,11 @@ impl RewardSource for Assisted {
         if grown || last || log.episode + 1 >= self.episodes {
             self.write_record()?;
         }
-        Ok(())
+        let done = log.episode + 1;
+        if self.out.is_some() && (done.is_multiple_of(self.checkpoint_every) || done >= self.episodes) {
+            self.save_state(done)?;
+        }
+        self.labeller.episode_end(log)
     }
 }
 

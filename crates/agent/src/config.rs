@@ -358,7 +358,7 @@ impl TrainConfig {
         let mix: crate::mix::MixConfig = take_table(&mut table, "mix", path)?;
         let assist: crate::assist::AssistConfig = take_table(&mut table, "assist", path)?;
         agent.validate().map_err(with_path)?;
-        assist.validate(agent.reward_source).map_err(with_path)?;
+        assist.validate_values().map_err(with_path)?;
         raters.validate().map_err(with_path)?;
         mix.validate().map_err(with_path)?;
         let sim = if table.is_empty() { Config::default() } else { Config::from_toml(&toml::to_string(&table).expect("a TOML table serialises"), path)? };

@@ -91,14 +91,11 @@ pub type SourceFactory<'s> = dyn FnMut(&SourceContext) -> Result<Box<dyn RewardS
 /// raters; live human ratings need the web server of `cinedrone rate`.
 pub fn builtin_source(ctx: &SourceContext) -> Result<Box<dyn RewardSource>, AgentError> {
     let cfg = ctx.config;
-    if cfg.assist.is_on() && ctx.episodes_done > 0 {
-        return Err(AgentError::Config(cinedrone_sim::ConfigError { path: None, field: "assist".into(), reason: "an assisted training run cannot be resumed yet: start it again into a new --out".into() }));
-    }
     match cfg.agent.reward_source {
         RewardSourceKind::Handcrafted => Ok(Box::new(Handcrafted)),
         RewardSourceKind::Raters if cfg.assist.is_on() => {
             let panel = Box::new(SyntheticRaters::new(&cfg.raters, &cfg.sim.reward));
-            Ok(Box::new(crate::assist::Assisted::new(&cfg.assist, &cfg.sim.reward, panel, ctx.episodes, cfg.sim.time.steps_per_episode).recording_into(ctx.out)))
+            Ok(Box::new(crate::assist::Assisted::new(&cfg.assist, &cfg.sim.reward, panel, ctx.episodes, cfg.sim.time.steps_per_episode).recording_into(ctx.out, cfg.agent.checkpoint_every_episodes).resume(ctx.episodes_done)?))
         }
         RewardSourceKind::Raters => Ok(Box::new(SyntheticRaters::new(&cfg.raters, &cfg.sim.reward))),
         RewardSourceKind::Model => Ok(Box::new(crate::assist::ModelReward::open(Path::new(cfg.agent.reward_model.as_deref().unwrap_or_default()))?)),

@@ -33,10 +33,18 @@ pub struct RateArgs {
     /// Simulated seconds per wall second while a step plays (default 1.0, as the paper).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
+    #[command(flatten)]
+    assist: crate::train::AssistArgs,
 }
 
 pub fn run(args: RateArgs) -> Result<()> {
-    let r = args.run.resolve(None, None)?;
+    let mut r = args.run.resolve(None, None)?;
+    if args.assist.assist {
+        // People are asked only the steps a reward model is unsure of.
+        let cfg = r.config.get_or_insert_with(cinedrone_agent::TrainConfig::default);
+        cfg.agent.reward_source = cinedrone_agent::config::RewardSourceKind::Human;
+        args.assist.apply(cfg)?;
+    }
     let (world_name, route) = (r.world.name.clone(), r.route.clone());
     let a = &args;
     // The [rate] table is checked here, where the file's name is known.

@@ -167,21 +167,48 @@ pub struct TrainArgs {
     /// ratings: `cinedrone rate`.
     #[arg(long)]
     reward: Option<String>,
-    /// Ask the raters only where a reward model is unsure, and let the model reward the
-    /// other steps (the config's [assist] table; needs --reward raters). Writes
-    /// DIR/reward_model.json and DIR/assist.csv.
-    #[arg(long)]
-    assist: bool,
-    /// With --assist: most steps the raters are asked to rate.
-    #[arg(long, requires = "assist")]
-    budget: Option<usize>,
-    /// With --assist: which steps to ask, `uncertain` (the model's doubt) or `random`.
-    #[arg(long, requires = "assist")]
-    query: Option<String>,
+    #[command(flatten)]
+    assist: AssistArgs,
     /// A named setup of world, route, episodes and config: `paper` (the paper's DQN on its
     /// training map) or `generalist` (many generated worlds, for worlds never seen).
     #[arg(long)]
     preset: Option<String>,
+}
+
+/// `--assist --budget N --query Q`: ask raters only where a reward model is unsure.
+#[derive(Args)]
+pub struct AssistArgs {
+    /// Ask the raters only where a reward model is unsure, and let the model reward the
+    /// other steps (the config's [assist] table; `train` needs --reward raters). Writes
+    /// DIR/reward_model.json and DIR/assist.csv.
+    #[arg(long)]
+    pub assist: bool,
+    /// With --assist: most steps the raters are asked to rate.
+    #[arg(long, requires = "assist")]
+    pub budget: Option<usize>,
+    /// With --assist: which steps to ask, `uncertain` (the model's doubt) or `random`.
+    #[arg(long, requires = "assist")]
+    pub query: Option<String>,
+}
+
+impl AssistArgs {
+    /// Lays the flags over `cfg`'s [assist] table and checks it.
+    pub fn apply(&self, cfg: &mut TrainConfig) -> Result<()> {
+        if let Some(b) = self.budget {
+            anyhow::ensure!(b >= 1, "--budget: must be at least 1 rating");
+            cfg.assist.budget = b;
+        }
+        anyhow::ensure!(cfg.assist.budget >= 1, "--assist needs --budget N (or [assist] budget in the config)");
+        if let Some(q) = &self.query {
+            cfg.assist.query = match q.as_str() {
+                "uncertain" => cinedrone_agent::assist::Query::Uncertain,
+                "random" => cinedrone_agent::assist::Query::Random,
+                _ => anyhow::bail!("--query {q}: must be `uncertain` or `random`"),
+            };
+        }
+        cfg.validate()?;
+        Ok(())
+    }
 }
 
 /// `--reward NAME` or `--reward model:RM`: the source, and the model file of the latter.
@@ -210,22 +237,10 @@ pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
             cfg.agent.reward_model = Some(f.clone());
         }
     }
-    if args.assist {
+    if args.assist.assist {
         let cfg = resolved.config.get_or_insert_with(TrainConfig::default);
         anyhow::ensure!(cfg.agent.reward_source == RewardSourceKind::Raters, "--assist asks raters: it needs --reward raters (people: `cinedrone rate --assist`)");
-        if let Some(b) = args.budget {
-            anyhow::ensure!(b >= 1, "--budget: must be at least 1 rating");
-            cfg.assist.budget = b;
-        }
-        anyhow::ensure!(cfg.assist.budget >= 1, "--assist needs --budget N (or [assist] budget in the config)");
-        if let Some(q) = &args.query {
-            cfg.assist.query = match q.as_str() {
-                "uncertain" => cinedrone_agent::assist::Query::Uncertain,
-                "random" => cinedrone_agent::assist::Query::Random,
-                _ => anyhow::bail!("--query {q}: must be `uncertain` or `random`"),
-            };
-        }
-        cfg.validate()?;
+        args.assist.apply(cfg)?;
     }
     let (world_name, route, episodes) = (resolved.world.name.clone(), resolved.route.clone(), resolved.episodes);
     let mix = resolved.config.as_ref().is_some_and(|c| c.mix.is_on());

@@ -261,3 +261,92 @@ fn the_token_comes_from_a_file_or_the_environment_and_0_0_0_0_prints_real_addres
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--token-file") && String::from_utf8_lossy(&o.stderr).contains("empty"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn a_killed_assisted_rating_run_resumes_without_losing_or_reasking() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("assist.toml");
+    std::fs::write(&cfg, "[time]\nsteps_per_episode = 2\n[agent]\ncheckpoint_every_episodes = 1\n[rate]\nwindow_s = 60.0\n[assist]\nwarmup = 2\nrandom_share = 0.5\n[assist.model]\nmembers = 2\nmax_updates = 300\n").unwrap();
+    let out = dir.path().join("run");
+    let flags = ["--assist", "--budget", "4"];
+    let (mut child, addr) = start_rate(&out, &cfg, &flags);
+    // Ana watches and rates whatever she is asked; alone, her rating closes the step.
+    status(&addr, Some("ana"));
+    let mut acked = vec![];
+    let mut last = 0;
+    for _ in 0..3 {
+        let (id, _, _) = next_open(&addr, last);
+        let s = status(&addr, Some("ana"));
+        let a = &s["assist"];
+        assert_eq!(a["budget"], 4, "{s}");
+        assert!(a["asked"].as_u64().unwrap() as usize == acked.len() + 1, "the page counts this step: {s}");
+        assert!(["warmup", "doubt", "random"].contains(&a["why"].as_str().unwrap()), "{s}");
+        assert_eq!(rate(&addr, id, 4, "ana"), 200);
+        acked.push(id);
+        last = id;
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+
+    let mut resume = flags.to_vec();
+    resume.push("--resume");
+    let (mut child, addr) = start_rate(&out, &cfg, &resume);
+    status(&addr, Some("ana"));
+    // Answer whatever is asked until the run ends.
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(start.elapsed() < Duration::from_secs(120), "the resumed run did not end");
+        let (code, body) = cdp::http(&addr, "GET", "/api/status?rater=ana", Some(TOKEN), None);
+        if code != 200 {
+            break;
+        }
+        let s: Value = serde_json::from_str(&body).unwrap_or(Value::Null);
+        if let Some(id) = s["awaiting"]["id"].as_i64()
+            && !acked.contains(&id)
+            && !s["rated_by"].as_array().is_some_and(|r| r.iter().any(|x| x == "ana"))
+            && rate(&addr, id, 3, "ana") == 200
+        {
+            acked.push(id);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(child.wait().unwrap().success());
+
+    let conn = rusqlite::Connection::open(out.join("ratings.sqlite")).unwrap();
+    // Every acknowledged rating once; nothing rated twice; never more than the budget asked.
+    for id in &acked {
+        let n: i64 = conn.query_row("SELECT COUNT(*) FROM ratings WHERE step_id = ?1 AND rater = 'ana'", [id], |r| r.get(0)).unwrap();
+        assert_eq!(n, 1, "acknowledged rating of step {id}");
+    }
+    let total: i64 = conn.query_row("SELECT COUNT(*) FROM ratings", [], |r| r.get(0)).unwrap();
+    assert_eq!(total as usize, acked.len());
+    assert!(acked.len() <= 4 && acked.len() >= 3, "{acked:?}");
+    // Each of the 6 steps once, closed, saying who gave its reward; the model's prediction
+    // beside every human rating after the warmup, and on every step it rewarded.
+    let rows: Vec<(u64, u32, String, Option<String>, Option<f64>, i64)> = conn
+        .prepare("SELECT episode, step, status, reward_by, predicted, (SELECT COUNT(*) FROM ratings r WHERE r.step_id = s.id) FROM steps s ORDER BY episode, step")
+        .unwrap()
+        .query_map([], |r| Ok((r.get::<_, i64>(0)? as u64, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?)))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    assert_eq!(rows.len(), 6, "{rows:?}");
+    let whys: Vec<Option<String>> = conn.prepare("SELECT asked_why FROM steps ORDER BY episode, step").unwrap().query_map([], |r| r.get(0)).unwrap().map(Result::unwrap).collect();
+    for ((ep, st, status, by, predicted, n), why) in rows.iter().zip(&whys) {
+        assert_eq!(status, "closed", "episode {ep} step {st}");
+        match by.as_deref() {
+            Some("people") => {
+                assert_eq!(*n, 1);
+                assert!(why.as_deref() == Some("warmup") || predicted.is_some(), "episode {ep} step {st}: {why:?} {predicted:?}");
+            }
+            Some("model") => assert!(predicted.is_some() && *n == 0 && why.as_deref() == Some("model"), "episode {ep} step {st}"),
+            other => panic!("episode {ep} step {st}: reward by {other:?}"),
+        }
+    }
+    assert_eq!(whys.iter().filter(|w| w.as_deref() == Some("warmup")).count(), 2);
+    // The loop's own record: one decision per step, episodes in order, resumed not restarted.
+    let csv = std::fs::read_to_string(out.join("assist.csv")).unwrap();
+    let keys: Vec<String> = csv.lines().skip(1).map(|l| l.split(',').take(2).collect::<Vec<_>>().join(",")).collect();
+    assert_eq!(keys, ["0,1", "0,2", "1,1", "1,2", "2,1", "2,2"], "{csv}");
+    assert!(out.join("reward_model.json").exists());
+}

@@ -242,3 +242,41 @@ fn reward_fit_learns_from_a_studys_rankings() {
     assert!(stderr(&o).contains("re-flying the episode gave") && stderr(&o).contains("--config the study was made with"), "{}", stderr(&o));
     assert!(!dir.path().join("x.json").exists());
 }
+
+#[test]
+fn a_killed_assisted_run_resumes_to_the_same_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("assist.toml");
+    std::fs::write(&cfg, "[agent]\ncheckpoint_every_episodes = 5\n[raters]\npanel = \"b\"\n[assist]\nbudget = 40\nwarmup = 10\n[assist.model]\nmembers = 3\nmax_updates = 400\n").unwrap();
+    let cfg = cfg.to_str().unwrap();
+    let args = |out: &Path| -> Vec<String> { ["train", "--world", "blockworld-train", "--episodes", "40", "--seed", "6", "--reward", "raters", "--config", cfg, "--out", out.to_str().unwrap()].map(String::from).to_vec() };
+    let whole = dir.path().join("whole");
+    let o = Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(args(&whole)).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Killed (SIGKILL) once its second checkpoint is on disk, then resumed.
+    let part = dir.path().join("part");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(args(&part)).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let start = std::time::Instant::now();
+    while !part.join("assist-state-10.json").exists() && start.elapsed() < std::time::Duration::from_secs(120) {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut resume = args(&part);
+    resume.push("--resume".into());
+    let o = Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(&resume).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["assist.csv", "reward_model.json", "model.safetensors", "metrics.csv"] {
+        assert_eq!(std::fs::read(whole.join(f)).unwrap(), std::fs::read(part.join(f)).unwrap(), "{f}");
+    }
+    let states: Vec<String> = std::fs::read_dir(&part).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with("assist-state-")).collect();
+    assert!(states.len() <= 2 && states.contains(&"assist-state-40.json".to_string()), "the last two states are kept: {states:?}");
+    // A state that does not match its checkpoint is refused, not trusted.
+    std::fs::write(part.join("assist-state-40.json"), "{}").unwrap();
+    let mut more = args(&part);
+    more[4] = "45".into();
+    more.push("--resume".into());
+    let o = Command::new(env!("CARGO_BIN_EXE_cinedrone")).args(&more).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("assist-state-40.json") && stderr(&o).contains("not an assisted loop's state"), "{}", stderr(&o));
+}

@@ -58,6 +58,10 @@ CREATE TABLE IF NOT EXISTS steps (
     close_reason TEXT,
     switch_180 INTEGER,
     metrics TEXT,
+    reward_by TEXT,
+    predicted REAL,
+    spread REAL,
+    asked_why TEXT,
     UNIQUE (episode, step)
 );
 CREATE TABLE IF NOT EXISTS ratings (
@@ -111,7 +115,7 @@ pub struct NewStep<'a> {
 }
 
 /// The columns a database made before reward models lacks, added when it is opened.
-const ADDED_COLUMNS: [(&str, &str); 2] = [("switch_180", "INTEGER"), ("metrics", "TEXT")];
+const ADDED_COLUMNS: [(&str, &str); 6] = [("switch_180", "INTEGER"), ("metrics", "TEXT"), ("reward_by", "TEXT"), ("predicted", "REAL"), ("spread", "REAL"), ("asked_why", "TEXT")];
 
 /// A step's frame metrics as stored: `[[tilt, presence, occlusion, collision], ...]`.
 pub fn metrics_json(m: &[cinedrone_reward::FrameMetrics]) -> String {
@@ -314,8 +318,36 @@ impl Db {
 
     /// Closes a step with `status` (`closed`, `skipped`, `fallback`), its reward and why.
     pub fn close_step(&self, id: i64, status: &str, reward: Option<f64>, reason: &str) -> Result<(), RateError> {
+        // Who gave the reward is written in the same statement: a run killed right after a
+        // close must not leave a closed step that says nothing about it.
+        let by = match status {
+            "closed" => Some("people"),
+            "fallback" => Some("handcrafted"),
+            _ => None,
+        };
         self.conn
-            .execute("UPDATE steps SET status = ?2, reward = ?3, closed_at = ?4, close_reason = ?5, n_ratings = (SELECT COUNT(*) FROM ratings WHERE step_id = ?1) WHERE id = ?1", params![id, status, reward, now(), reason])
+            .execute("UPDATE steps SET status = ?2, reward = ?3, closed_at = ?4, close_reason = ?5, reward_by = ?6, n_ratings = (SELECT COUNT(*) FROM ratings WHERE step_id = ?1) WHERE id = ?1", params![id, status, reward, now(), reason, by])
+            .map_err(|e| self.err(e))?;
+        Ok(())
+    }
+
+    /// Records what the assisted loop thought of a step it asked people about: why it asked,
+    /// and the model's prediction and doubt beside the people's ratings.
+    pub fn set_step_assist(&self, id: i64, why: &str, predicted: Option<f64>, spread: Option<f64>) -> Result<(), RateError> {
+        self.conn.execute("UPDATE steps SET asked_why = ?2, predicted = ?3, spread = ?4 WHERE id = ?1", params![id, why, predicted, spread]).map_err(|e| self.err(e))?;
+        Ok(())
+    }
+
+    /// Records a step nobody was asked about, closed with the reward `by` gave it (`model`
+    /// or `rule`); a step already stored (a resumed run re-flying it) is left as it is.
+    pub fn insert_unasked_step(&self, s: &NewStep, reward: f64, by: &str, predicted: Option<f64>, spread: Option<f64>) -> Result<(), RateError> {
+        self.conn
+            .execute(
+                "INSERT INTO steps (episode, step, shot, prev_shot, count, handcrafted, r_avg, alpha, r_discounted, collided, frame_start, frame_end, status, switch_180, metrics, reward, closed_at, close_reason, reward_by, predicted, spread, asked_why)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, 'closed', ?13, ?14, ?15, ?16, ?17, ?17, ?18, ?19, ?17)
+                 ON CONFLICT (episode, step) DO NOTHING",
+                params![s.episode as i64, s.step, s.shot, s.prev_shot, s.count, s.reward.total, s.reward.r_avg, s.reward.alpha, s.reward.r_discounted, s.reward.collided as i64, s.frames.0 as i64, s.frames.1 as i64, s.switch_180 as i64, metrics_json(s.metrics), reward, now(), by, predicted, spread],
+            )
             .map_err(|e| self.err(e))?;
         Ok(())
     }

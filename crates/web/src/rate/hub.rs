@@ -74,8 +74,29 @@ pub struct Inner {
     pub last_frames: Vec<Arc<Vec<u8>>>,
     /// Frames per second the last step was streamed at (wall clock).
     pub stream_fps: f64,
+    /// With `--assist`: what the loop asked and why, for the page.
+    pub assist: Option<AssistView>,
     /// A stop was asked for.
     pub(super) stop: bool,
+}
+
+/// What the page shows of the assisted loop (`rate --assist`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct AssistView {
+    /// Steps asked so far (this one included).
+    pub asked: usize,
+    /// Most steps it will ask.
+    pub budget: usize,
+    /// Steps the model rewarded without asking.
+    pub model_steps: usize,
+    /// Why the current (or last) step was asked: `warmup`, `doubt` or `random`.
+    pub why: Option<String>,
+    /// The model's prediction for it (reward units), if it had a model.
+    pub predicted: Option<f64>,
+    /// The model's doubt.
+    pub spread: Option<f64>,
+    /// Ratings the model needs before its first fit.
+    pub warmup: usize,
 }
 
 /// A message to every WebSocket client.
@@ -129,6 +150,8 @@ struct Status<'a> {
     speed: f64,
     stream_fps: f64,
     curve: &'a [CurvePoint],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    assist: Option<&'a AssistView>,
 }
 
 /// Where the run is, as the page shows it.
@@ -236,7 +259,7 @@ impl Hub {
         let ratings = db.rating_count()?;
         let (tx, _) = broadcast::channel(256);
         let known = db.raters()?.into_iter().collect();
-        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: Phase::Starting, awaiting: None, done: false, ratings, seen: HashMap::new(), known, curve, last_frames: vec![], stream_fps: 0.0, stop: false };
+        let inner = Inner { episode: 0, step: 0, shot: "back".into(), phase: Phase::Starting, awaiting: None, done: false, ratings, seen: HashMap::new(), known, curve, last_frames: vec![], stream_fps: 0.0, assist: None, stop: false };
         Ok(Arc::new(Hub { inner: Mutex::new(inner), changed: Condvar::new(), db: Mutex::new(db), cfg, speed, world: world.into(), route: route.into(), episodes, tx, clock }))
     }
 
@@ -326,6 +349,7 @@ impl Hub {
             speed: self.speed,
             stream_fps: g.stream_fps,
             curve: &g.curve,
+            assist: g.assist.as_ref(),
         };
         serde_json::to_string(&s).expect("status serialises")
     }

@@ -36,7 +36,7 @@ pub use clock::Clock;
 pub use config::{RateConfig, RateFallback};
 use db::Db;
 pub use fields::{RaterName, Stars};
-pub use hub::{Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused};
+pub use hub::{AssistView, Broadcast, CurvePoint, Hub, Inner, OpenStep, RatingRefused};
 pub use source::HumanSource;
 
 /// What can go wrong in a rating run.
@@ -216,8 +216,22 @@ pub fn run(mut job: TrainJob, opts: &RateOptions, on_ready: &mut dyn FnMut(&Serv
         };
         on_ready(&served, &hub);
         let source = HumanSource::new(hub.clone(), ctx);
+        let cfg = ctx.config;
+        let boxed: Box<dyn RewardSource> = if cfg.assist.is_on() {
+            // `--assist`: people rate only what the reward model is unsure of.
+            hub.lock().assist = Some(AssistView { budget: cfg.assist.budget, warmup: cfg.assist.warmup, ..Default::default() });
+            let assisted = cinedrone_agent::assist::Assisted::new(&cfg.assist, &cfg.sim.reward, Box::new(source), ctx.episodes, cfg.sim.time.steps_per_episode).recording_into(ctx.out, cfg.agent.checkpoint_every_episodes).resume(ctx.episodes_done)?;
+            // A resumed run's page goes on counting where the run was.
+            if let Some(a) = hub.lock().assist.as_mut() {
+                a.asked = assisted.asked();
+                a.model_steps = assisted.decisions.iter().filter(|d| d.why == cinedrone_agent::assist::Why::Model).count();
+            }
+            Box::new(assisted)
+        } else {
+            Box::new(source)
+        };
         made = Some((hub, served));
-        Ok(Box::new(source))
+        Ok(boxed)
     };
     let result = cinedrone_agent::train_with(job, &mut factory, on_episode);
     if let Some(e) = served_err {

@@ -222,6 +222,7 @@ impl RewardSource for HumanSource {
             Rated::Skip => None,
         };
         self.hub.db().close_step(id, status.as_str(), reward, reason.as_str()).map_err(db_err)?;
+
         g.awaiting = None;
         g.phase = Phase::Closed;
         self.hub.publish(&g);
@@ -237,5 +238,75 @@ impl RewardSource for HumanSource {
         g.curve.push(point);
         self.hub.publish(&g);
         Ok(())
+    }
+}
+
+/// `rate --assist`: people are asked only the steps the loop picks; the page says why.
+impl cinedrone_agent::assist::Labeller for HumanSource {
+    fn name(&self) -> String {
+        RewardSource::name(self)
+    }
+
+    fn episode_start(&mut self, episode: u64, seed: u64) -> Result<(), AgentError> {
+        RewardSource::episode_start(self, episode, seed)
+    }
+
+    fn label(&mut self, episode: u64, out: &StepOutcome, ask: &cinedrone_agent::assist::Ask) -> Result<Option<f64>, AgentError> {
+        let why = why_name(ask.why);
+        {
+            let mut g = self.hub.lock();
+            if let Some(a) = g.assist.as_mut() {
+                a.asked = ask.asked;
+                a.why = Some(why.to_string());
+                a.predicted = ask.predicted;
+                a.spread = ask.spread;
+            }
+            self.hub.publish(&g);
+        }
+        let verdict = RewardSource::reward(self, episode, out)?;
+        // The model's view beside the people's ratings (again on a resume: the same values).
+        // (The row first: the database's lock must be released before it is taken again.)
+        let row = self.hub.db().step(episode + 1, out.info.step).map_err(db_err)?;
+        if let Some(row) = row {
+            self.hub.db().set_step_assist(row.id, why, ask.predicted, ask.spread).map_err(db_err)?;
+        }
+        Ok(match verdict {
+            Rated::Reward(r) => Some(r),
+            Rated::Skip => None,
+        })
+    }
+
+    fn not_asked(&mut self, episode: u64, out: &StepOutcome, ask: &cinedrone_agent::assist::Ask, reward: f64) -> Result<(), AgentError> {
+        let (ep, st) = (episode + 1, out.info.step);
+        let frames_per_step = self.sim.time.frames_per_step() as u64;
+        let first = (st as u64 - 1) * frames_per_step;
+        let metrics: Vec<_> = out.info.frames.iter().map(|f| f.metrics).collect();
+        let new = NewStep { episode: ep, step: st, shot: out.info.shot.name(), prev_shot: out.info.prev_shot.name(), count: out.info.count, reward: out.info.reward, frames: (first, first + out.info.frames.len() as u64), switch_180: out.info.switch_180, metrics: &metrics };
+        let by = if ask.why == cinedrone_agent::assist::Why::Crash { "rule" } else { "model" };
+        self.hub.db().insert_unasked_step(&new, reward, by, ask.predicted, ask.spread).map_err(db_err)?;
+        let mut g = self.hub.lock();
+        g.step = st;
+        g.shot = out.info.shot.name().to_string();
+        if let Some(a) = g.assist.as_mut() {
+            a.model_steps += 1;
+        }
+        self.hub.publish(&g);
+        Ok(())
+    }
+
+    fn episode_end(&mut self, log: &EpisodeLog) -> Result<(), AgentError> {
+        RewardSource::episode_end(self, log)
+    }
+}
+
+/// The name of why a step was asked, as the database and the page say it.
+fn why_name(w: cinedrone_agent::assist::Why) -> &'static str {
+    use cinedrone_agent::assist::Why;
+    match w {
+        Why::Warmup => "warmup",
+        Why::Doubt => "doubt",
+        Why::Random => "random",
+        Why::Crash => "rule",
+        Why::Model => "model",
     }
 }
