@@ -399,7 +399,7 @@ impl Assisted {
             fitted_at: self.fitted_at,
             model: self.model.clone(),
             recent: self.recent.iter().copied().collect(),
-            threshold: self.threshold.is_finite().then_some(self.threshold),
+            threshold: (self.threshold != f64::INFINITY).then_some(self.threshold.max(-1e300)),
             decisions: self.decisions.clone(),
             fits: self.fits.clone(),
             given: self.given.clone(),
@@ -472,12 +472,20 @@ impl Assisted {
     /// Resets the doubt threshold from the recent steps, at the rate left.
     fn set_threshold(&mut self) {
         let Some(m) = &self.model else { return };
+        // Random picks come first at r·s; the doubt threshold takes the share q of the rest
+        // that makes the total r: r·s + (1 − r·s)·q = r. At r = 1 every step is asked.
+        let (r, share) = (self.rate_left(), self.cfg.random_share);
         let doubt_rate = match self.cfg.query {
-            Query::Uncertain => self.rate_left() * (1.0 - self.cfg.random_share),
+            Query::Uncertain if r * share < 1.0 => r * (1.0 - share) / (1.0 - r * share),
+            Query::Uncertain => 1.0,
             Query::Random => 0.0,
         };
         if doubt_rate <= 0.0 || self.recent.is_empty() {
             self.threshold = f64::INFINITY;
+            return;
+        }
+        if doubt_rate >= 1.0 {
+            self.threshold = f64::NEG_INFINITY;
             return;
         }
         let mut spreads: Vec<f64> = self.recent.iter().map(|x| m.predict_features(x).spread).collect();

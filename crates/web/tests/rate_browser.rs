@@ -97,3 +97,49 @@ fn a_rater_who_joins_while_a_step_waits_is_shown_it_before_being_asked() {
     run.finish();
     assert!(b.console.iter().all(|m| !m.starts_with("exception")), "{:?}", b.console);
 }
+
+#[test]
+fn an_assisted_run_asks_only_some_steps_and_the_page_says_why() {
+    // rate --assist: 4 episodes of 2 steps, a budget of 4 with a warmup of 2. The page says
+    // how many steps it asked and why this one; the model rewards the rest unseen.
+    let mut cfg = quick_config(30.0);
+    cfg.agent.reward_source = cinedrone_agent::config::RewardSourceKind::Human;
+    cfg.assist.budget = 4;
+    cfg.assist.warmup = 2;
+    cfg.assist.random_share = 0.5;
+    cfg.assist.model.members = 2;
+    cfg.assist.model.max_updates = 300;
+    let mut run = start(cfg, 4, 8.0);
+    let mut b = Browser::launch(1280, 800);
+    b.goto(&format!("http://{}/?token={TOKEN}", run.host()));
+    b.eval("document.getElementById('name').value = 'chromium-rater'; document.getElementById('name').dispatchEvent(new Event('change')); true");
+    let mut texts = vec![];
+    let mut ids: Vec<i64> = vec![];
+    loop {
+        // Wait for the next asked step, or the end of the run.
+        b.wait_for(&format!("window.cd.status && (window.cd.status.done || (window.cd.status.awaiting !== null && ![{}].includes(window.cd.status.awaiting.id) && !document.getElementById('star3').disabled))", ids.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")), Duration::from_secs(60));
+        if b.eval("window.cd.status.done").as_bool() == Some(true) {
+            break;
+        }
+        let id = b.eval("window.cd.status.awaiting.id").as_i64().unwrap();
+        let text = b.eval("document.getElementById('assist').hidden ? null : document.getElementById('assist').textContent").as_str().unwrap_or_default().to_string();
+        texts.push(text);
+        b.eval("document.getElementById('star4').click(); true");
+        b.wait_for(&format!("window.cd.rated[{id}] === 4"), Duration::from_secs(30));
+        ids.push(id);
+    }
+    let report = run.finish();
+    assert_eq!(report.episodes, 4);
+    assert!((2..=4).contains(&ids.len()), "asked {ids:?}: {texts:?}");
+    assert!(texts[0].starts_with("Asked 1 of 4 steps") && texts[0].contains("still learning"), "{texts:?}");
+    assert!(texts[1].starts_with("Asked 2 of 4 steps"), "{texts:?}");
+    for t in &texts[2..] {
+        assert!(t.contains("it guessed") && (t.contains("unsure") || t.contains("random check")), "{t}");
+    }
+    let last = b.eval("document.getElementById('assist').textContent").as_str().unwrap().to_string();
+    assert!(last.contains(&format!("the model rewarded {} itself", 8 - ids.len())), "{last}");
+    assert!(b.console.iter().all(|m| !m.starts_with("exception")), "{:?}", b.console);
+    let conn = rusqlite::Connection::open(run.dir.path().join("run/ratings.sqlite")).unwrap();
+    let by: Vec<(String, i64)> = conn.prepare("SELECT reward_by, COUNT(*) FROM steps GROUP BY reward_by ORDER BY reward_by").unwrap().query_map([], |r| Ok((r.get(0)?, r.get(1)?))).unwrap().map(Result::unwrap).collect();
+    assert_eq!(by, vec![("model".to_string(), 8 - ids.len() as i64), ("people".to_string(), ids.len() as i64)]);
+}
