@@ -94,8 +94,11 @@ pub fn evaluate_policies(world: cinedrone_world::World, cfg: cinedrone_sim::Conf
     Ok((records, secs))
 }
 
+/// Every episode of one policy's evaluation, as flown.
+pub type Flown = Vec<Vec<cinedrone_sim::StepInfo>>;
+
 /// [`evaluate_policies`] with every policy's episodes as flown.
-pub fn evaluate_policies_runs(world: cinedrone_world::World, cfg: cinedrone_sim::Config, route: Option<&str>, policies: &[&str], episodes: usize, seed: u64, bars: bool) -> Result<(Vec<EvalRecord>, Vec<f64>, Vec<Vec<Vec<cinedrone_sim::StepInfo>>>)> {
+pub fn evaluate_policies_runs(world: cinedrone_world::World, cfg: cinedrone_sim::Config, route: Option<&str>, policies: &[&str], episodes: usize, seed: u64, bars: bool) -> Result<(Vec<EvalRecord>, Vec<f64>, Vec<Flown>)> {
     anyhow::ensure!(episodes >= 1, "--episodes: must be at least 1");
     let world_name = world.name.clone();
     let env = make_env(world, cfg, route)?;

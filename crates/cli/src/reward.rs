@@ -68,8 +68,11 @@ pub struct CurveArgs {
     /// Training seeds, comma-separated.
     #[arg(long, default_value = "1,2,3")]
     seeds: String,
-    /// Episodes of an assisted run (direct runs train budget / steps-per-episode episodes).
-    #[arg(long, default_value_t = 300)]
+    /// Episodes of an assisted run (direct runs train budget / steps-per-episode episodes,
+    /// since each of their steps is a rating; the hand-crafted reference trains 300). The
+    /// model rewards any number of episodes for free: 600 beat 300 on the validation map
+    /// (docs/results.md).
+    #[arg(long, default_value_t = 600)]
     episodes: u64,
     /// A config file for every run (its [raters] table is the panel); default: the second
     /// panel (presets/panel-b.toml) with the default simulator and agent.
@@ -217,7 +220,10 @@ fn curve(a: CurveArgs) -> Result<()> {
             let mut cfg = base.clone();
             let mut episodes = a.episodes;
             match method.as_str() {
-                "handcrafted" => cfg.agent.reward_source = RewardSourceKind::Handcrafted,
+                "handcrafted" => {
+                    cfg.agent.reward_source = RewardSourceKind::Handcrafted;
+                    episodes = 300;
+                }
                 "direct" => {
                     cfg.agent.reward_source = RewardSourceKind::Raters;
                     episodes = (budget / spe).max(1) as u64;
@@ -311,12 +317,14 @@ fn summarize(cells: &[Cell]) -> Vec<Summary> {
 
 fn report_md(a: &CurveArgs, summary: &[Summary], base: &TrainConfig) -> String {
     let mut s = format!(
-        "# Policy quality against ratings asked (synthetic panel {}, {} raters)\n\nTrained on {} / {}, seeds {}; scored on {} (evaluation seeds {}, {} episodes each). Mean ± std over training seeds.\n\n| method | ratings | panel opinion/step | hand-crafted/step |\n|---|---|---|---|\n",
+        "# Policy quality against ratings asked (synthetic panel {}, {} raters)\n\nTrained on {} / {}, seeds {} (assisted runs {} episodes, direct runs budget / {} episodes, the hand-crafted reference 300); scored on {} (evaluation seeds {}, {} episodes each). Mean ± std over training seeds.\n\n| method | ratings | panel opinion/step | hand-crafted/step |\n|---|---|---|---|\n",
         base.raters.panel.name(),
         base.raters.count,
         a.world,
         a.route,
         a.seeds,
+        a.episodes,
+        base.sim.time.steps_per_episode,
         a.eval_world,
         a.eval_seeds,
         a.eval_episodes

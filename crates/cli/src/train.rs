@@ -232,10 +232,8 @@ pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
     let a = &args.run;
     let preset = args.preset.as_deref().map(preset).transpose()?;
     let mut resolved = a.resolve(reward, preset)?;
-    if let Some(cfg) = resolved.config.as_mut() {
-        if let Some(f) = &model_file {
-            cfg.agent.reward_model = Some(f.clone());
-        }
+    if let (Some(cfg), Some(f)) = (resolved.config.as_mut(), &model_file) {
+        cfg.agent.reward_model = Some(f.clone());
     }
     if args.assist.assist {
         let cfg = resolved.config.get_or_insert_with(TrainConfig::default);

@@ -323,7 +323,8 @@ fn a_killed_assisted_rating_run_resumes_without_losing_or_reasking() {
     assert!(acked.len() <= 4 && acked.len() >= 3, "{acked:?}");
     // Each of the 6 steps once, closed, saying who gave its reward; the model's prediction
     // beside every human rating after the warmup, and on every step it rewarded.
-    let rows: Vec<(u64, u32, String, Option<String>, Option<f64>, i64)> = conn
+    type Row = (u64, u32, String, Option<String>, Option<f64>, i64);
+    let rows: Vec<Row> = conn
         .prepare("SELECT episode, step, status, reward_by, predicted, (SELECT COUNT(*) FROM ratings r WHERE r.step_id = s.id) FROM steps s ORDER BY episode, step")
         .unwrap()
         .query_map([], |r| Ok((r.get::<_, i64>(0)? as u64, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?)))

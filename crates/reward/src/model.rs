@@ -371,8 +371,11 @@ fn scaled(x: &Features, offset: &[f32], scale: &[f32]) -> Features {
     out
 }
 
+/// An episode's steps, scaled: `None` for a crash.
+type ScaledEpisode = Vec<Option<Features>>;
+
 /// Trains one member on `data` (already scaled), ratings resampled with `rng`.
-fn train_member(cfg: &ModelConfig, ratings: &[(Features, f32)], prefs: &[(Vec<Option<Features>>, Vec<Option<Features>>)], mean_reward: f32, seed: u64) -> Member {
+fn train_member(cfg: &ModelConfig, ratings: &[(Features, f32)], prefs: &[(ScaledEpisode, ScaledEpisode)], mean_reward: f32, seed: u64) -> Member {
     let mut rng = Rng(seed);
     let mut m = Member::init(cfg.hidden, &mut rng);
     // Start at the ratings' mean: σ⁻¹ of its place in the rated range.
@@ -405,7 +408,7 @@ fn train_member(cfg: &ModelConfig, ratings: &[(Features, f32)], prefs: &[(Vec<Op
             let w = cfg.preference_weight as f32 / k as f32;
             for _ in 0..k {
                 let (better, worse) = &prefs[boot_p[rng.below(boot_p.len())]];
-                let sum = |steps: &Vec<Option<Features>>, h: &mut Vec<f32>| steps.iter().map(|s| s.as_ref().map_or(-1.0, |x| m.forward(x, h).0)).sum::<f32>();
+                let sum = |steps: &ScaledEpisode, h: &mut Vec<f32>| steps.iter().map(|s| s.as_ref().map_or(-1.0, |x| m.forward(x, h).0)).sum::<f32>();
                 let d = (sum(better, &mut h) - sum(worse, &mut h2)) / tau;
                 // −log σ(d): its derivative in d is −σ(−d).
                 let g = -w / (1.0 + d.exp()) / tau;
@@ -597,16 +600,30 @@ pub fn pearson(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// Splits `data` by group into a fitting part and a held-out part of about `share` of the
-/// groups (every group whose hash falls below the share), so a held-out episode or scene is
-/// held out whole.
+/// groups (the ratings' and the preferences' separately; at least one of each kind when
+/// there are two or more), so a held-out episode or scene is held out whole. Which groups
+/// is a pure function of the groups and `seed`.
 pub fn split(data: &FitData, share: f64, seed: u64) -> (FitData, FitData) {
-    let held = |g: u64| (Rng(g ^ seed.wrapping_mul(0x9e37_79b9)).next() >> 11) as f64 / (1u64 << 53) as f64 <= share;
+    let hash = |g: u64| Rng(g ^ seed.wrapping_mul(0x9e37_79b9)).next();
+    let held_groups = |groups: Vec<u64>| -> std::collections::HashSet<u64> {
+        let mut gs = groups;
+        gs.sort_unstable();
+        gs.dedup();
+        gs.sort_by_key(|&g| (hash(g), g));
+        let mut k = (share * gs.len() as f64).round() as usize;
+        if share > 0.0 && gs.len() >= 2 {
+            k = k.clamp(1, gs.len() - 1);
+        }
+        gs.into_iter().take(k).collect()
+    };
+    let held_r = held_groups(data.ratings.iter().map(|r| r.group).collect());
+    let held_p = held_groups(data.preferences.iter().map(|p| p.group).collect());
     let (mut a, mut b) = (FitData::default(), FitData::default());
     for r in &data.ratings {
-        if held(r.group) { b.ratings.push(r.clone()) } else { a.ratings.push(r.clone()) }
+        if held_r.contains(&r.group) { b.ratings.push(r.clone()) } else { a.ratings.push(r.clone()) }
     }
     for p in &data.preferences {
-        if held(p.group) { b.preferences.push(p.clone()) } else { a.preferences.push(p.clone()) }
+        if held_p.contains(&p.group) { b.preferences.push(p.clone()) } else { a.preferences.push(p.clone()) }
     }
     (a, b)
 }
@@ -676,13 +693,13 @@ mod tests {
         // Episodes of 5 steps at one tilt each; the better has the tilt nearer 20°.
         let cfg = RewardConfig::default();
         let mut rng = Rng(11);
-        let mut episode = |rng: &mut Rng| {
+        let episode = |rng: &mut Rng| {
             let tilt = rng.uniform() as f64 * 60.0 - 5.0;
             let frames = vec![frame(tilt, 0.01, 0.0); 10];
             let x = features(&cfg, &StepInput { frames: &frames, shot: 0, prev_shot: 0, count: 2, switch_180: false });
             (truth(tilt, 2) * 5.0, vec![StepX::Judged(x); 5])
         };
-        let mut prefs = |n: usize, rng: &mut Rng| {
+        let prefs = |n: usize, rng: &mut Rng| {
             (0..n)
                 .map(|i| {
                     let (ra, a) = episode(rng);
@@ -717,7 +734,7 @@ mod tests {
         let data = synthetic(500, 4, 0.0);
         let (a, b) = split(&data, 0.2, 9);
         assert_eq!(a.ratings.len() + b.ratings.len(), 500);
-        assert!((60..=160).contains(&b.ratings.len()), "{}", b.ratings.len());
+        assert_eq!(b.ratings.len(), 100, "20 of the 100 groups of 5");
         let ga: std::collections::HashSet<u64> = a.ratings.iter().map(|r| r.group).collect();
         assert!(b.ratings.iter().all(|r| !ga.contains(&r.group)));
     }

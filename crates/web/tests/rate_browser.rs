@@ -117,7 +117,13 @@ fn an_assisted_run_asks_only_some_steps_and_the_page_says_why() {
     let mut ids: Vec<i64> = vec![];
     loop {
         // Wait for the next asked step, or the end of the run.
-        b.wait_for(&format!("window.cd.status && (window.cd.status.done || (window.cd.status.awaiting !== null && ![{}].includes(window.cd.status.awaiting.id) && !document.getElementById('star3').disabled))", ids.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")), Duration::from_secs(60));
+        b.wait_for(
+            &format!(
+                "window.cd.status && (window.cd.status.done || (window.cd.status.awaiting !== null && ![{}].includes(window.cd.status.awaiting.id) && !document.getElementById('star3').disabled))",
+                ids.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")
+            ),
+            Duration::from_secs(60),
+        );
         if b.eval("window.cd.status.done").as_bool() == Some(true) {
             break;
         }

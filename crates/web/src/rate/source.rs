@@ -281,7 +281,17 @@ impl cinedrone_agent::assist::Labeller for HumanSource {
         let frames_per_step = self.sim.time.frames_per_step() as u64;
         let first = (st as u64 - 1) * frames_per_step;
         let metrics: Vec<_> = out.info.frames.iter().map(|f| f.metrics).collect();
-        let new = NewStep { episode: ep, step: st, shot: out.info.shot.name(), prev_shot: out.info.prev_shot.name(), count: out.info.count, reward: out.info.reward, frames: (first, first + out.info.frames.len() as u64), switch_180: out.info.switch_180, metrics: &metrics };
+        let new = NewStep {
+            episode: ep,
+            step: st,
+            shot: out.info.shot.name(),
+            prev_shot: out.info.prev_shot.name(),
+            count: out.info.count,
+            reward: out.info.reward,
+            frames: (first, first + out.info.frames.len() as u64),
+            switch_180: out.info.switch_180,
+            metrics: &metrics,
+        };
         let by = if ask.why == cinedrone_agent::assist::Why::Crash { "rule" } else { "model" };
         self.hub.db().insert_unasked_step(&new, reward, by, ask.predicted, ask.spread).map_err(db_err)?;
         let mut g = self.hub.lock();
