@@ -30,12 +30,14 @@ def _config_file(config: Any, tmp: str) -> Optional[str]:
     raise CinedroneError(f"config: must be a path to a TOML file or a dict, got {type(config).__name__}")
 
 
-def train(world: Optional[str], route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None, preset: Optional[str] = None) -> str:
+def train(world: Optional[str], route: Optional[str], out: PathLike, *, episodes: Optional[int] = None, seed: int = 0, config: Any = None, planner: Optional[str] = None, resume: bool = False, reward: Optional[str] = None, preset: Optional[str] = None, assist_budget: Optional[int] = None, query: Optional[str] = None) -> str:
     """Trains the DQN as ``cinedrone train`` does and returns the run directory (model,
     resolved config, metrics.csv, reward curves). ``preset="generalist"`` trains across
     generated worlds (``world`` may then be None). Ctrl-C stops it after the episode in
     flight with its checkpoint saved (``resume=True`` continues it to the same model) and
-    raises KeyboardInterrupt."""
+    raises KeyboardInterrupt. ``reward="model:RM"`` trains from a fitted reward model;
+    ``reward="raters", assist_budget=N`` asks the synthetic panel only N steps, where its
+    reward model is unsure (``query="random"`` for random steps), as ``--assist --budget N``."""
     with tempfile.TemporaryDirectory() as tmp:
         args = ["train", "--out", os.fspath(out), "--seed", str(int(seed))]
         if world is not None:
@@ -53,6 +55,12 @@ def train(world: Optional[str], route: Optional[str], out: PathLike, *, episodes
             args += ["--planner", planner]
         if reward is not None:
             args += ["--reward", reward]
+        if assist_budget is not None:
+            args += ["--assist", "--budget", str(int(assist_budget))]
+            if query is not None:
+                args += ["--query", query]
+        elif query is not None:
+            raise ValueError("query needs assist_budget")
         if resume:
             args.append("--resume")
         run_cli(args)

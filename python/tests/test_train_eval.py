@@ -23,6 +23,17 @@ def test_the_generalist_preset_trains_across_worlds(tmp_path):
     assert "[mix]" in written and "mirror_replay = true" in written and "batch_size = 8" in written
 
 
+def test_an_assisted_run_asks_its_budget_and_its_model_trains(tmp_path):
+    out = tmp_path / "assisted"
+    small = {"agent": {"batch_size": 8}, "time": {"steps_per_episode": 2}, "assist": {"warmup": 4, "model": {"members": 2, "max_updates": 300}}}
+    cinedrone.train("blockworld-train", "path", out, episodes=6, seed=1, config=small, reward="raters", assist_budget=6)
+    rows = open(os.path.join(out, "assist.csv")).read().splitlines()[1:]
+    assert len(rows) == 12 and sum(r.split(",")[2] in ("warmup", "doubt", "random") for r in rows) == 6
+    again = tmp_path / "from-model"
+    cinedrone.train("blockworld-train", "path", again, episodes=2, seed=1, config={"time": {"steps_per_episode": 2}}, reward="model:" + os.path.join(out, "reward_model.json"))
+    assert 'reward_source = "model"' in open(os.path.join(again, "config.toml")).read()
+
+
 def test_callable_equals_builtin():
     # A Python policy that always films from behind scores exactly what `back` scores.
     builtin = cinedrone.evaluate("blockworld-train", "path", "back", episodes=3, seed=8)

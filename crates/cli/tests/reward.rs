@@ -46,7 +46,7 @@ fn assisted_training_keeps_its_budget_and_its_model_trains_a_policy() {
         let out = dir.path().join(name);
         let o = cinedrone(&["train", "--world", "blockworld-train", "--episodes", "30", "--seed", "4", "--reward", "raters", "--assist", "--budget", budget, "--query", query, "--config", &cfg, "--out", out.to_str().unwrap()]);
         assert!(o.status.success(), "{}", stderr(&o));
-        assert!(stdout(&o).contains("assisted by a reward model"), "{}", stdout(&o));
+        assert!(stdout(&o).contains("assisted by a reward model") && stdout(&o).contains(&format!("asked the raters {budget} of 150 steps (budget {budget})")), "{}", stdout(&o));
         out
     };
     let a = run("a", "25", "uncertain");

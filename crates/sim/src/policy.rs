@@ -122,19 +122,21 @@ pub fn best_sequence(env: &Env) -> (f64, Vec<Shot>) {
 /// The plain exhaustive search over all 4^steps sequences (prefixes shared): the reference
 /// the branch and bound is tested and timed against.
 pub fn best_sequence_exhaustive(env: &Env) -> (f64, Vec<Shot>) {
-    search(env, 0)
+    exhaustive(env, 0, &|info| info.reward.total)
 }
 
-fn search(env: &Env, depth: usize) -> (f64, Vec<Shot>) {
+/// The exhaustive search by the sum of `score` over the steps (the step's reward R for the
+/// oracle; `StepOutcome::reward` is `info.reward.total`, so both are the same numbers).
+fn exhaustive(env: &Env, depth: usize, score: &(dyn Fn(&crate::env::StepInfo) -> f64 + Sync)) -> (f64, Vec<Shot>) {
     if env.done() {
         return (0.0, vec![]);
     }
     let branch = |shot: Shot| {
         let mut child = env.clone();
         let out = child.step(shot);
-        let (rest, mut seq) = if out.done() { (0.0, vec![]) } else { search(&child, depth + 1) };
+        let (rest, mut seq) = if out.done() { (0.0, vec![]) } else { exhaustive(&child, depth + 1, score) };
         seq.insert(0, shot);
-        (out.reward + rest, seq)
+        (score(&out.info) + rest, seq)
     };
     // The top two levels fan out to 16 parallel subtrees; below that it is cheaper to stay
     // on one thread.
@@ -170,27 +172,6 @@ impl ScoredOracle {
     }
 }
 
-fn scored_search(env: &Env, depth: usize, score: &StepScore) -> (f64, Vec<Shot>) {
-    if env.done() {
-        return (0.0, vec![]);
-    }
-    let branch = |shot: Shot| {
-        let mut child = env.clone();
-        let out = child.step(shot);
-        let (rest, mut seq) = if out.done() { (0.0, vec![]) } else { scored_search(&child, depth + 1, score) };
-        seq.insert(0, shot);
-        (score(&out.info) + rest, seq)
-    };
-    let results: Vec<(f64, Vec<Shot>)> = if depth < 2 { Shot::ALL.par_iter().map(|s| branch(*s)).collect() } else { Shot::ALL.iter().map(|s| branch(*s)).collect() };
-    let mut best = results[0].clone();
-    for r in results.into_iter().skip(1) {
-        if r.0 > best.0 {
-            best = r;
-        }
-    }
-    best
-}
-
 impl Policy for ScoredOracle {
     fn name(&self) -> String {
         self.name.clone()
@@ -202,7 +183,7 @@ impl Policy for ScoredOracle {
     fn search(&mut self, env: &Env) {
         let k = env.step_index() as usize;
         self.plan = vec![Shot::Back; k];
-        self.plan.extend(scored_search(env, 0, &self.score).1);
+        self.plan.extend(exhaustive(env, 0, &*self.score).1);
         self.next = k;
     }
     fn act(&mut self, _obs: &Observation) -> Shot {

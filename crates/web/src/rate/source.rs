@@ -180,17 +180,7 @@ impl RewardSource for HumanSource {
             Some(row) => (row.id, self.hub.db().ratings_of(row.id).map_err(db_err)?),
             None => {
                 let metrics: Vec<_> = out.info.frames.iter().map(|f| f.metrics).collect();
-                let new = NewStep {
-                    episode: ep,
-                    step: st,
-                    shot,
-                    prev_shot: out.info.prev_shot.name(),
-                    count: out.info.count,
-                    reward: out.info.reward,
-                    frames: (first, first + out.info.frames.len() as u64),
-                    switch_180: out.info.switch_180,
-                    metrics: &metrics,
-                };
+                let new = new_step(ep, out, first, &metrics);
                 (self.hub.db().insert_step(&new).map_err(db_err)?, vec![])
             }
         };
@@ -281,17 +271,7 @@ impl cinedrone_agent::assist::Labeller for HumanSource {
         let frames_per_step = self.sim.time.frames_per_step() as u64;
         let first = (st as u64 - 1) * frames_per_step;
         let metrics: Vec<_> = out.info.frames.iter().map(|f| f.metrics).collect();
-        let new = NewStep {
-            episode: ep,
-            step: st,
-            shot: out.info.shot.name(),
-            prev_shot: out.info.prev_shot.name(),
-            count: out.info.count,
-            reward: out.info.reward,
-            frames: (first, first + out.info.frames.len() as u64),
-            switch_180: out.info.switch_180,
-            metrics: &metrics,
-        };
+        let new = new_step(ep, out, first, &metrics);
         let by = if ask.why == cinedrone_agent::assist::Why::Crash { "rule" } else { "model" };
         self.hub.db().insert_unasked_step(&new, reward, by, ask.predicted, ask.spread).map_err(db_err)?;
         let mut g = self.hub.lock();
@@ -306,6 +286,21 @@ impl cinedrone_agent::assist::Labeller for HumanSource {
 
     fn episode_end(&mut self, log: &EpisodeLog) -> Result<(), AgentError> {
         RewardSource::episode_end(self, log)
+    }
+}
+
+/// The database row of step `out` of episode `ep` (from 1), its frames from `first`.
+fn new_step<'a>(ep: u64, out: &'a StepOutcome, first: u64, metrics: &'a [cinedrone_reward::FrameMetrics]) -> NewStep<'a> {
+    NewStep {
+        episode: ep,
+        step: out.info.step,
+        shot: out.info.shot.name(),
+        prev_shot: out.info.prev_shot.name(),
+        count: out.info.count,
+        reward: out.info.reward,
+        frames: (first, first + out.info.frames.len() as u64),
+        switch_180: out.info.switch_180,
+        metrics,
     }
 }
 
