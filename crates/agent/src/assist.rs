@@ -310,6 +310,33 @@ pub fn state_file(dir: &Path, n: u64) -> PathBuf {
     dir.join(format!("assist-state-{n}.json"))
 }
 
+/// What an assisted run's `assist.csv` says it did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AskCounts {
+    /// Steps in the record.
+    pub steps: usize,
+    /// Steps the raters were asked about (warmup, doubt, random).
+    pub asked: usize,
+    /// Steps the model rewarded.
+    pub model: usize,
+}
+
+/// Reads the counts of the run in `dir` from its `assist.csv`.
+pub fn read_counts(dir: &Path) -> Result<AskCounts, AgentError> {
+    let path = dir.join(files::DECISIONS);
+    let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io(&path, e))?;
+    let mut c = AskCounts::default();
+    for why in text.lines().skip(1).filter_map(|l| l.split(',').nth(2)) {
+        c.steps += 1;
+        match why {
+            "warmup" | "doubt" | "random" => c.asked += 1,
+            "model" => c.model += 1,
+            _ => {}
+        }
+    }
+    Ok(c)
+}
+
 /// A reward the loop gave, as it can be recomputed.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 enum Given {

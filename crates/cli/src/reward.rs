@@ -243,7 +243,7 @@ fn curve(a: CurveArgs) -> Result<()> {
             let asked = match method.as_str() {
                 "handcrafted" => 0,
                 "direct" => episodes as usize * spe,
-                _ => std::fs::read_to_string(dir.join(assist::files::DECISIONS)).map(|t| t.lines().skip(1).filter(|l| [",warmup,", ",doubt,", ",random,"].iter().any(|w| l.contains(w))).count()).unwrap_or(0),
+                _ => assist::read_counts(&dir)?.asked,
             };
             let (panel, hand) = score(dir.to_str().context("a run directory that is UTF-8")?)?;
             let cell = Cell { method: method.clone(), budget: *budget, seed: *seed, asked, episodes, panel_reward_per_step: panel, handcrafted_per_step: hand, train_s: report.wall_s };

@@ -276,13 +276,11 @@ pub fn run(args: TrainArgs, stop: &(dyn Fn() -> bool + Sync)) -> Result<()> {
     println!("wrote {}", [files::MODEL, files::CONFIG, files::METRICS, files::CURVE_SVG, files::CURVE_PNG, files::CHECKPOINT].map(|f| a.out.join(f).display().to_string()).join(", "));
     if report.config.assist.is_on() {
         // What the loop asked, from its own record.
-        let csv = std::fs::read_to_string(a.out.join(cinedrone_agent::assist::files::DECISIONS)).unwrap_or_default();
-        let whys: Vec<&str> = csv.lines().skip(1).filter_map(|l| l.split(',').nth(2)).collect();
-        let asked = whys.iter().filter(|w| ["warmup", "doubt", "random"].contains(w)).count();
-        let model = whys.iter().filter(|w| **w == "model").count();
+        let c = cinedrone_agent::assist::read_counts(&a.out)?;
+        let (asked, model) = (c.asked, c.model);
         println!(
             "asked the raters {asked} of {} steps (budget {}); the reward model rewarded {model}; wrote {} and {}",
-            whys.len(),
+            c.steps,
             report.config.assist.budget,
             a.out.join(cinedrone_agent::assist::files::MODEL).display(),
             a.out.join(cinedrone_agent::assist::files::DECISIONS).display()

@@ -70,11 +70,38 @@ impl Policy for FixedPolicy {
     }
 }
 
+/// A shot sequence found at the start of an episode and played back step by step: the
+/// simulation is deterministic and the actor ignores the drone, so the sequence found from
+/// the episode's start is the one to fly.
+#[derive(Default)]
+struct Plan {
+    shots: Vec<Shot>,
+    next: usize,
+}
+
+impl Plan {
+    fn clear(&mut self) {
+        self.shots.clear();
+        self.next = 0;
+    }
+    /// The plan from `env`'s current step on (steps before it are played as `back`).
+    fn set(&mut self, env: &Env, found: Vec<Shot>) {
+        let k = env.step_index() as usize;
+        self.shots = vec![Shot::Back; k];
+        self.shots.extend(found);
+        self.next = k;
+    }
+    fn next(&mut self) -> Shot {
+        let shot = self.shots.get(self.next).copied().unwrap_or(Shot::Back);
+        self.next += 1;
+        shot
+    }
+}
+
 /// The best action sequence by exhaustive search, planned when the episode starts.
 #[derive(Default)]
 pub struct OraclePolicy {
-    plan: Vec<Shot>,
-    next: usize,
+    plan: Plan,
 }
 
 impl Policy for OraclePolicy {
@@ -83,20 +110,12 @@ impl Policy for OraclePolicy {
     }
     fn reset(&mut self, _seed: u64) {
         self.plan.clear();
-        self.next = 0;
     }
     fn search(&mut self, env: &Env) {
-        // The simulation is deterministic and the actor ignores the drone, so the sequence
-        // found from the episode's start is the one to fly, step by step.
-        let k = env.step_index() as usize;
-        self.plan = vec![Shot::Back; k];
-        self.plan.extend(best_sequence(env).1);
-        self.next = k;
+        self.plan.set(env, best_sequence(env).1);
     }
     fn act(&mut self, _obs: &Observation) -> Shot {
-        let shot = self.plan.get(self.next).copied().unwrap_or(Shot::Back);
-        self.next += 1;
-        shot
+        self.plan.next()
     }
 }
 
@@ -161,14 +180,13 @@ pub type StepScore = std::sync::Arc<dyn Fn(&crate::env::StepInfo) -> f64 + Send 
 pub struct ScoredOracle {
     name: String,
     score: StepScore,
-    plan: Vec<Shot>,
-    next: usize,
+    plan: Plan,
 }
 
 impl ScoredOracle {
     /// An oracle of `score`, named `name` in records.
     pub fn new(name: &str, score: StepScore) -> ScoredOracle {
-        ScoredOracle { name: name.into(), score, plan: vec![], next: 0 }
+        ScoredOracle { name: name.into(), score, plan: Plan::default() }
     }
 }
 
@@ -178,18 +196,12 @@ impl Policy for ScoredOracle {
     }
     fn reset(&mut self, _seed: u64) {
         self.plan.clear();
-        self.next = 0;
     }
     fn search(&mut self, env: &Env) {
-        let k = env.step_index() as usize;
-        self.plan = vec![Shot::Back; k];
-        self.plan.extend(exhaustive(env, 0, &*self.score).1);
-        self.next = k;
+        self.plan.set(env, exhaustive(env, 0, &*self.score).1);
     }
     fn act(&mut self, _obs: &Observation) -> Shot {
-        let shot = self.plan.get(self.next).copied().unwrap_or(Shot::Back);
-        self.next += 1;
-        shot
+        self.plan.next()
     }
 }
 
