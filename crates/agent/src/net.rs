@@ -212,13 +212,69 @@ impl QNet {
 }
 
 /// A copy of a [`QNet`]'s weights for acting: the single-state forward pass in plain Rust,
-/// without burn's per-operation overhead (about twice as fast for one state; see
-/// `cinedrone bench agent`). Same layers and order of operations on every machine, so the
-/// same Q-values for the same weights; it agrees with [`QNet::forward`] to float rounding
-/// (a test holds them to 1e-5).
+/// without burn's per-operation overhead (see `cinedrone bench agent`). It agrees with
+/// [`QNet::forward`] to float rounding (a test holds them to 1e-5).
+///
+/// The pass is compiled three times, for AVX-512, AVX2 and the x86-64 baseline, and the
+/// widest the CPU has is chosen at run time, so one binary runs everywhere and uses the
+/// vector units it finds. Every version does the same multiplies and adds in the same order
+/// (Rust never fuses a multiply and an add on its own, and the vectors run across a layer's
+/// outputs, not along a sum), so all three give the same bits (a test holds them equal). The
+/// pass runs with denormals flushed, as training does.
 #[derive(Clone, Debug)]
 pub struct FastNet {
     lanes: [Vec<Dense>; 4],
+    /// The widest layer, for the scratch buffers.
+    width: usize,
+}
+
+/// Which compiled version of the forward pass to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// The x86-64 baseline (SSE2), or the portable code on other architectures.
+    Baseline,
+    /// AVX2 (x86-64).
+    Avx2,
+    /// AVX-512F (x86-64).
+    Avx512,
+}
+
+impl Kernel {
+    /// The widest kernel this CPU runs.
+    pub fn best() -> Kernel {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Kernel::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Kernel::Avx2;
+            }
+        }
+        Kernel::Baseline
+    }
+
+    /// Whether this CPU runs the kernel.
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// Its name, for benchmarks.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Baseline => "baseline",
+            Kernel::Avx2 => "avx2",
+            Kernel::Avx512 => "avx512",
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -232,16 +288,34 @@ struct Dense {
 
 impl Dense {
     /// `out = x·W + b`, accumulated row by row of W (an input at 0, frequent after a ReLU
-    /// and on flat ground, costs nothing), ReLU'd when `relu`.
-    fn forward(&self, x: &[f32], out: &mut Vec<f32>, relu: bool) {
-        out.clear();
-        out.extend_from_slice(&self.b);
-        for (i, &xi) in x.iter().enumerate().take(self.d_in) {
-            if xi != 0.0 {
-                let row = &self.w[i * self.d_out..(i + 1) * self.d_out];
-                for (o, &w) in out.iter_mut().zip(row) {
-                    *o += xi * w;
+    /// and on flat ground, costs nothing), ReLU'd when `relu`. `out` has `d_out` entries.
+    /// Four rows are added per pass over `out`, each output still summed in row order, so
+    /// the bits are those of one row at a time with a quarter of the loads and stores.
+    #[inline(always)]
+    fn forward(&self, x: &[f32], out: &mut [f32], relu: bool) {
+        let n = self.d_out;
+        let out = &mut out[..n];
+        out.copy_from_slice(&self.b);
+        let mut rows = [(0.0f32, &self.w[..0]); 4];
+        let mut k = 0;
+        for (row, &xi) in self.w.chunks_exact(n).zip(x.iter().take(self.d_in)) {
+            if xi == 0.0 {
+                continue;
+            }
+            rows[k] = (xi, row);
+            k += 1;
+            if k == 4 {
+                let [(x0, w0), (x1, w1), (x2, w2), (x3, w3)] = rows;
+                let (w0, w1, w2, w3) = (&w0[..n], &w1[..n], &w2[..n], &w3[..n]);
+                for o in 0..n {
+                    out[o] = out[o] + x0 * w0[o] + x1 * w1[o] + x2 * w2[o] + x3 * w3[o];
                 }
+                k = 0;
+            }
+        }
+        for &(xi, row) in &rows[..k] {
+            for (o, &w) in out.iter_mut().zip(row) {
+                *o += xi * w;
             }
         }
         if relu {
@@ -250,6 +324,19 @@ impl Dense {
             }
         }
     }
+}
+
+/// Runs a lane on the first `n` entries of `a`, leaving its output in `a`, and returns the
+/// output's length. A function, not a closure, so that it is inlined into every kernel and
+/// compiled with its features.
+#[inline(always)]
+fn run_lane(layers: &[Dense], mut n: usize, relu_last: bool, a: &mut Vec<f32>, b: &mut Vec<f32>) -> usize {
+    for (k, l) in layers.iter().enumerate() {
+        l.forward(&a[..n], b, relu_last || k + 1 < layers.len());
+        n = l.d_out;
+        std::mem::swap(a, b);
+    }
+    n
 }
 
 impl FastNet {
@@ -266,30 +353,67 @@ impl FastNet {
                 })
                 .collect::<Vec<_>>()
         };
-        FastNet { lanes: [lane(&net.map), lane(&net.shot), lane(&net.count), lane(&net.joint)] }
+        let lanes = [lane(&net.map), lane(&net.shot), lane(&net.count), lane(&net.joint)];
+        let width = lanes.iter().flatten().map(|l| l.d_in.max(l.d_out)).max().unwrap_or(0).max(CROP_CELLS);
+        FastNet { lanes, width }
     }
 
-    /// The Q-values of one state.
+    /// The Q-values of one state, by the widest kernel this CPU runs.
     pub fn q_values(&self, s: &State) -> [f32; ACTIONS] {
-        let mut a = Vec::with_capacity(CROP_CELLS);
-        let mut b = Vec::with_capacity(CROP_CELLS);
-        let run = |layers: &[Dense], input: &[f32], relu_last: bool, a: &mut Vec<f32>, b: &mut Vec<f32>| {
-            a.clear();
-            a.extend_from_slice(input);
-            for (k, l) in layers.iter().enumerate() {
-                l.forward(a, b, relu_last || k + 1 < layers.len());
-                std::mem::swap(a, b);
-            }
-            a.clone()
-        };
-        let map: Vec<f32> = s.crop.iter().map(|&g| g as f32 / 255.0).collect();
-        let mut shot = [0.0f32; ACTIONS];
-        shot[s.shot as usize % ACTIONS] = 1.0;
-        let mut cat = run(&self.lanes[0], &map, true, &mut a, &mut b);
-        cat.extend(run(&self.lanes[1], &shot, true, &mut a, &mut b));
-        cat.extend(run(&self.lanes[2], &[s.count_norm], true, &mut a, &mut b));
-        let q = run(&self.lanes[3], &cat, false, &mut a, &mut b);
-        [q[0], q[1], q[2], q[3]]
+        self.q_values_with(s, Kernel::best())
+    }
+
+    /// The Q-values of one state by `kernel` (the baseline if the CPU lacks it).
+    pub fn q_values_with(&self, s: &State, kernel: Kernel) -> [f32; ACTIONS] {
+        let _flush = crate::denormals::FlushDenormals::new(true);
+        match kernel {
+            // SAFETY: each arm runs only where the CPU reports the features it was compiled
+            // for.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 if kernel.available() => unsafe { self.q_values_avx512(s) },
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 if kernel.available() => unsafe { self.q_values_avx2(s) },
+            _ => self.q_values_portable(s),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn q_values_avx512(&self, s: &State) -> [f32; ACTIONS] {
+        self.q_values_portable(s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn q_values_avx2(&self, s: &State) -> [f32; ACTIONS] {
+        self.q_values_portable(s)
+    }
+
+    /// The pass itself, inlined into each kernel so each is compiled for its features.
+    #[inline(always)]
+    fn q_values_portable(&self, s: &State) -> [f32; ACTIONS] {
+        // Two scratch buffers the layers ping-pong between, and the concatenation of the
+        // three lanes' outputs.
+        let mut a = vec![0.0f32; self.width];
+        let mut b = vec![0.0f32; self.width];
+        let mut cat = vec![0.0f32; self.width];
+        for (x, &g) in a.iter_mut().zip(&s.crop) {
+            *x = g as f32 / 255.0;
+        }
+        let mut m = run_lane(&self.lanes[0], CROP_CELLS, true, &mut a, &mut b);
+        cat[..m].copy_from_slice(&a[..m]);
+        a[..ACTIONS].fill(0.0);
+        a[s.shot as usize % ACTIONS] = 1.0;
+        let n = run_lane(&self.lanes[1], ACTIONS, true, &mut a, &mut b);
+        cat[m..m + n].copy_from_slice(&a[..n]);
+        m += n;
+        a[0] = s.count_norm;
+        let n = run_lane(&self.lanes[2], 1, true, &mut a, &mut b);
+        cat[m..m + n].copy_from_slice(&a[..n]);
+        m += n;
+        std::mem::swap(&mut a, &mut cat);
+        run_lane(&self.lanes[3], m, false, &mut a, &mut b);
+        [a[0], a[1], a[2], a[3]]
     }
 }
 
@@ -357,6 +481,25 @@ mod tests {
             let (a, b) = (net.q_values(&s, &dev), fast.q_values(&s));
             for k in 0..ACTIONS {
                 assert!((a[k] - b[k]).abs() <= 1e-5 * (1.0 + a[k].abs()), "{a:?} vs {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_kernel_gives_the_same_bits() {
+        let dev = Device::flex();
+        let net = QNet::new(&NetShape::of(&AgentConfig::default()), 5, &dev);
+        let fast = FastNet::of(&net);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..50 {
+            let mut crop = [0u8; CROP_CELLS];
+            for c in crop.iter_mut() {
+                *c = if rng.random_bool(0.4) { rng.random_range(0..=255) } else { 0 };
+            }
+            let s = State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0) };
+            let base = fast.q_values_with(&s, Kernel::Baseline).map(f32::to_bits);
+            for k in [Kernel::Avx2, Kernel::Avx512] {
+                assert_eq!(fast.q_values_with(&s, k).map(f32::to_bits), base, "{}", k.name());
             }
         }
     }

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::TrainConfig;
 use crate::dqn::{Dqn, infer_device};
-use crate::net::{FastNet, NetShape, QNet, State};
+use crate::net::{FastNet, Kernel, NetShape, QNet, State};
 use crate::replay::Transition;
 
 /// Parameters of the default network.
@@ -78,18 +78,32 @@ pub fn forward_time(iters: usize) -> Duration {
     t.elapsed() / iters.max(1) as u32
 }
 
-/// Mean wall time of one single-state forward pass by the plain-Rust [`FastNet`] (what the
-/// policy and the training's action selection use), over `iters` passes.
+/// Wall time of one single-state forward pass by the plain-Rust [`FastNet`] (what the
+/// policy and the training's action selection use) with the widest kernel this CPU runs:
+/// the median over 20 blocks of `iters / 20` passes (one pass is too short to time alone,
+/// and the median of blocks is steadier than one mean on a shared machine).
 pub fn fast_forward_time(iters: usize) -> Duration {
+    fast_forward_time_with(iters, Kernel::best())
+}
+
+/// [`fast_forward_time`] with a chosen kernel.
+pub fn fast_forward_time_with(iters: usize, kernel: Kernel) -> Duration {
     let (dqn, _) = update_fixture();
     let net = FastNet::of(&dqn.net);
     let s = random_transitions(1, 3)[0].s;
     for _ in 0..200 {
-        std::hint::black_box(net.q_values(std::hint::black_box(&s)));
+        std::hint::black_box(net.q_values_with(std::hint::black_box(&s), kernel));
     }
-    let t = Instant::now();
-    for _ in 0..iters.max(1) {
-        std::hint::black_box(net.q_values(std::hint::black_box(&s)));
-    }
-    t.elapsed() / iters.max(1) as u32
+    let per_block = (iters / 20).max(1);
+    median(
+        (0..20)
+            .map(|_| {
+                let t = Instant::now();
+                for _ in 0..per_block {
+                    std::hint::black_box(net.q_values_with(std::hint::black_box(&s), kernel));
+                }
+                t.elapsed() / per_block as u32
+            })
+            .collect(),
+    )
 }

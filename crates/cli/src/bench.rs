@@ -118,6 +118,7 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
 /// single-state forward pass: updates the median of 200 timed updates, forward passes the
 /// mean over 20,000 (one pass is too short to time alone).
 fn bench_agent() -> Result<()> {
+    use cinedrone_agent::net::Kernel;
     use cinedrone_agent::speed;
     println!("DQN speed, one thread (burn Flex CPU backend), default network ({} parameters)", speed::num_params());
     for batch in [32, 256] {
@@ -125,6 +126,9 @@ fn bench_agent() -> Result<()> {
     }
     println!("forward, 1 state     {:>10.2} us  (burn)", speed::forward_time(20_000).as_secs_f64() * 1e6);
     println!("forward, 1 state     {:>10.2} us  (plain Rust copy of the weights: what the policy uses)", speed::fast_forward_time(20_000).as_secs_f64() * 1e6);
+    for k in [Kernel::Baseline, Kernel::Avx2, Kernel::Avx512].into_iter().filter(|k| k.available()) {
+        println!("forward, 1 state     {:>10.2} us  (plain Rust, {} kernel)", speed::fast_forward_time_with(20_000, k).as_secs_f64() * 1e6, k.name());
+    }
     Ok(())
 }
 

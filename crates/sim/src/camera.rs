@@ -8,7 +8,8 @@
 //! sample points on the camera-facing half of the body.
 
 use cinedrone_reward::FrameMetrics;
-use cinedrone_world::{DVec2, DVec3, HeightMap, raycast::line_of_sight};
+use cinedrone_world::raycast::{all_clear, line_of_sight};
+use cinedrone_world::{DVec2, DVec3, HeightMap};
 
 use crate::config::{ActorConfig, CameraConfig};
 
@@ -66,9 +67,33 @@ pub fn silhouette_fraction(cam: DVec3, centre: DVec3, actor: &ActorConfig, camer
 
 /// The fraction of the actor's visibility samples hidden from a camera at `cam`.
 pub fn occlusion(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> f64 {
+    occlusion_below(map, cam, body, actor, camera, f64::INFINITY)
+}
+
+/// [`occlusion`] for a caller that only needs the exact fraction when it is below `bound`:
+/// once that many samples are hidden the count stops, and the fraction so far (at least
+/// `bound`, and above 0) is returned. The shot-target search compares candidates this way.
+pub fn occlusion_below(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig, bound: f64) -> f64 {
     let samples = visibility_samples(cam, body, actor, camera);
-    let hidden = samples.iter().filter(|p| !line_of_sight(map, cam, **p)).count();
-    hidden as f64 / samples.len() as f64
+    // Most bundles clear everything, which one pass over the cells under them proves; the
+    // answer is the same 0 the walks would give.
+    if all_clear(map, cam, &samples) {
+        return 0.0;
+    }
+    let n = samples.len();
+    // The fewest hidden samples whose fraction reaches `bound` (at least one, so a stopped
+    // count never reads as nothing hidden); fractions k/n of distinct k never round equal.
+    let cap = if bound.is_finite() { ((bound * n as f64).ceil().max(1.0) as usize).min(n) } else { usize::MAX };
+    let mut hidden = 0;
+    for p in &samples {
+        if !line_of_sight(map, cam, *p) {
+            hidden += 1;
+            if hidden >= cap {
+                break;
+            }
+        }
+    }
+    hidden as f64 / n as f64
 }
 
 /// All metrics of one frame for a camera at `cam` filming `body`.

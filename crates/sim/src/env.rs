@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::actor::Actor;
-use crate::camera::{Body, frame_metrics, occlusion};
+use crate::camera::{Body, frame_metrics, occlusion_below};
 use crate::config::Config;
 use crate::drone::{Drone, collides};
 use crate::geometry::{Geometry, frame_clearance, local_top};
@@ -319,7 +319,7 @@ impl Env {
             let az = turn_toward(self.st.az, goal, rate * k as f64 * wdt);
             let ideal = shot_at(cfg, map, feet, az);
             let body = Body { feet, base: ground_under(map, feet) };
-            let hidden = |p: DVec3| occlusion(map, p, &body, &cfg.actor, &cfg.camera);
+            let hidden = |p: DVec3, bound: f64| occlusion_below(map, p, &body, &cfg.actor, &cfg.camera, bound);
             let mut target = rules.target(&body, hidden, ideal, az);
             // A target that the projection made jump is pulled back toward its predecessor
             // to the target speed, where that is clear. (Asking too that it hide no more of

@@ -4,7 +4,7 @@
 
 use cinedrone_world::{DVec2, DVec3, HeightMap};
 
-use crate::camera::{Body, occlusion};
+use crate::camera::{Body, occlusion_below};
 use crate::config::Config;
 use crate::drone::collides;
 use crate::shot::{Shot, ground_under, ideal_shot};
@@ -24,7 +24,7 @@ pub(crate) fn start_position(cfg: &Config, rules: &TargetRules, feet: DVec2, hea
     // actor until it has flown to its first target.)
     let centre = ideal_shot(cfg, map, feet, heading, Shot::Back);
     let body = Body { feet, base: ground_under(map, feet) };
-    let target = rules.target(&body, |p| occlusion(map, p, &body, &cfg.actor, &cfg.camera), centre, heading + Shot::Back.azimuth_offset());
+    let target = rules.target(&body, |p, bound| occlusion_below(map, p, &body, &cfg.actor, &cfg.camera, bound), centre, heading + Shot::Back.azimuth_offset());
     let fits = |v: f64, size: f64| v >= r + 0.1 && v <= size - r - 0.1;
     if fits(target.x, map.width_m()) && fits(target.y, map.depth_m()) && !collides(map, target, r) {
         return target;
@@ -120,12 +120,16 @@ impl TargetRules<'_> {
     /// same distance or above on the map, in the order of `moves`, the first from which
     /// nothing is hidden, else the one that hides least; a clear but occluded ideal is
     /// kept unless one of them hides less. `ideal` itself if no place has room.
-    pub(crate) fn target(&self, body: &Body, hidden: impl Fn(DVec3) -> f64, ideal: DVec3, az: f64) -> DVec3 {
+    ///
+    /// `hidden(p, bound)` may stop counting once the fraction reaches `bound` (see
+    /// [`crate::camera::occlusion_below`]): a candidate that hides at least as much as the
+    /// best so far can be neither chosen nor returned.
+    pub(crate) fn target(&self, body: &Body, hidden: impl Fn(DVec3, f64) -> f64, ideal: DVec3, az: f64) -> DVec3 {
         let (map, clear_r) = (self.map, self.clear_r);
         let inside = |p: DVec3| p.x >= clear_r && p.y >= clear_r && p.x <= map.width_m() - clear_r && p.y <= map.depth_m() - clear_r;
         let mut best: Option<(f64, DVec3)> = None;
         if inside(ideal) && !collides(map, ideal, clear_r) {
-            let h = hidden(ideal);
+            let h = hidden(ideal, f64::INFINITY);
             if h < self.occluded {
                 return ideal;
             }
@@ -141,7 +145,7 @@ impl TargetRules<'_> {
             let a = az + daz;
             let p = DVec3::new(body.feet.x + self.d * a.cos(), body.feet.y + self.d * a.sin(), ideal.z + dz);
             if inside(p) && !collides(map, p, clear_r) {
-                let h = hidden(p);
+                let h = hidden(p, best.map_or(f64::INFINITY, |(b, _)| b));
                 if h == 0.0 {
                     return p;
                 }
@@ -161,6 +165,7 @@ impl TargetRules<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::occlusion;
     use crate::shot::shot_at;
     use cinedrone_world::ObjectClass;
 
@@ -179,7 +184,7 @@ mod tests {
         let body = Body { feet, base: 0.0 };
         let clear_r = cfg.drone.radius + cfg.planner.target_clearance_m;
         let rules = TargetRules { map: &map, moves: &moves, d: cfg.shot.distance, clear_r, occluded: cfg.camera.occluded_threshold };
-        let target = rules.target(&body, |p| hidden(&map, p), ideal, az);
+        let target = rules.target(&body, |p, _| hidden(&map, p), ideal, az);
         assert!(!collides(&map, target, clear_r), "target {target:?} has no room");
         let horizontal = (target.truncate() - feet).length();
         assert!((horizontal - cfg.shot.distance).abs() < 1e-9 && target.z >= ideal.z - 1e-9, "target {target:?} is not at the shot distance or above");

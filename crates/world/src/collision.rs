@@ -19,10 +19,13 @@ pub fn collides(map: &HeightMap, p: DVec3, radius: f64) -> bool {
         return true;
     }
     let s = map.cell();
-    let x0 = ((p.x - radius) / s).floor().max(0.0) as usize;
-    let x1 = (((p.x + radius) / s).floor() as usize).min(map.cols() - 1);
-    let y0 = ((p.y - radius) / s).floor().max(0.0) as usize;
-    let y1 = (((p.y + radius) / s).floor() as usize).min(map.rows() - 1);
+    // Truncating casts, not `floor` (a libm call on the x86-64 baseline, and this runs for
+    // every candidate shot target): a negative value casts to 0 as `floor().max(0)` gives,
+    // and the upper ends are positive on the map.
+    let x0 = ((p.x - radius) / s) as usize;
+    let x1 = (((p.x + radius) / s) as usize).min(map.cols() - 1);
+    let y0 = ((p.y - radius) / s) as usize;
+    let y1 = (((p.y + radius) / s) as usize).min(map.rows() - 1);
     for ys in y0..=y1 {
         let r = map.rows() - 1 - ys;
         for c in x0..=x1 {

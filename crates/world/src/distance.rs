@@ -20,6 +20,10 @@ pub struct DistanceField {
     rows: usize,
     levels: usize,
     cell: f64,
+    /// 1 / `cell` when `cell` is a power of two, where multiplying by it gives the bits of
+    /// dividing by `cell` (both round the same exact value): the lookups below divide by
+    /// the cell six times, and a division costs several multiplications. 0 otherwise.
+    inv_pow2: f64,
     /// Signed distance at voxel centres, index `(k * rows + ys) * cols + c` with `ys` counted
     /// from the south edge.
     data: Vec<f32>,
@@ -78,7 +82,8 @@ impl DistanceField {
                 }
             })
             .collect();
-        DistanceField { cols, rows, levels, cell: s, data }
+        let pow2 = s.is_normal() && s.to_bits() & ((1u64 << 52) - 1) == 0;
+        DistanceField { cols, rows, levels, cell: s, inv_pow2: if pow2 { 1.0 / s } else { 0.0 }, data }
     }
 
     /// Height in metres of the highest voxel centre the field stores.
@@ -86,42 +91,51 @@ impl DistanceField {
         (self.levels as f64 - 0.5) * self.cell
     }
 
-    #[inline]
-    fn at(&self, c: usize, ys: usize, k: usize) -> f64 {
-        self.data[(k * self.rows + ys) * self.cols + c] as f64
+    /// `x / cell`, exactly: by the multiplication when `POW2` (the caller has checked
+    /// `inv_pow2`), so that neither path computes both and selects.
+    #[inline(always)]
+    fn per_cell<const POW2: bool>(&self, x: f64) -> f64 {
+        if POW2 { x * self.inv_pow2 } else { x / self.cell }
     }
 
     /// The eight voxel samples around `p` and its fractional position between them, shared by
     /// both lookups so they read the field the same way.
-    #[inline]
-    fn corners(&self, p: DVec3) -> Corners {
-        let s = self.cell;
-        let u = (p.x / s - 0.5).clamp(0.0, (self.cols - 1) as f64);
-        let v = (p.y / s - 0.5).clamp(0.0, (self.rows - 1) as f64);
-        let wz = p.z / s - 0.5;
+    #[inline(always)]
+    fn corners<const POW2: bool>(&self, p: DVec3) -> Corners {
+        let (ux, vy) = (self.per_cell::<POW2>(p.x) - 0.5, self.per_cell::<POW2>(p.y) - 0.5);
+        let u = ux.clamp(0.0, (self.cols - 1) as f64);
+        let v = vy.clamp(0.0, (self.rows - 1) as f64);
+        let wz = self.per_cell::<POW2>(p.z) - 0.5;
         let wmax = (self.levels - 1) as f64;
         let w = wz.clamp(0.0, wmax);
         let (c0, fu) = split(u, self.cols);
         let (r0, fv) = split(v, self.rows);
         let (k0, fw) = split(w, self.levels);
-        let c1 = (c0 + 1).min(self.cols - 1);
-        let r1 = (r0 + 1).min(self.rows - 1);
-        let k1 = (k0 + 1).min(self.levels - 1);
-        Corners {
-            d: [self.at(c0, r0, k0), self.at(c1, r0, k0), self.at(c0, r1, k0), self.at(c1, r1, k0), self.at(c0, r0, k1), self.at(c1, r0, k1), self.at(c0, r1, k1), self.at(c1, r1, k1)],
-            f: [fu, fv, fw],
-            wz,
-            wmax,
-            moves: [c1 != c0, r1 != r0, k1 != k0],
-        }
+        // The upper neighbour along each axis is one voxel on, except on a grid one voxel
+        // thick, where it is the same voxel. The eight samples are read from one base index
+        // and three strides: this lookup is CHOMP's inner loop.
+        let moves = [c0 + 1 < self.cols, r0 + 1 < self.rows, k0 + 1 < self.levels];
+        let sx = moves[0] as usize;
+        let sy = if moves[1] { self.cols } else { 0 };
+        let sz = if moves[2] { self.rows * self.cols } else { 0 };
+        let base = (k0 * self.rows + r0) * self.cols + c0;
+        // One bounds check for all eight: the farthest sample is the last one read.
+        let d = &self.data[base..=base + sx + sy + sz];
+        let at = |i: usize| d[i] as f64;
+        Corners { d: [at(0), at(sx), at(sy), at(sx + sy), at(sz), at(sx + sz), at(sy + sz), at(sx + sy + sz)], f: [fu, fv, fw], ux, vy, wz, wmax, moves }
     }
 
     /// Signed distance (m) from `p` to the nearest obstacle: positive in free space.
     #[inline]
     pub fn distance(&self, p: DVec3) -> f64 {
+        if self.inv_pow2 != 0.0 { self.distance_in::<true>(p) } else { self.distance_in::<false>(p) }
+    }
+
+    #[inline(always)]
+    fn distance_in<const POW2: bool>(&self, p: DVec3) -> f64 {
         // The value of `distance_and_gradient` without the gradient, with the same
         // arithmetic in the same order, so the two agree bit for bit (a test holds them).
-        let Corners { d: [d000, d100, d010, d110, d001, d101, d011, d111], f: [fu, fv, fw], wz, wmax, .. } = self.corners(p);
+        let Corners { d: [d000, d100, d010, d110, d001, d101, d011, d111], f: [fu, fv, fw], wz, wmax, .. } = self.corners::<POW2>(p);
         let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
         let x00 = lerp(d000, d100, fu);
         let x10 = lerp(d010, d110, fu);
@@ -140,8 +154,13 @@ impl DistanceField {
     /// interpolant of the voxel samples. Points beyond the map edge read the nearest edge
     /// voxel; points above the top level add their height above it.
     pub fn distance_and_gradient(&self, p: DVec3) -> (f64, DVec3) {
+        if self.inv_pow2 != 0.0 { self.distance_and_gradient_in::<true>(p) } else { self.distance_and_gradient_in::<false>(p) }
+    }
+
+    #[inline(always)]
+    fn distance_and_gradient_in<const POW2: bool>(&self, p: DVec3) -> (f64, DVec3) {
         let s = self.cell;
-        let Corners { d: [d000, d100, d010, d110, d001, d101, d011, d111], f: [fu, fv, fw], wz, wmax, moves: [mu, mv, mw] } = self.corners(p);
+        let Corners { d: [d000, d100, d010, d110, d001, d101, d011, d111], f: [fu, fv, fw], ux, vy, wz, wmax, moves: [mu, mv, mw] } = self.corners::<POW2>(p);
         let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
         let x00 = lerp(d000, d100, fu);
         let x10 = lerp(d010, d110, fu);
@@ -151,8 +170,8 @@ impl DistanceField {
         let y1 = lerp(x01, x11, fv);
         let mut d = lerp(y0, y1, fw);
         // Derivatives of the interpolant with respect to the (unclamped) index coordinates.
-        let inside_u = p.x / s - 0.5 >= 0.0 && p.x / s - 0.5 <= (self.cols - 1) as f64;
-        let inside_v = p.y / s - 0.5 >= 0.0 && p.y / s - 0.5 <= (self.rows - 1) as f64;
+        let inside_u = ux >= 0.0 && ux <= (self.cols - 1) as f64;
+        let inside_v = vy >= 0.0 && vy <= (self.rows - 1) as f64;
         let inside_w = wz >= 0.0 && wz <= wmax;
         let du = {
             let a = lerp(d100 - d000, d110 - d010, fv);
@@ -165,7 +184,7 @@ impl DistanceField {
             lerp(a, b, fw)
         };
         let dw = y1 - y0;
-        let mut g = DVec3::new(if inside_u && mu { du / s } else { 0.0 }, if inside_v && mv { dv / s } else { 0.0 }, if inside_w && mw { dw / s } else { 0.0 });
+        let mut g = DVec3::new(if inside_u && mu { self.per_cell::<POW2>(du) } else { 0.0 }, if inside_v && mv { self.per_cell::<POW2>(dv) } else { 0.0 }, if inside_w && mw { self.per_cell::<POW2>(dw) } else { 0.0 });
         if wz > wmax {
             d += (wz - wmax) * s;
             g.z = 1.0;
@@ -180,6 +199,9 @@ struct Corners {
     d: [f64; 8],
     /// Fractions along x, y, z between the samples.
     f: [f64; 3],
+    /// Unclamped index coordinates along x and y.
+    ux: f64,
+    vy: f64,
     /// Unclamped height index and the top level's index.
     wz: f64,
     wmax: f64,

@@ -37,9 +37,10 @@ pub fn traverse(map: &HeightMap, a: DVec2, b: DVec2, mut f: impl FnMut(usize, us
     }
     let on_map = t_lo <= 0.0 && t_hi >= 1.0;
     let start = a + d * t_lo;
-    // Grid coordinates with y counted from the south edge.
-    let mut cx = ((start.x / s).floor() as i64).clamp(0, map.cols() as i64 - 1);
-    let mut cy = ((start.y / s).floor() as i64).clamp(0, map.rows() as i64 - 1);
+    // Grid coordinates with y counted from the south edge. Truncation, not `floor` (a libm
+    // call on the x86-64 baseline): after the clamp both give the same cell for every input.
+    let mut cx = ((start.x / s) as i64).clamp(0, map.cols() as i64 - 1);
+    let mut cy = ((start.y / s) as i64).clamp(0, map.rows() as i64 - 1);
     let step_x: i64 = if d.x > 0.0 { 1 } else { -1 };
     let step_y: i64 = if d.y > 0.0 { 1 } else { -1 };
     let next_boundary = |c: i64, step: i64| if step > 0 { (c + 1) as f64 * s } else { c as f64 * s };
@@ -74,12 +75,134 @@ pub fn traverse(map: &HeightMap, a: DVec2, b: DVec2, mut f: impl FnMut(usize, us
 
 /// Whether the 3D segment a→b passes above the surface everywhere (a free line of sight).
 /// Cells off the map, or marked off-map, block. Being exactly on the surface does not block.
+///
+/// This is the occlusion metric's inner loop (two thirds of a simulated episode), so it is
+/// [`traverse`] written out for this one test, with the same arithmetic in the same order
+/// (a test holds the two to the same answer on random segments): a segment that leaves the
+/// map is blocked before any cell is read, and each cell costs two loads.
 pub fn line_of_sight(map: &HeightMap, a: DVec3, b: DVec3) -> bool {
+    let s = map.cell();
+    let (w, h) = (map.width_m(), map.depth_m());
+    let (a2, d) = (a.truncate(), b.truncate() - a.truncate());
+    let mut t_lo = 0.0f64;
+    let mut t_hi = 1.0f64;
+    for (p, q) in [(-d.x, a2.x), (d.x, w - a2.x), (-d.y, a2.y), (d.y, h - a2.y)] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return false;
+            }
+        } else {
+            let r = q / p;
+            if p < 0.0 {
+                t_lo = t_lo.max(r);
+            } else {
+                t_hi = t_hi.min(r);
+            }
+        }
+    }
+    // A segment not wholly on the map is not a free line of sight, whatever its cells hold.
+    if t_lo > t_hi || !(t_lo <= 0.0 && t_hi >= 1.0) {
+        return false;
+    }
+    let (rows, cols) = (map.rows() as i64, map.cols() as i64);
+    let start = a2 + d * t_lo;
+    // `floor` is a libm call on the x86-64 baseline; the clamp below makes truncation give
+    // the same cell for every input, negative ones included.
+    let mut cx = ((start.x / s) as i64).clamp(0, cols - 1);
+    let mut cy = ((start.y / s) as i64).clamp(0, rows - 1);
+    let step_x: i64 = if d.x > 0.0 { 1 } else { -1 };
+    let step_y: i64 = if d.y > 0.0 { 1 } else { -1 };
+    let next_boundary = |c: i64, step: i64| if step > 0 { (c + 1) as f64 * s } else { c as f64 * s };
+    let mut t_max_x = if d.x != 0.0 { (next_boundary(cx, step_x) - a2.x) / d.x } else { f64::INFINITY };
+    let mut t_max_y = if d.y != 0.0 { (next_boundary(cy, step_y) - a2.y) / d.y } else { f64::INFINITY };
+    let t_delta_x = if d.x != 0.0 { s / d.x.abs() } else { f64::INFINITY };
+    let t_delta_y = if d.y != 0.0 { s / d.y.abs() } else { f64::INFINITY };
+    let (heights, classes) = (map.heights(), map.classes());
     let dz = b.z - a.z;
-    traverse(map, a.truncate(), b.truncate(), |r, c, t0, t1| {
-        let zmin = a.z + dz * if dz > 0.0 { t0 } else { t1 };
-        if map.class(r, c) == ObjectClass::OffMap || zmin < map.h(r, c) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
+    let mut t = t_lo;
+    loop {
+        let t_next = t_max_x.min(t_max_y).min(t_hi);
+        let i = ((rows - 1 - cy) * cols + cx) as usize;
+        let zmin = a.z + dz * if dz > 0.0 { t } else { t_next };
+        if classes[i] == ObjectClass::OffMap || zmin < heights[i] as f64 {
+            return false;
+        }
+        if t_next >= t_hi {
+            return true;
+        }
+        if t_max_x < t_max_y {
+            cx += step_x;
+            t = t_max_x;
+            t_max_x += t_delta_x;
+        } else {
+            cy += step_y;
+            t = t_max_y;
+            t_max_y += t_delta_y;
+        }
+        if cx < 0 || cy < 0 || cx >= cols || cy >= rows {
+            return false;
+        }
+    }
+}
+
+/// Sufficient test that every segment from `a` to one of `targets` is a free line of sight:
+/// `true` proves [`line_of_sight`] true for each of them; `false` says nothing. One pass over
+/// the cells under the whole bundle replaces a walk per segment, so a bundle that clears
+/// everything (most of a shot's visibility samples) costs a fraction of walking it.
+///
+/// Why it is exact: the bundle is cut into bands of its parameter t (0 at `a`, 1 at the
+/// targets). A segment's cell can block it only if the cell's height exceeds the segment's
+/// height where it crosses the cell, and within a band every segment is at least as high as
+/// the lowest of the band's end points over all targets (heights are linear in t). Every cell
+/// a segment crosses in a band lies within one cell of the band's bounding box (the margin
+/// covers the walk's rounding), so if no cell of the widened box is off the map, marked
+/// off-map or higher than the band's lowest point (less a slack for rounding), no segment is
+/// blocked there.
+pub fn all_clear(map: &HeightMap, a: DVec3, targets: &[DVec3]) -> bool {
+    /// Bands of t: enough that the low end near the targets does not hold the high end near
+    /// `a` down, few enough that the boxes' one-cell margins do not overlap much.
+    const BANDS: usize = 4;
+    /// Slack in m for the rounding of the walk's heights and parameters.
+    const SLACK_M: f64 = 1e-6;
+    let Some(first) = targets.first() else { return true };
+    let (mut lo, mut hi) = (*first, *first);
+    for p in &targets[1..] {
+        lo = lo.min(*p);
+        hi = hi.max(*p);
+    }
+    if !(lo.is_finite() && hi.is_finite() && a.is_finite()) {
+        return false;
+    }
+    let s = map.cell();
+    let (rows, cols) = (map.rows() as i64, map.cols() as i64);
+    let (heights, classes) = (map.heights(), map.classes());
+    for band in 0..BANDS {
+        // The band's parameters, widened a little for the walk's accumulated rounding.
+        let t0 = (band as f64 / BANDS as f64 - 1e-6).max(0.0);
+        let t1 = ((band + 1) as f64 / BANDS as f64 + 1e-6).min(1.0);
+        let at = |b: f64, av: f64, t: f64| av + (b - av) * t;
+        let zmin = [at(lo.z, a.z, t0), at(lo.z, a.z, t1), at(hi.z, a.z, t0), at(hi.z, a.z, t1)].into_iter().fold(f64::INFINITY, f64::min) - SLACK_M;
+        let xs = [at(lo.x, a.x, t0), at(lo.x, a.x, t1), at(hi.x, a.x, t0), at(hi.x, a.x, t1)];
+        let ys = [at(lo.y, a.y, t0), at(lo.y, a.y, t1), at(hi.y, a.y, t0), at(hi.y, a.y, t1)];
+        let cell = |v: f64| (v / s).floor() as i64;
+        let x0 = cell(xs.into_iter().fold(f64::INFINITY, f64::min)) - 1;
+        let x1 = cell(xs.into_iter().fold(f64::NEG_INFINITY, f64::max)) + 1;
+        let y0 = cell(ys.into_iter().fold(f64::INFINITY, f64::min)) - 1;
+        let y1 = cell(ys.into_iter().fold(f64::NEG_INFINITY, f64::max)) + 1;
+        if x0 < 0 || y0 < 0 || x1 >= cols || y1 >= rows {
+            // Near the edge a segment may leave the map, which blocks it: walk instead.
+            return false;
+        }
+        for cy in y0..=y1 {
+            let row = (rows - 1 - cy) * cols;
+            for i in (row + x0) as usize..=(row + x1) as usize {
+                if classes[i] == ObjectClass::OffMap || heights[i] as f64 > zmin {
+                    return false;
+                }
+            }
+        }
+    }
+    true
 }
 
 /// First point where the ray `origin + t·dir` (t in [0, t_max]) meets the surface, as
@@ -124,6 +247,81 @@ fn wall_normal(map: &HeightMap, a: DVec2, b: DVec2, t0: f64, _r: usize, _c: usiz
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `line_of_sight` as it was first written, on [`traverse`]: the reference the written-out
+    /// version must agree with.
+    fn line_of_sight_by_traverse(map: &HeightMap, a: DVec3, b: DVec3) -> bool {
+        let dz = b.z - a.z;
+        traverse(map, a.truncate(), b.truncate(), |r, c, t0, t1| {
+            let zmin = a.z + dz * if dz > 0.0 { t0 } else { t1 };
+            if map.class(r, c) == ObjectClass::OffMap || zmin < map.h(r, c) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        })
+    }
+
+    #[test]
+    fn written_out_line_of_sight_agrees_with_traverse() {
+        // A small city of random blocks, an off-map corner, and segments of every kind: on
+        // the map, leaving it, vertical, axis-aligned, grazing roofs exactly.
+        let mut m = HeightMap::flat(40, 30, 1.0);
+        let mut state = 12345u64;
+        let mut rand = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..40 {
+            let (x, y) = (rand() * 30.0, rand() * 40.0);
+            m.fill_rect(x, y, x + 1.0 + rand() * 4.0, y + 1.0 + rand() * 4.0, (rand() * 12.0).round(), ObjectClass::Building);
+        }
+        m.fill_rect(0.0, 0.0, 3.0, 3.0, 0.0, ObjectClass::OffMap);
+        let mut agree = 0;
+        for k in 0..20_000 {
+            let mut p = || DVec3::new(rand() * 36.0 - 3.0, rand() * 46.0 - 3.0, (rand() * 14.0).round() * if k % 3 == 0 { 1.0 } else { rand() });
+            let (a, mut b) = (p(), p());
+            match k % 7 {
+                0 => b = DVec3::new(a.x, a.y, b.z),
+                1 => b.y = a.y,
+                2 => b.x = a.x.round(),
+                _ => {}
+            }
+            assert_eq!(line_of_sight(&m, a, b), line_of_sight_by_traverse(&m, a, b), "{a:?} → {b:?}");
+            agree += line_of_sight(&m, a, b) as usize;
+        }
+        // Both answers occur often.
+        assert!(agree > 2_000 && agree < 18_000, "{agree} clear");
+    }
+
+    #[test]
+    fn all_clear_never_claims_a_blocked_segment_and_often_proves_clear_ones() {
+        // Bundles like the camera's: a point above, targets on a small body near the ground,
+        // among random blocks, off-map cells and the map's edge.
+        let mut m = HeightMap::flat(60, 50, 1.0);
+        let mut state = 99u64;
+        let mut rand = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..30 {
+            let (x, y) = (rand() * 50.0, rand() * 60.0);
+            m.fill_rect(x, y, x + 1.0 + rand() * 3.0, y + 1.0 + rand() * 3.0, (rand() * 8.0).round(), ObjectClass::Building);
+        }
+        m.fill_rect(40.0, 0.0, 50.0, 6.0, 0.0, ObjectClass::OffMap);
+        let (mut proved, mut clear) = (0, 0);
+        for _ in 0..5_000 {
+            let feet = DVec3::new(rand() * 54.0 - 2.0, rand() * 64.0 - 2.0, 0.0);
+            let az = rand() * std::f64::consts::TAU;
+            let d = 4.0 + rand() * 10.0;
+            let cam = feet + DVec3::new(d * az.cos(), d * az.sin(), 0.5 + rand() * 9.0);
+            let targets: Vec<DVec3> = (0..8).map(|j| feet + DVec3::new(0.3 * (rand() - 0.5), 0.3 * (rand() - 0.5), 0.1 + 0.2 * j as f64)).collect();
+            let all = targets.iter().all(|&t| line_of_sight(&m, cam, t));
+            if all_clear(&m, cam, &targets) {
+                assert!(all, "claimed clear: {cam:?} → {targets:?}");
+                proved += 1;
+            }
+            clear += all as usize;
+        }
+        assert!(proved * 2 > clear, "proved {proved} of {clear} clear bundles");
+        assert!(all_clear(&m, DVec3::new(10.0, 10.0, 5.0), &[]));
+    }
 
     #[test]
     fn visits_cells_in_order_without_gaps() {
