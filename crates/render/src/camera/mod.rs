@@ -378,9 +378,9 @@ impl Scene {
             return None;
         }
         let ray = Ray { oz: o.z, dz: d.z, ox, oy, dx, dy, sx: if dx > 0.0 { 1 } else { -1 }, sy: if dy > 0.0 { 1 } else { -1 }, idx: if dx != 0.0 { 1.0 / dx } else { f64::INFINITY }, idy: if dy != 0.0 { 1.0 / dy } else { f64::INFINITY } };
-        let top = g.levels.len() - 1;
-        let (w, h) = (g.levels[top].cols as i64, g.levels[top].rows as i64);
-        let (t, cx, cy, wall) = g.walk(&ray, top, t0, t1, axis, (0, w - 1, 0, h - 1))?;
+        let top = &g.levels[LEVELS_ABOVE];
+        let (w, h) = (top.cols as i64, top.rows as i64);
+        let (t, cx, cy, wall) = g.walk::<LEVELS_ABOVE>(&ray, t0, t1, axis, (0, w - 1, 0, h - 1))?;
         let n = wall.map(|ax| match ax {
             Axis::X => DVec2::new(-ray.sx as f64, 0.0),
             Axis::Y => DVec2::new(0.0, -ray.sy as f64),

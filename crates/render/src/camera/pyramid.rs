@@ -41,7 +41,7 @@ pub(super) const LEVEL_FACTOR: usize = 4;
 /// Levels of the pyramid above the cells: 4 and 16 cells a side. (A third, 64 cells a side,
 /// measured no faster on the built-in worlds.)
 pub(super) const LEVELS_ABOVE: usize = 2;
-const _: () = assert!(LEVELS_ABOVE >= 1, "the walk starts on a level of groups");
+const _: () = assert!(LEVELS_ABOVE == 2, "the walk is written for two levels of groups (`Grid::walk`)");
 
 /// One level of the pyramid: the maximum height of each group of cells, row-major from the
 /// south-west corner (groups at the north and east edges may be partial).
@@ -88,18 +88,22 @@ impl Grid {
         Grid { rows, cols, inv_cell: 1.0 / map.cell(), levels }
     }
 
-    /// Walks the groups of level `lvl` ≥ 1 inside the index range `(x_lo, x_hi, y_lo, y_hi)`
+    /// Walks the groups of level `LVL` ≥ 1 inside the index range `(x_lo, x_hi, y_lo, y_hi)`
     /// that the ray crosses for t in [t_a, t_b], descending into a group wherever the ray
     /// dips below its maximum. Returns the hit as `(t, col, row from the south, wall axis
-    /// or None for a top face)`.
-    pub(super) fn walk(&self, ray: &Ray, lvl: usize, t_a: f64, t_b: f64, axis: Axis, range: (i64, i64, i64, i64)) -> Option<(f64, i64, i64, Option<Axis>)> {
-        let level = &self.levels[lvl];
+    /// or None for a top face)`. The level is a constant so that each level's walk is its
+    /// own code with its group size folded in (a descent starts a walk: its division by the
+    /// size was a sixth of a frame).
+    pub(super) fn walk<const LVL: usize>(&self, ray: &Ray, t_a: f64, t_b: f64, axis: Axis, range: (i64, i64, i64, i64)) -> Option<(f64, i64, i64, Option<Axis>)> {
+        const { assert!(LVL >= 1 && LVL <= LEVELS_ABOVE, "a level of groups") };
+        let level = &self.levels[LVL];
         let (x_lo, x_hi, y_lo, y_hi) = range;
-        let size = level.size;
+        let size = const { LEVEL_FACTOR.pow(LVL as u32) } as f64;
+        debug_assert_eq!(size, level.size);
         let mut s = DdaState::new(ray, size, t_a, axis, range);
         let cols = level.cols as i64;
         let f = LEVEL_FACTOR as i64;
-        let below = &self.levels[lvl - 1];
+        let below = &self.levels[LVL - 1];
         let (bcols, brows) = (below.cols as i64, below.rows as i64);
         let mut z0 = ray.oz + ray.dz * t_a;
         loop {
@@ -108,7 +112,8 @@ impl Grid {
             let z1 = ray.oz + ray.dz * tc1;
             if fmin(z0, z1) < top {
                 let sub = (s.cx * f, ((s.cx + 1) * f).min(bcols) - 1, s.cy * f, ((s.cy + 1) * f).min(brows) - 1);
-                let hit = if lvl == 1 { self.walk_cells(ray, s.t, tc1, s.axis, sub) } else { self.walk(ray, lvl - 1, s.t, tc1, s.axis, sub) };
+                // Levels are constants: one below 2 is 1, below 1 the cells.
+                let hit = if LVL == 1 { self.walk_cells(ray, s.t, tc1, s.axis, sub) } else { self.walk::<1>(ray, s.t, tc1, s.axis, sub) };
                 if hit.is_some() {
                     return hit;
                 }
