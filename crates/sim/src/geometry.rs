@@ -33,8 +33,9 @@ impl Geometry {
 /// The highest obstacle top within `radius` (m) of `p` horizontally (0 over bare ground).
 pub(crate) fn local_top(map: &HeightMap, p: DVec3, radius: f64) -> f64 {
     let s = map.cell();
-    let (c0, c1) = (((p.x - radius) / s).floor().max(0.0) as usize, (((p.x + radius) / s).floor().max(0.0) as usize).min(map.cols() - 1));
-    let (y0, y1) = (((p.y - radius) / s).floor().max(0.0) as usize, (((p.y + radius) / s).floor().max(0.0) as usize).min(map.rows() - 1));
+    // Saturating casts give what `floor().max(0.0) as usize` gives, without the libm call.
+    let (c0, c1) = (((p.x - radius) / s) as usize, (((p.x + radius) / s) as usize).min(map.cols() - 1));
+    let (y0, y1) = (((p.y - radius) / s) as usize, (((p.y + radius) / s) as usize).min(map.rows() - 1));
     let mut top = 0.0f64;
     for ys in y0..=y1 {
         for c in c0..=c1 {

@@ -57,11 +57,13 @@ pub fn obstacle_distance(map: &HeightMap, p: DVec3, max_m: f64) -> f64 {
         return 0.0;
     }
     let s = map.cell();
-    let (cols, rows) = (map.cols() as f64, map.rows() as f64);
-    let x0 = ((p.x - max_m) / s).floor().clamp(0.0, cols - 1.0) as usize;
-    let x1 = ((p.x + max_m) / s).floor().clamp(0.0, cols - 1.0) as usize;
-    let y0 = ((p.y - max_m) / s).floor().clamp(0.0, rows - 1.0) as usize;
-    let y1 = ((p.y + max_m) / s).floor().clamp(0.0, rows - 1.0) as usize;
+    // Saturating truncation, not `floor` (a libm call on the x86-64 baseline): below 0 both
+    // give cell 0, above the map both the last cell.
+    let (last_c, last_r) = (map.cols() - 1, map.rows() - 1);
+    let x0 = (((p.x - max_m) / s) as usize).min(last_c);
+    let x1 = (((p.x + max_m) / s) as usize).min(last_c);
+    let y0 = (((p.y - max_m) / s) as usize).min(last_r);
+    let y1 = (((p.y + max_m) / s) as usize).min(last_r);
     let mut best2 = max_m * max_m;
     for ys in y0..=y1 {
         let r = map.rows() - 1 - ys;

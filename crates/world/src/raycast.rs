@@ -184,7 +184,9 @@ pub fn all_clear(map: &HeightMap, a: DVec3, targets: &[DVec3]) -> bool {
         let zmin = [at(lo.z, a.z, t0), at(lo.z, a.z, t1), at(hi.z, a.z, t0), at(hi.z, a.z, t1)].into_iter().fold(f64::INFINITY, f64::min) - SLACK_M;
         let xs = [at(lo.x, a.x, t0), at(lo.x, a.x, t1), at(hi.x, a.x, t0), at(hi.x, a.x, t1)];
         let ys = [at(lo.y, a.y, t0), at(lo.y, a.y, t1), at(hi.y, a.y, t0), at(hi.y, a.y, t1)];
-        let cell = |v: f64| (v / s).floor() as i64;
+        // Truncation, not `floor`: they differ only below 0, where both boxes start off the
+        // map and the test gives up alike.
+        let cell = |v: f64| (v / s) as i64;
         let x0 = cell(xs.into_iter().fold(f64::INFINITY, f64::min)) - 1;
         let x1 = cell(xs.into_iter().fold(f64::NEG_INFINITY, f64::max)) + 1;
         let y0 = cell(ys.into_iter().fold(f64::INFINITY, f64::min)) - 1;
