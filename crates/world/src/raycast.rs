@@ -6,68 +6,120 @@ use std::ops::ControlFlow;
 
 use crate::{DVec2, DVec3, HeightMap, ObjectClass};
 
+/// An Amanatides–Woo walk of the 2D segment a → a + d over the map's cells, clipped to the
+/// map: the current cell (y counted from the south edge), the parameter at which the walk
+/// entered it, and the parameters of the next boundaries. [`traverse`] and [`line_of_sight`]
+/// both take its steps, so both see the same cells at the same parameters.
+struct Walk {
+    cx: i64,
+    cy: i64,
+    step_x: i64,
+    step_y: i64,
+    t: f64,
+    t_max_x: f64,
+    t_max_y: f64,
+    t_delta_x: f64,
+    t_delta_y: f64,
+    /// The clipped parameter range.
+    t_lo: f64,
+    t_hi: f64,
+}
+
+impl Walk {
+    /// The walk, or `None` if the segment misses the map.
+    #[inline(always)]
+    fn new(map: &HeightMap, a: DVec2, d: DVec2) -> Option<Walk> {
+        let s = map.cell();
+        let (w, h) = (map.width_m(), map.depth_m());
+        // Clip the segment to the map rectangle (Liang–Barsky), so the walk starts on the map.
+        let mut t_lo = 0.0f64;
+        let mut t_hi = 1.0f64;
+        for (p, q) in [(-d.x, a.x), (d.x, w - a.x), (-d.y, a.y), (d.y, h - a.y)] {
+            if p == 0.0 {
+                if q < 0.0 {
+                    return None;
+                }
+            } else {
+                let r = q / p;
+                if p < 0.0 {
+                    t_lo = t_lo.max(r);
+                } else {
+                    t_hi = t_hi.min(r);
+                }
+            }
+        }
+        if t_lo > t_hi {
+            return None;
+        }
+        let start = a + d * t_lo;
+        // Truncation, not `floor` (a libm call on the x86-64 baseline): after the clamp both
+        // give the same cell for every input.
+        let cx = ((start.x / s) as i64).clamp(0, map.cols() as i64 - 1);
+        let cy = ((start.y / s) as i64).clamp(0, map.rows() as i64 - 1);
+        let step_x: i64 = if d.x > 0.0 { 1 } else { -1 };
+        let step_y: i64 = if d.y > 0.0 { 1 } else { -1 };
+        let next_boundary = |c: i64, step: i64| if step > 0 { (c + 1) as f64 * s } else { c as f64 * s };
+        Some(Walk {
+            cx,
+            cy,
+            step_x,
+            step_y,
+            t: t_lo,
+            t_max_x: if d.x != 0.0 { (next_boundary(cx, step_x) - a.x) / d.x } else { f64::INFINITY },
+            t_max_y: if d.y != 0.0 { (next_boundary(cy, step_y) - a.y) / d.y } else { f64::INFINITY },
+            t_delta_x: if d.x != 0.0 { s / d.x.abs() } else { f64::INFINITY },
+            t_delta_y: if d.y != 0.0 { s / d.y.abs() } else { f64::INFINITY },
+            t_lo,
+            t_hi,
+        })
+    }
+
+    /// Whether the whole segment lies on the map.
+    fn on_map(&self) -> bool {
+        self.t_lo <= 0.0 && self.t_hi >= 1.0
+    }
+
+    /// The parameter at which the walk leaves the current cell.
+    #[inline(always)]
+    fn t_next(&self) -> f64 {
+        self.t_max_x.min(self.t_max_y).min(self.t_hi)
+    }
+
+    /// Steps into the next cell; `false` when that is off the map.
+    #[inline(always)]
+    fn step(&mut self, cols: i64, rows: i64) -> bool {
+        if self.t_max_x < self.t_max_y {
+            self.cx += self.step_x;
+            self.t = self.t_max_x;
+            self.t_max_x += self.t_delta_x;
+        } else {
+            self.cy += self.step_y;
+            self.t = self.t_max_y;
+            self.t_max_y += self.t_delta_y;
+        }
+        self.cx >= 0 && self.cy >= 0 && self.cx < cols && self.cy < rows
+    }
+}
+
 /// Visits, in order, every cell the 2D segment a→b crosses, calling `f(row, col, t0, t1)`
 /// with the parameter interval `[t0, t1] ⊆ [0, 1]` the segment spends in the cell. Stops
 /// early when `f` breaks. Parts of the segment off the map are not visited; the return value
 /// says whether the whole segment stayed on the map (`true`) or the walk was cut short or
 /// left the map (`false`).
 pub fn traverse(map: &HeightMap, a: DVec2, b: DVec2, mut f: impl FnMut(usize, usize, f64, f64) -> ControlFlow<()>) -> bool {
-    let s = map.cell();
-    let (w, h) = (map.width_m(), map.depth_m());
-    let d = b - a;
-    // Clip the segment to the map rectangle (Liang–Barsky), so the walk starts on the map.
-    let mut t_lo = 0.0f64;
-    let mut t_hi = 1.0f64;
-    for (p, q) in [(-d.x, a.x), (d.x, w - a.x), (-d.y, a.y), (d.y, h - a.y)] {
-        if p == 0.0 {
-            if q < 0.0 {
-                return false;
-            }
-        } else {
-            let r = q / p;
-            if p < 0.0 {
-                t_lo = t_lo.max(r);
-            } else {
-                t_hi = t_hi.min(r);
-            }
-        }
-    }
-    if t_lo > t_hi {
-        return false;
-    }
-    let on_map = t_lo <= 0.0 && t_hi >= 1.0;
-    let start = a + d * t_lo;
-    // Grid coordinates with y counted from the south edge. Truncation, not `floor` (a libm
-    // call on the x86-64 baseline): after the clamp both give the same cell for every input.
-    let mut cx = ((start.x / s) as i64).clamp(0, map.cols() as i64 - 1);
-    let mut cy = ((start.y / s) as i64).clamp(0, map.rows() as i64 - 1);
-    let step_x: i64 = if d.x > 0.0 { 1 } else { -1 };
-    let step_y: i64 = if d.y > 0.0 { 1 } else { -1 };
-    let next_boundary = |c: i64, step: i64| if step > 0 { (c + 1) as f64 * s } else { c as f64 * s };
-    let mut t_max_x = if d.x != 0.0 { (next_boundary(cx, step_x) - a.x) / d.x } else { f64::INFINITY };
-    let mut t_max_y = if d.y != 0.0 { (next_boundary(cy, step_y) - a.y) / d.y } else { f64::INFINITY };
-    let t_delta_x = if d.x != 0.0 { s / d.x.abs() } else { f64::INFINITY };
-    let t_delta_y = if d.y != 0.0 { s / d.y.abs() } else { f64::INFINITY };
-    let mut t = t_lo;
+    let Some(mut walk) = Walk::new(map, a, b - a) else { return false };
+    let on_map = walk.on_map();
+    let (cols, rows) = (map.cols() as i64, map.rows() as i64);
     loop {
-        let t_next = t_max_x.min(t_max_y).min(t_hi);
-        let row = map.rows() - 1 - cy as usize;
-        if f(row, cx as usize, t, t_next).is_break() {
+        let t_next = walk.t_next();
+        let row = map.rows() - 1 - walk.cy as usize;
+        if f(row, walk.cx as usize, walk.t, t_next).is_break() {
             return false;
         }
-        if t_next >= t_hi {
+        if t_next >= walk.t_hi {
             return on_map;
         }
-        if t_max_x < t_max_y {
-            cx += step_x;
-            t = t_max_x;
-            t_max_x += t_delta_x;
-        } else {
-            cy += step_y;
-            t = t_max_y;
-            t_max_y += t_delta_y;
-        }
-        if cx < 0 || cy < 0 || cx >= map.cols() as i64 || cy >= map.rows() as i64 {
+        if !walk.step(cols, rows) {
             return false;
         }
     }
@@ -76,70 +128,30 @@ pub fn traverse(map: &HeightMap, a: DVec2, b: DVec2, mut f: impl FnMut(usize, us
 /// Whether the 3D segment a→b passes above the surface everywhere (a free line of sight).
 /// Cells off the map, or marked off-map, block. Being exactly on the surface does not block.
 ///
-/// This is the occlusion metric's inner loop (two thirds of a simulated episode), so it is
-/// [`traverse`] written out for this one test, with the same arithmetic in the same order
-/// (a test holds the two to the same answer on random segments): a segment that leaves the
-/// map is blocked before any cell is read, and each cell costs two loads.
+/// This is the occlusion metric's inner loop, so it is [`traverse`] written out for this one
+/// test, on the same [`Walk`] (a test holds the two to the same answer on random segments): a
+/// segment that leaves the map is blocked before any cell is read, and each cell costs two
+/// loads.
 pub fn line_of_sight(map: &HeightMap, a: DVec3, b: DVec3) -> bool {
-    let s = map.cell();
-    let (w, h) = (map.width_m(), map.depth_m());
-    let (a2, d) = (a.truncate(), b.truncate() - a.truncate());
-    let mut t_lo = 0.0f64;
-    let mut t_hi = 1.0f64;
-    for (p, q) in [(-d.x, a2.x), (d.x, w - a2.x), (-d.y, a2.y), (d.y, h - a2.y)] {
-        if p == 0.0 {
-            if q < 0.0 {
-                return false;
-            }
-        } else {
-            let r = q / p;
-            if p < 0.0 {
-                t_lo = t_lo.max(r);
-            } else {
-                t_hi = t_hi.min(r);
-            }
-        }
-    }
+    let Some(mut walk) = Walk::new(map, a.truncate(), b.truncate() - a.truncate()) else { return false };
     // A segment not wholly on the map is not a free line of sight, whatever its cells hold.
-    if t_lo > t_hi || !(t_lo <= 0.0 && t_hi >= 1.0) {
+    if !walk.on_map() {
         return false;
     }
     let (rows, cols) = (map.rows() as i64, map.cols() as i64);
-    let start = a2 + d * t_lo;
-    // `floor` is a libm call on the x86-64 baseline; the clamp below makes truncation give
-    // the same cell for every input, negative ones included.
-    let mut cx = ((start.x / s) as i64).clamp(0, cols - 1);
-    let mut cy = ((start.y / s) as i64).clamp(0, rows - 1);
-    let step_x: i64 = if d.x > 0.0 { 1 } else { -1 };
-    let step_y: i64 = if d.y > 0.0 { 1 } else { -1 };
-    let next_boundary = |c: i64, step: i64| if step > 0 { (c + 1) as f64 * s } else { c as f64 * s };
-    let mut t_max_x = if d.x != 0.0 { (next_boundary(cx, step_x) - a2.x) / d.x } else { f64::INFINITY };
-    let mut t_max_y = if d.y != 0.0 { (next_boundary(cy, step_y) - a2.y) / d.y } else { f64::INFINITY };
-    let t_delta_x = if d.x != 0.0 { s / d.x.abs() } else { f64::INFINITY };
-    let t_delta_y = if d.y != 0.0 { s / d.y.abs() } else { f64::INFINITY };
     let (heights, classes) = (map.heights(), map.classes());
     let dz = b.z - a.z;
-    let mut t = t_lo;
     loop {
-        let t_next = t_max_x.min(t_max_y).min(t_hi);
-        let i = ((rows - 1 - cy) * cols + cx) as usize;
-        let zmin = a.z + dz * if dz > 0.0 { t } else { t_next };
+        let t_next = walk.t_next();
+        let i = ((rows - 1 - walk.cy) * cols + walk.cx) as usize;
+        let zmin = a.z + dz * if dz > 0.0 { walk.t } else { t_next };
         if classes[i] == ObjectClass::OffMap || zmin < heights[i] as f64 {
             return false;
         }
-        if t_next >= t_hi {
+        if t_next >= walk.t_hi {
             return true;
         }
-        if t_max_x < t_max_y {
-            cx += step_x;
-            t = t_max_x;
-            t_max_x += t_delta_x;
-        } else {
-            cy += step_y;
-            t = t_max_y;
-            t_max_y += t_delta_y;
-        }
-        if cx < 0 || cy < 0 || cx >= cols || cy >= rows {
+        if !walk.step(cols, rows) {
             return false;
         }
     }
@@ -260,20 +272,32 @@ mod tests {
         })
     }
 
+    /// Uniform numbers in [0, 1) from a fixed seed (a 64-bit LCG: enough for test cases).
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// A `rows × cols` map of 1 m cells with `blocks` random buildings up to `side` + 1 m a
+    /// side and `height` m tall (whole metres, so some segments graze roofs exactly).
+    fn city(rows: usize, cols: usize, blocks: usize, side: f64, height: f64, rand: &mut impl FnMut() -> f64) -> HeightMap {
+        let mut m = HeightMap::flat(rows, cols, 1.0);
+        for _ in 0..blocks {
+            let (x, y) = (rand() * cols as f64, rand() * rows as f64);
+            m.fill_rect(x, y, x + 1.0 + rand() * side, y + 1.0 + rand() * side, (rand() * height).round(), ObjectClass::Building);
+        }
+        m
+    }
+
     #[test]
     fn written_out_line_of_sight_agrees_with_traverse() {
         // A small city of random blocks, an off-map corner, and segments of every kind: on
         // the map, leaving it, vertical, axis-aligned, grazing roofs exactly.
-        let mut m = HeightMap::flat(40, 30, 1.0);
-        let mut state = 12345u64;
-        let mut rand = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        for _ in 0..40 {
-            let (x, y) = (rand() * 30.0, rand() * 40.0);
-            m.fill_rect(x, y, x + 1.0 + rand() * 4.0, y + 1.0 + rand() * 4.0, (rand() * 12.0).round(), ObjectClass::Building);
-        }
+        let mut rand = uniform(12345);
+        let mut m = city(40, 30, 40, 4.0, 12.0, &mut rand);
         m.fill_rect(0.0, 0.0, 3.0, 3.0, 0.0, ObjectClass::OffMap);
         let mut agree = 0;
         for k in 0..20_000 {
@@ -296,16 +320,8 @@ mod tests {
     fn all_clear_never_claims_a_blocked_segment_and_often_proves_clear_ones() {
         // Bundles like the camera's: a point above, targets on a small body near the ground,
         // among random blocks, off-map cells and the map's edge.
-        let mut m = HeightMap::flat(60, 50, 1.0);
-        let mut state = 99u64;
-        let mut rand = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        for _ in 0..30 {
-            let (x, y) = (rand() * 50.0, rand() * 60.0);
-            m.fill_rect(x, y, x + 1.0 + rand() * 3.0, y + 1.0 + rand() * 3.0, (rand() * 8.0).round(), ObjectClass::Building);
-        }
+        let mut rand = uniform(99);
+        let mut m = city(60, 50, 30, 3.0, 8.0, &mut rand);
         m.fill_rect(40.0, 0.0, 50.0, 6.0, 0.0, ObjectClass::OffMap);
         let (mut proved, mut clear) = (0, 0);
         for _ in 0..5_000 {
