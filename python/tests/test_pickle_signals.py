@@ -127,8 +127,14 @@ def test_make_vec_async_spawn_and_prefixed_ids_find_the_package():
 
 def test_ctrl_c_stops_training_with_the_checkpoint_saved(tmp_path):
     out = tmp_path / "run"
+    # A process started with SIGINT ignored (a background job of a non-interactive shell, a
+    # nohup'd CI agent) passes that on, and Python then installs no handler of its own: the
+    # child restores Python's, as an interactive session has it, so the test measures
+    # cinedrone and not how the suite was launched.
     script = textwrap.dedent(
         f"""
+        import signal
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         import cinedrone
         cinedrone.train("blockworld-train", "path", {str(out)!r}, episodes=5000, seed=1, config={{"planner": {{"kind": "direct"}}, "agent": {{"batch_size": 8}}}})
         """
@@ -142,7 +148,12 @@ def test_ctrl_c_stops_training_with_the_checkpoint_saved(tmp_path):
     time.sleep(1.5)
     t = time.time()
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
+    try:
+        _, err = p.communicate(timeout=60)
+    finally:
+        # A run that did not stop must not go on training after the test has failed.
+        if p.poll() is None:
+            p.kill()
     stopped_in = time.time() - t
     assert p.returncode != 0
     assert "KeyboardInterrupt" in err
