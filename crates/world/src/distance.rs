@@ -119,7 +119,7 @@ impl DistanceField {
         let sy = if moves[1] { self.cols } else { 0 };
         let sz = if moves[2] { self.rows * self.cols } else { 0 };
         let base = (k0 * self.rows + r0) * self.cols + c0;
-        // One bounds check for all eight: the farthest sample is the last one read.
+        // All eight lie in one slice, from the base to the farthest (the last one read).
         let d = &self.data[base..=base + sx + sy + sz];
         let at = |i: usize| d[i] as f64;
         Corners { d: [at(0), at(sx), at(sy), at(sx + sy), at(sz), at(sx + sz), at(sy + sz), at(sx + sy + sz)], f: [fu, fv, fw], ux, vy, wz, wmax, moves }
