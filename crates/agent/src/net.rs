@@ -466,6 +466,15 @@ mod tests {
         assert_ne!(a.q_values(&s, &dev), c.q_values(&s, &dev));
     }
 
+    /// A random state whose crop cells are non-zero with probability `p`.
+    fn random_state(rng: &mut ChaCha8Rng, p: f64) -> State {
+        let mut crop = [0u8; CROP_CELLS];
+        for c in crop.iter_mut() {
+            *c = if rng.random_bool(p) { rng.random_range(0..=255) } else { 0 };
+        }
+        State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0) }
+    }
+
     #[test]
     fn fast_forward_agrees_with_burn() {
         let dev = Device::flex();
@@ -473,11 +482,7 @@ mod tests {
         let fast = FastNet::of(&net);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for _ in 0..20 {
-            let mut crop = [0u8; CROP_CELLS];
-            for c in crop.iter_mut() {
-                *c = if rng.random_bool(0.3) { rng.random_range(0..=255) } else { 0 };
-            }
-            let s = State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0) };
+            let s = random_state(&mut rng, 0.3);
             let (a, b) = (net.q_values(&s, &dev), fast.q_values(&s));
             for k in 0..ACTIONS {
                 assert!((a[k] - b[k]).abs() <= 1e-5 * (1.0 + a[k].abs()), "{a:?} vs {b:?}");
@@ -492,11 +497,7 @@ mod tests {
         let fast = FastNet::of(&net);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         for _ in 0..50 {
-            let mut crop = [0u8; CROP_CELLS];
-            for c in crop.iter_mut() {
-                *c = if rng.random_bool(0.4) { rng.random_range(0..=255) } else { 0 };
-            }
-            let s = State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0) };
+            let s = random_state(&mut rng, 0.4);
             let base = fast.q_values_with(&s, Kernel::Baseline).map(f32::to_bits);
             for k in [Kernel::Avx2, Kernel::Avx512] {
                 assert_eq!(fast.q_values_with(&s, k).map(f32::to_bits), base, "{}", k.name());
