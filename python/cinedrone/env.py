@@ -2,7 +2,12 @@
 
 Observation (SPEC "State", exactly the DQN's input): ``{"map": float32 (24, 24) in [0, 1]
 (grey level / 255, 0.2 m a level, row 0 farthest ahead), "shot": int8 one-hot (4,),
-"count": float32 (1,) the repetition count over the episode length}``. Action: ``Discrete(4)``
+"count": float32 (1,) the repetition count over the episode length, "motion": float32 (9,) in
+[-4, 4], how the drone and the actor move in the crop's frame (not in the paper's state; the
+entries are those of the Rust ``Observation::motion``: the drone's offset forward, left, up over
+the shot distance, its velocity forward, left over its max speed, the actor's velocity forward,
+left over its walking speed, and the sine and cosine of the camera's azimuth about the actor
+relative to the actor's heading)}``. Action: ``Discrete(4)``
 in SPEC's shot order, 0 back, 1 front, 2 left, 3 right. Reward: the step's reward of SPEC
 (Eq. 4-5). ``terminated`` on a collision, ``truncated`` at the episode's last step.
 
@@ -34,6 +39,9 @@ SHOTS = ("back", "front", "left", "right")
 
 CROP = 24
 
+#: Entries of the observation's "motion".
+MOTION = 9
+
 
 def observation_space() -> spaces.Dict:
     return spaces.Dict(
@@ -41,19 +49,21 @@ def observation_space() -> spaces.Dict:
             "map": spaces.Box(0.0, 1.0, (CROP, CROP), np.float32),
             "shot": spaces.MultiBinary(4),
             "count": spaces.Box(0.0, 1.0, (1,), np.float32),
+            "motion": spaces.Box(-4.0, 4.0, (MOTION,), np.float32),
         }
     )
 
 
 def to_obs(raw) -> dict:
-    """(map bytes, shot index, count) from the Rust core -> the observation dict."""
-    map_bytes, shot, count = raw
+    """(map bytes, shot index, count, motion) from the Rust core -> the observation dict."""
+    map_bytes, shot, count, motion = raw
     one_hot = np.zeros(4, dtype=np.int8)
     one_hot[shot] = 1
     return {
         "map": np.frombuffer(map_bytes, dtype="<f4").reshape(CROP, CROP).astype(np.float32),
         "shot": one_hot,
         "count": np.array([count], dtype=np.float32),
+        "motion": np.array(motion, dtype=np.float32),
     }
 
 

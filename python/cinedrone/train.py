@@ -72,17 +72,17 @@ def evaluate(world: str, route: Optional[str], policy: Union[str, PathLike, Call
     a built-in name (random, back, front, left, right, oracle), a trained run directory or
     model file, or a Python callable ``f(observation) -> action``, scored on the same
     episodes. With ``flatten=True`` the callable gets the observation as learners do, the
-    flat float32 vector of ``gymnasium.spaces.flatten`` (map, then shot one-hot, then count;
-    581 values) instead of the dict."""
+    flat float32 vector of ``gymnasium.spaces.flatten`` (the space's keys in sorted order:
+    count, map, motion, shot one-hot; 590 values) instead of the dict."""
     world, route = resolve_name(world, route)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = _config_file(config, tmp)
         if callable(policy):
             if flatten:
                 space = observation_space()
-                wrapped = lambda m, s, c: policy(gym_flatten(space, to_obs((m, s, c))))  # noqa: E731
+                wrapped = lambda m, s, c, mo: policy(gym_flatten(space, to_obs((m, s, c, mo))))  # noqa: E731
             else:
-                wrapped = lambda m, s, c: policy(to_obs((m, s, c)))  # noqa: E731
+                wrapped = lambda m, s, c, mo: policy(to_obs((m, s, c, mo)))  # noqa: E731
             label = name or getattr(policy, "__name__", "python")
             return json.loads(evaluate_callable(os.fspath(world), route, wrapped, label, int(episodes), int(seed), cfg))
         return json.loads(evaluate_policies(os.fspath(world), route, os.fspath(policy), int(episodes), int(seed), cfg))

@@ -18,7 +18,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector.utils import batch_space
 
 from ._cinedrone import VecSim
-from .env import CROP, _check_action, observation_space, resolve_name
+from .env import CROP, MOTION, _check_action, observation_space, resolve_name
 
 
 class VectorEnv(gym.vector.VectorEnv):
@@ -50,7 +50,7 @@ class VectorEnv(gym.vector.VectorEnv):
         self._np_randoms: list = [None] * self.num_envs
 
     def _batch(self, raw):
-        maps, shots, counts = raw
+        maps, shots, counts, motions = raw
         n = self.num_envs
         one_hot = np.zeros((n, 4), dtype=np.int8)
         one_hot[np.arange(n), np.asarray(shots)] = 1
@@ -58,6 +58,7 @@ class VectorEnv(gym.vector.VectorEnv):
             "map": np.frombuffer(maps, dtype="<f4").reshape(n, CROP, CROP).astype(np.float32),
             "shot": one_hot,
             "count": np.asarray(counts, dtype=np.float32).reshape(n, 1),
+            "motion": np.asarray(motions, dtype=np.float32).reshape(n, MOTION),
         }
 
     def _draw(self, i: int) -> int:

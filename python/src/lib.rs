@@ -335,7 +335,7 @@ fn with_state<R: Send>(py: Python<'_>, m: &Mutex<Option<State>>, f: impl FnOnce(
 }
 
 fn obs_tuple<'py>(py: Python<'py>, obs: &Observation) -> PyResult<Bound<'py, PyAny>> {
-    (PyBytes::new(py, &map_bytes(obs)), obs.shot.index(), obs.count_norm).into_pyobject(py).map(|t| t.into_any())
+    (PyBytes::new(py, &map_bytes(obs)), obs.shot.index(), obs.count_norm, obs.motion.to_vec()).into_pyobject(py).map(|t| t.into_any())
 }
 
 /// A step's info as JSON text: Python's C JSON parser builds the dict several times faster
@@ -665,7 +665,8 @@ fn batch_obs<'py>(py: Python<'py>, obs: &[Observation]) -> PyResult<Bound<'py, P
     let maps: Vec<u8> = obs.iter().flat_map(map_bytes).collect();
     let shots: Vec<usize> = obs.iter().map(|o| o.shot.index()).collect();
     let counts: Vec<f32> = obs.iter().map(|o| o.count_norm).collect();
-    (PyBytes::new(py, &maps), shots, counts).into_pyobject(py).map(|t| t.into_any())
+    let motions: Vec<f32> = obs.iter().flat_map(|o| o.motion).collect();
+    (PyBytes::new(py, &maps), shots, counts, motions).into_pyobject(py).map(|t| t.into_any())
 }
 
 /// Runs a `cinedrone` command line in this process (`["train", "--world", ...]`), exactly as
@@ -704,7 +705,8 @@ fn run_cli(py: Python<'_>, args: Vec<String>) -> PyResult<()> {
     result.map_err(err)
 }
 
-/// A Python callable of the observation, `f(map_bytes, shot, count) -> action`, as a policy.
+/// A Python callable of the observation, `f(map_bytes, shot, count, motion) -> action`, as a
+/// policy.
 struct PyPolicy {
     f: Py<PyAny>,
     name: String,
@@ -720,7 +722,7 @@ impl Policy for PyPolicy {
             return Shot::Back;
         }
         let r: PyResult<Shot> = Python::attach(|py| {
-            let a: i64 = self.f.call1(py, (PyBytes::new(py, &map_bytes(obs)), obs.shot.index(), obs.count_norm))?.extract(py)?;
+            let a: i64 = self.f.call1(py, (PyBytes::new(py, &map_bytes(obs)), obs.shot.index(), obs.count_norm, obs.motion.to_vec()))?.extract(py)?;
             shot_of(a).map_err(err)
         });
         r.unwrap_or_else(|e| {

@@ -47,8 +47,17 @@ def test_observation_matches_spec():
     np.testing.assert_allclose(levels, np.round(levels), atol=1e-4)
     # An episode starts in back with c = 0.
     assert obs["shot"].tolist() == [1, 0, 0, 0] and obs["count"].tolist() == [0.0]
+    # Motion: the drone starts at rest behind the actor, the camera's azimuth at the back
+    # shot's (behind: sine 0, cosine -1).
+    m = obs["motion"]
+    assert m.shape == (9,) and m.dtype == np.float32
+    assert m[3] == 0.0 and m[4] == 0.0
+    assert m[0] < -0.5 and m[2] > 0.0
+    assert m[8] == pytest.approx(-1.0, abs=0.05) and m[7] ** 2 + m[8] ** 2 == pytest.approx(1.0, abs=1e-5)
     obs, reward, terminated, truncated, info = env.step(1)
     assert obs["shot"].tolist() == [0, 1, 0, 0]
+    # After a step toward the front shot the drone is moving and the camera has swung ahead.
+    assert np.abs(obs["motion"][3:5]).max() > 0.0 and obs["motion"][8] > -1.0
     assert obs["count"][0] == pytest.approx(1 / env.steps_per_episode)
     assert set(info["reward"]) >= {"r_avg", "alpha", "r_discounted", "collided", "total"}
     assert info["reward"]["total"] == reward

@@ -221,7 +221,7 @@ def test_evaluate_flattened_observation():
         return 1
 
     rec = cinedrone.evaluate(WORLD, ROUTE, policy, episodes=1, seed=2, flatten=True)
-    assert seen[0].shape == (24 * 24 + 4 + 1,) and seen[0].dtype == np.float32
+    assert seen[0].shape == (24 * 24 + 4 + 1 + 9,) and seen[0].dtype == np.float32
     env = cinedrone.make(WORLD, ROUTE)
     obs, _ = env.reset(seed=2)
     np.testing.assert_array_equal(seen[0], gymnasium.spaces.flatten(env.observation_space, obs).astype(np.float32))

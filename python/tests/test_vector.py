@@ -23,6 +23,7 @@ def test_vector_env_equals_single_envs():
             assert (term[i], trunc[i]) == (te, tr)
             np.testing.assert_array_equal(obs["map"][i], o["map"])
             np.testing.assert_array_equal(obs["shot"][i], o["shot"])
+            np.testing.assert_array_equal(obs["motion"][i], o["motion"])
 
 
 def test_vector_env_autoresets_on_the_next_step():

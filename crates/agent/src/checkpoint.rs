@@ -122,7 +122,7 @@ pub fn to_bytes(dqn: &Dqn, cfg: &TrainConfig, world: &str, route: &str) -> Resul
     };
     let optim = dqn.optim.into_bytes().map_err(|e| AgentError::checkpoint("checkpoint", format!("cannot serialise the optimiser state: {e}")))?;
     let mut replay = Vec::new();
-    dqn.replay.write_to(&mut replay).expect("writing to memory cannot fail");
+    dqn.replay.write_to(&mut replay, cfg.agent.motion_state).expect("writing to memory cannot fail");
     let mut out = MAGIC.to_vec();
     put(&mut out, &serde_json::to_vec(&info).expect("run info serialises"));
     put(&mut out, &encode_log(&dqn.log));

@@ -32,6 +32,11 @@ pub struct AgentConfig {
     /// Hidden layer widths of the joint lane after the concatenation; a last layer to the 4
     /// Q-values follows (default [128, 64]).
     pub joint_hidden: Vec<usize>,
+    /// Also feed the network how the drone and the actor move (the observation's `motion`:
+    /// the drone's offset and velocity and the actor's velocity in the crop's frame, and how
+    /// far the camera still has to swing), in the count lane after the count (default false:
+    /// the paper's state).
+    pub motion_state: bool,
 
     // --- optimiser (Adam with PyTorch's defaults) ------------------------------------
     /// Adam learning rate (default 1e-3, PyTorch's default).
@@ -113,6 +118,7 @@ impl Default for AgentConfig {
             shot_hidden: vec![16],
             count_hidden: vec![8],
             joint_hidden: vec![128, 64],
+            motion_state: false,
             learning_rate: 1e-3,
             adam_beta1: 0.9,
             adam_beta2: 0.999,

@@ -263,8 +263,8 @@ mod tests {
         let cfg = TrainConfig::default();
         let mut dqn = Dqn::new(&cfg, 7);
         let dev = infer_device();
-        let s = State { crop: [30; cinedrone_world::CROP_CELLS], shot: 1, count_norm: 0.2 };
-        let s2 = State { crop: [90; cinedrone_world::CROP_CELLS], shot: 2, count_norm: 0.4 };
+        let s = State::new([30; cinedrone_world::CROP_CELLS], 1, 0.2);
+        let s2 = State::new([90; cinedrone_world::CROP_CELLS], 2, 0.4);
         // The round's weights: the network after a few updates elsewhere, then frozen.
         let other = Transition { s: s2, a: 0, r: 3.0, s2, done: true };
         for _ in 0..5 {
@@ -292,7 +292,7 @@ mod tests {
     fn an_update_moves_q_toward_the_target() {
         let cfg = TrainConfig::default();
         let mut dqn = Dqn::new(&cfg, 5);
-        let s = State { crop: [30; cinedrone_world::CROP_CELLS], shot: 0, count_norm: 0.2 };
+        let s = State::new([30; cinedrone_world::CROP_CELLS], 0, 0.2);
         let t = Transition { s, a: 2, r: 1.0, s2: s, done: true };
         let before = dqn.greedy_net().q_values(&s, &infer_device())[2];
         let target = dqn.greedy_net();

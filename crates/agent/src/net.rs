@@ -5,7 +5,10 @@
 //! - map: the 24×24 heading-aligned height crop, grey level / 255, so 0 = ground and 1 =
 //!   51 m (255 levels of 0.2 m); row-major, row 0 farthest ahead;
 //! - shot: the current shot as a one-hot vector in action order (back, front, left, right);
-//! - count: the repetition count c over the episode length, in [0, 1].
+//! - count: the repetition count c over the episode length, in [0, 1]; a network built
+//!   with `motion_state` (not the paper's) reads the observation's motion after it, in the
+//!   same lane ([`cinedrone_sim::MOTION_LEN`] more inputs), and a saved network says which it
+//!   is by that lane's width.
 //!
 //! Weights are initialised as PyTorch's `nn.Linear` does (weight and bias uniform in
 //! ±1/√fan_in) from the run's own seeded generator, and parameters get fixed ids (their
@@ -16,7 +19,7 @@ use burn::module::{Module, Param, ParamId};
 use burn::nn::Linear;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
-use cinedrone_sim::{Observation, Shot};
+use cinedrone_sim::{MOTION_LATERAL, MOTION_LEN, Observation, Shot};
 use cinedrone_world::crop::{CROP_CELLS, CROP_SIZE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,6 +38,9 @@ pub struct State {
     pub shot: u8,
     /// Repetition count over the episode length, in [0, 1].
     pub count_norm: f32,
+    /// The observation's motion (`Observation::motion`); read only by networks built with
+    /// `motion_state`.
+    pub motion: [f32; MOTION_LEN],
 }
 
 impl State {
@@ -45,7 +51,21 @@ impl State {
         for row in crop.chunks_mut(CROP_SIZE) {
             row.reverse();
         }
-        State { crop, shot: mirror_action(self.shot), count_norm: self.count_norm }
+        let mut motion = self.motion;
+        for k in MOTION_LATERAL {
+            motion[k] = -motion[k];
+        }
+        State { crop, shot: mirror_action(self.shot), count_norm: self.count_norm, motion }
+    }
+
+    /// A state without motion (all zero), as the paper's network sees every state.
+    pub fn new(crop: [u8; CROP_CELLS], shot: u8, count_norm: f32) -> State {
+        State { crop, shot, count_norm, motion: [0.0; MOTION_LEN] }
+    }
+
+    /// The count lane's inputs, `width` of them: the count, then the motion.
+    fn count_inputs(&self, width: usize) -> impl Iterator<Item = f32> + '_ {
+        std::iter::once(self.count_norm).chain(self.motion.iter().copied()).chain(std::iter::repeat(0.0)).take(width)
     }
 }
 
@@ -60,7 +80,7 @@ pub fn mirror_action(a: u8) -> u8 {
 
 impl From<&Observation> for State {
     fn from(o: &Observation) -> State {
-        State { crop: o.crop, shot: o.shot.index() as u8, count_norm: o.count_norm }
+        State { crop: o.crop, shot: o.shot.index() as u8, count_norm: o.count_norm, motion: o.motion }
     }
 }
 
@@ -71,7 +91,7 @@ pub struct NetShape {
     pub map: Vec<usize>,
     /// Widths of the shot lane, input first (4, ...).
     pub shot: Vec<usize>,
-    /// Widths of the count lane, input first (1, ...).
+    /// Widths of the count lane, input first (1, or 1 + MOTION_LEN with `motion_state`, ...).
     pub count: Vec<usize>,
     /// Widths of the joint lane, concatenation first, 4 last.
     pub joint: Vec<usize>,
@@ -83,7 +103,7 @@ impl NetShape {
         let lane = |input: usize, hidden: &[usize]| std::iter::once(input).chain(hidden.iter().copied()).collect::<Vec<_>>();
         let map = lane(CROP_CELLS, &cfg.map_hidden);
         let shot = lane(ACTIONS, &cfg.shot_hidden);
-        let count = lane(1, &cfg.count_hidden);
+        let count = lane(if cfg.motion_state { 1 + MOTION_LEN } else { 1 }, &cfg.count_hidden);
         let cat = map.last().unwrap() + shot.last().unwrap() + count.last().unwrap();
         let mut joint = lane(cat, &cfg.joint_hidden);
         joint.push(ACTIONS);
@@ -179,7 +199,7 @@ impl QNet {
     }
 
     /// Q-values `[batch, 4]` for inputs `map [batch, 576]`, `shot [batch, 4]`, `count
-    /// [batch, 1]`.
+    /// [batch, count lane width]`.
     pub fn forward(&self, map: Tensor<2>, shot: Tensor<2>, count: Tensor<2>) -> Tensor<2> {
         let lane = |layers: &[Linear], mut x: Tensor<2>| {
             for l in layers {
@@ -200,7 +220,8 @@ impl QNet {
 
     /// Q-values `[batch, 4]` of a batch of states.
     pub fn forward_states(&self, states: &[&State], device: &Device) -> Tensor<2> {
-        let (map, shot, count) = encode(states, device);
+        let width = self.count.first().map_or(1, |l| l.weight.val().dims()[0]);
+        let (map, shot, count) = encode(states, width, device);
         self.forward(map, shot, count)
     }
 
@@ -407,8 +428,11 @@ impl FastNet {
         let n = run_lane(&self.lanes[1], ACTIONS, true, &mut a, &mut b);
         cat[m..m + n].copy_from_slice(&a[..n]);
         m += n;
-        a[0] = s.count_norm;
-        let n = run_lane(&self.lanes[2], 1, true, &mut a, &mut b);
+        let width = self.lanes[2].first().map_or(1, |l| l.d_in);
+        for (x, v) in a.iter_mut().zip(s.count_inputs(width)) {
+            *x = v;
+        }
+        let n = run_lane(&self.lanes[2], width, true, &mut a, &mut b);
         cat[m..m + n].copy_from_slice(&a[..n]);
         m += n;
         std::mem::swap(&mut a, &mut cat);
@@ -418,18 +442,19 @@ impl FastNet {
 }
 
 /// The network's input tensors for a batch of states: map `[b, 576]` (grey / 255), shot
-/// `[b, 4]` (one-hot), count `[b, 1]`.
-pub fn encode(states: &[&State], device: &Device) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
+/// `[b, 4]` (one-hot), count `[b, count_width]` (the count, then the motion if the lane is
+/// that wide).
+pub fn encode(states: &[&State], count_width: usize, device: &Device) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
     let b = states.len();
     let mut map = Vec::with_capacity(b * CROP_CELLS);
     let mut shot = vec![0.0f32; b * ACTIONS];
-    let mut count = Vec::with_capacity(b);
+    let mut count = Vec::with_capacity(b * count_width);
     for (k, s) in states.iter().enumerate() {
         map.extend(s.crop.iter().map(|&g| g as f32 / 255.0));
         shot[k * ACTIONS + (s.shot as usize % ACTIONS)] = 1.0;
-        count.push(s.count_norm);
+        count.extend(s.count_inputs(count_width));
     }
-    (Tensor::from_data(TensorData::new(map, [b, CROP_CELLS]), device), Tensor::from_data(TensorData::new(shot, [b, ACTIONS]), device), Tensor::from_data(TensorData::new(count, [b, 1]), device))
+    (Tensor::from_data(TensorData::new(map, [b, CROP_CELLS]), device), Tensor::from_data(TensorData::new(shot, [b, ACTIONS]), device), Tensor::from_data(TensorData::new(count, [b, count_width]), device))
 }
 
 /// The greedy action of a row of Q-values: the highest, ties to the lowest index (a NaN
@@ -460,7 +485,7 @@ mod tests {
         let b = QNet::new(&shape, 3, &dev);
         assert_eq!(a.shape(), shape);
         assert_eq!(a.num_params(), shape.num_params());
-        let s = State { crop: [40; CROP_CELLS], shot: 2, count_norm: 0.4 };
+        let s = State::new([40; CROP_CELLS], 2, 0.4);
         assert_eq!(a.q_values(&s, &dev), b.q_values(&s, &dev));
         let c = QNet::new(&shape, 4, &dev);
         assert_ne!(a.q_values(&s, &dev), c.q_values(&s, &dev));
@@ -472,20 +497,28 @@ mod tests {
         for c in crop.iter_mut() {
             *c = if rng.random_bool(p) { rng.random_range(0..=255) } else { 0 };
         }
-        State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0) }
+        State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0), motion: std::array::from_fn(|_| rng.random_range(-2.0..2.0)) }
+    }
+
+    /// The paper's network and one built with `motion_state`.
+    fn both_shapes() -> [NetShape; 2] {
+        let motion = AgentConfig { motion_state: true, ..AgentConfig::default() };
+        [NetShape::of(&AgentConfig::default()), NetShape::of(&motion)]
     }
 
     #[test]
     fn fast_forward_agrees_with_burn() {
         let dev = Device::flex();
-        let net = QNet::new(&NetShape::of(&AgentConfig::default()), 9, &dev);
-        let fast = FastNet::of(&net);
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        for _ in 0..20 {
-            let s = random_state(&mut rng, 0.3);
-            let (a, b) = (net.q_values(&s, &dev), fast.q_values(&s));
-            for k in 0..ACTIONS {
-                assert!((a[k] - b[k]).abs() <= 1e-5 * (1.0 + a[k].abs()), "{a:?} vs {b:?}");
+        for shape in both_shapes() {
+            let net = QNet::new(&shape, 9, &dev);
+            let fast = FastNet::of(&net);
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            for _ in 0..20 {
+                let s = random_state(&mut rng, 0.3);
+                let (a, b) = (net.q_values(&s, &dev), fast.q_values(&s));
+                for k in 0..ACTIONS {
+                    assert!((a[k] - b[k]).abs() <= 1e-5 * (1.0 + a[k].abs()), "{a:?} vs {b:?}");
+                }
             }
         }
     }
@@ -493,14 +526,16 @@ mod tests {
     #[test]
     fn every_kernel_gives_the_same_bits() {
         let dev = Device::flex();
-        let net = QNet::new(&NetShape::of(&AgentConfig::default()), 5, &dev);
-        let fast = FastNet::of(&net);
-        let mut rng = ChaCha8Rng::seed_from_u64(2);
-        for _ in 0..50 {
-            let s = random_state(&mut rng, 0.4);
-            let base = fast.q_values_with(&s, Kernel::Baseline).map(f32::to_bits);
-            for k in [Kernel::Avx2, Kernel::Avx512] {
-                assert_eq!(fast.q_values_with(&s, k).map(f32::to_bits), base, "{}", k.name());
+        for shape in both_shapes() {
+            let net = QNet::new(&shape, 5, &dev);
+            let fast = FastNet::of(&net);
+            let mut rng = ChaCha8Rng::seed_from_u64(2);
+            for _ in 0..50 {
+                let s = random_state(&mut rng, 0.4);
+                let base = fast.q_values_with(&s, Kernel::Baseline).map(f32::to_bits);
+                for k in [Kernel::Avx2, Kernel::Avx512] {
+                    assert_eq!(fast.q_values_with(&s, k).map(f32::to_bits), base, "{}", k.name());
+                }
             }
         }
     }
@@ -516,10 +551,13 @@ mod tests {
     fn mirroring_swaps_left_and_right() {
         // A wall along the actor's left (crop columns 0–2), the drone on the left shot.
         let crop = std::array::from_fn(|i| if i % CROP_SIZE < 3 { 40 } else { 0 });
-        let s = State { crop, shot: Shot::Left.index() as u8, count_norm: 0.4 };
+        // The drone ahead-left of the actor, flying left, the actor walking straight on.
+        let motion = [0.5, 1.0, 0.6, 0.1, 0.3, 1.0, 0.0, 0.8, 0.6];
+        let s = State { crop, shot: Shot::Left.index() as u8, count_norm: 0.4, motion };
         let m = s.mirrored();
         assert_eq!(m.shot, Shot::Right.index() as u8);
         assert_eq!(m.count_norm, 0.4);
+        assert_eq!(m.motion, [0.5, -1.0, 0.6, 0.1, -0.3, 1.0, -0.0, -0.8, 0.6]);
         for row in m.crop.chunks(CROP_SIZE) {
             assert_eq!(row[..CROP_SIZE - 3], [0; CROP_SIZE - 3]);
             assert_eq!(row[CROP_SIZE - 3..], [40; 3]);

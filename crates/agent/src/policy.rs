@@ -87,8 +87,10 @@ impl DqnPolicy {
         if found != expected {
             return Err(AgentError::weights(&path, format!("does not fit the network of {}: layer sizes {found:?}, expected {expected:?}", config.display())));
         }
-        if expected.map[0] != cinedrone_world::CROP_CELLS || expected.shot[0] != ACTIONS || expected.count[0] != 1 || expected.joint.last() != Some(&ACTIONS) {
-            return Err(AgentError::weights(&path, format!("does not fit the network: inputs must be 576 / 4 / 1 and outputs 4, got {found:?}")));
+        // The count lane takes the count alone (the paper's state) or the count and the motion.
+        let count_ok = expected.count[0] == 1 || expected.count[0] == 1 + cinedrone_sim::MOTION_LEN;
+        if expected.map[0] != cinedrone_world::CROP_CELLS || expected.shot[0] != ACTIONS || !count_ok || expected.joint.last() != Some(&ACTIONS) {
+            return Err(AgentError::weights(&path, format!("does not fit the network: inputs must be 576 / 4 / 1 (or {} with motion) and outputs 4, got {found:?}", 1 + cinedrone_sim::MOTION_LEN)));
         }
         let device = infer_device();
         let mut net = QNet::new(&expected, 0, &device);

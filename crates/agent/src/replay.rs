@@ -7,6 +7,9 @@ use cinedrone_world::crop::CROP_CELLS;
 
 use crate::net::State;
 
+/// The top bit of a written replay's capacity: its states carry their motion.
+const MOTION_FLAG: u64 = 1 << 63;
+
 /// One decision step as the agent saw it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transition {
@@ -94,9 +97,11 @@ impl Replay {
         changed
     }
 
-    /// Writes the replay in a compact binary form.
-    pub fn write_to(&self, w: &mut impl Write) -> io::Result<()> {
-        w.write_all(&(self.capacity as u64).to_le_bytes())?;
+    /// Writes the replay in a compact binary form; the states' motion too when `with_motion`
+    /// (a run whose network reads it), marked by the capacity's top bit, so a replay without
+    /// it keeps the bytes it had before motion existed.
+    pub fn write_to(&self, w: &mut impl Write, with_motion: bool) -> io::Result<()> {
+        w.write_all(&(self.capacity as u64 | if with_motion { MOTION_FLAG } else { 0 }).to_le_bytes())?;
         w.write_all(&(self.next as u64).to_le_bytes())?;
         w.write_all(&(self.items.len() as u64).to_le_bytes())?;
         for t in &self.items {
@@ -104,6 +109,11 @@ impl Replay {
                 w.write_all(&s.crop)?;
                 w.write_all(&[s.shot])?;
                 w.write_all(&s.count_norm.to_le_bytes())?;
+                if with_motion {
+                    for m in s.motion {
+                        w.write_all(&m.to_le_bytes())?;
+                    }
+                }
             }
             w.write_all(&[t.a, t.done as u8])?;
             w.write_all(&t.r.to_le_bytes())?;
@@ -119,7 +129,9 @@ impl Replay {
             r.read_exact(&mut u64b)?;
             Ok(u64::from_le_bytes(u64b))
         };
-        let capacity = read_u64(r)? as usize;
+        let head = read_u64(r)?;
+        let with_motion = head & MOTION_FLAG != 0;
+        let capacity = (head & !MOTION_FLAG) as usize;
         let next = read_u64(r)? as usize;
         let len = read_u64(r)? as usize;
         if capacity == 0 || len > capacity || capacity > 100_000_000 || (len < capacity && next != 0) || next >= capacity.max(1) {
@@ -130,7 +142,7 @@ impl Replay {
         let mut items = Vec::with_capacity(len.min(1 << 16));
         let mut f4 = [0u8; 4];
         for _ in 0..len {
-            let mut states = [State { crop: [0; CROP_CELLS], shot: 0, count_norm: 0.0 }; 2];
+            let mut states = [State::new([0; CROP_CELLS], 0, 0.0); 2];
             for s in &mut states {
                 r.read_exact(&mut s.crop)?;
                 let mut b = [0u8; 1];
@@ -138,6 +150,12 @@ impl Replay {
                 s.shot = b[0];
                 r.read_exact(&mut f4)?;
                 s.count_norm = f32::from_le_bytes(f4);
+                if with_motion {
+                    for m in &mut s.motion {
+                        r.read_exact(&mut f4)?;
+                        *m = f32::from_le_bytes(f4);
+                    }
+                }
             }
             let mut ad = [0u8; 2];
             r.read_exact(&mut ad)?;
@@ -156,7 +174,7 @@ mod tests {
     use super::*;
 
     fn t(k: u8) -> Transition {
-        let s = State { crop: [k; CROP_CELLS], shot: k % 4, count_norm: k as f32 / 10.0 };
+        let s = State { crop: [k; CROP_CELLS], shot: k % 4, count_norm: k as f32 / 10.0, motion: std::array::from_fn(|i| k as f32 - i as f32 * 0.25) };
         Transition { s, a: k % 4, r: k as f32 * 0.5, s2: s, done: k.is_multiple_of(2) }
     }
 
@@ -170,10 +188,19 @@ mod tests {
         let held: Vec<u8> = (0..3).map(|i| r.get(i).a).collect();
         assert_eq!(held, vec![3, 0, 2]);
         let mut buf = vec![];
-        r.write_to(&mut buf).unwrap();
+        r.write_to(&mut buf, true).unwrap();
         let back = Replay::read_from(&mut buf.as_slice()).unwrap();
         assert_eq!(back, r);
         assert!(Replay::read_from(&mut &buf[..buf.len() - 1]).is_err());
+        // Without motion the states come back with none, the rest the same.
+        let mut plain = vec![];
+        r.write_to(&mut plain, false).unwrap();
+        assert_eq!(plain.len() + 3 * 2 * 4 * cinedrone_sim::MOTION_LEN, buf.len());
+        let back = Replay::read_from(&mut plain.as_slice()).unwrap();
+        for i in 0..3 {
+            let (a, b) = (back.get(i), r.get(i));
+            assert_eq!((a.s.crop, a.s.count_norm, a.s.motion, a.a, a.r), (b.s.crop, b.s.count_norm, [0.0; cinedrone_sim::MOTION_LEN], b.a, b.r));
+        }
     }
 
     #[test]

@@ -25,7 +25,7 @@ pub fn random_transitions(n: usize, seed: u64) -> Vec<Transition> {
         for c in crop.iter_mut() {
             *c = if rng.random_bool(0.3) { rng.random_range(10..75) } else { 0 };
         }
-        State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0..=5) as f32 / 5.0 }
+        State::new(crop, rng.random_range(0..4), rng.random_range(0..=5) as f32 / 5.0)
     };
     (0..n).map(|_| Transition { s: state(&mut rng), a: rng.random_range(0..4), r: rng.random_range(-1.0..1.0), s2: state(&mut rng), done: rng.random_bool(0.2) }).collect()
 }

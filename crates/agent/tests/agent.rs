@@ -33,7 +33,7 @@ fn job(out: &Path, episodes: u64, config: Option<TrainConfig>, resume: bool) -> 
 }
 
 fn states() -> Vec<State> {
-    (0..6u8).map(|k| State { crop: std::array::from_fn(|i| if (i + k as usize).is_multiple_of(7) { 20 + k * 9 } else { 0 }), shot: k % 4, count_norm: k as f32 / 5.0 }).collect()
+    (0..6u8).map(|k| State::new(std::array::from_fn(|i| if (i + k as usize).is_multiple_of(7) { 20 + k * 9 } else { 0 }), k % 4, k as f32 / 5.0)).collect()
 }
 
 #[test]

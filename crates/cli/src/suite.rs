@@ -270,7 +270,18 @@ pub fn table(r: &SuiteResult) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let names: Vec<&String> = r.cells[0].reward_per_step.iter().map(|(p, _)| p).collect();
-    let short = |p: &str| Path::new(p).file_name().map(|f| f.to_string_lossy().to_string()).unwrap_or_else(|| p.to_string());
+    // A policy is named by its last path component; a run's `model.safetensors` by its run
+    // directory, so that the models of two runs get two names. Names that still clash are
+    // given whole.
+    let last = |p: &str| {
+        let path = Path::new(p);
+        let named = if path.file_name().is_some_and(|f| f == cinedrone_agent::config::files::MODEL) { path.parent().and_then(Path::file_name) } else { path.file_name() };
+        named.map(|f| f.to_string_lossy().to_string()).unwrap_or_else(|| p.to_string())
+    };
+    let short = |p: &str| {
+        let n = last(p);
+        if names.iter().filter(|q| last(q) == n).count() > 1 { p.to_string() } else { n }
+    };
     let _ = writeln!(s, "suite {}: {} episodes a cell and seed, seeds {:?}; reward per step (share of the oracle)", r.suite, r.episodes, r.seeds);
     let _ = write!(s, "{:<28} {:<9}", "world", "route");
     for n in &names {

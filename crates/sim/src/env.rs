@@ -61,7 +61,28 @@ pub struct Observation {
     pub count: u32,
     /// `count` over the episode length, in [0, 1].
     pub count_norm: f32,
+    /// How the drone and the actor move, in the crop's frame: see [`MOTION_LEN`]. Not in the
+    /// paper's state; a network reads it only when it was built with `motion_state`.
+    pub motion: [f32; MOTION_LEN],
 }
+
+/// Entries of [`Observation::motion`], each in the actor's heading frame (forward = the
+/// crop's up, left = the crop's left), each clamped to ±4:
+///
+/// 0–2. the drone's offset from the actor's feet (forward, left, up) over the shot distance;
+/// 3–4. the drone's velocity (forward, left) over its max speed;
+/// 5–6. the actor's velocity (forward, left) over its walking speed;
+/// 7–8. sine and cosine of the shot target's azimuth about the actor, relative to the
+///      heading (it turns toward the chosen shot's at the orbit rate, so it says how far the
+///      camera still has to swing).
+///
+/// All of it is known in flight too: the drone from its telemetry, the actor from the feed.
+/// Mirroring the world left–right negates entries 1, 4, 6 and 7.
+pub const MOTION_LEN: usize = 9;
+
+/// The entries of [`Observation::motion`] that change sign when the world is mirrored
+/// left–right.
+pub const MOTION_LATERAL: [usize; 4] = [1, 4, 6, 7];
 
 /// One simulated frame.
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -294,7 +315,26 @@ impl Env {
     /// The current observation.
     pub fn observe(&self) -> Observation {
         let crop = state_crop(&self.geo.world.map, self.st.actor.pos, self.st.actor.heading);
-        Observation { crop, shot: self.st.shot, count: self.st.count, count_norm: (self.st.count as f32 / self.cfg.time.steps_per_episode as f32).min(1.0) }
+        Observation { crop, shot: self.st.shot, count: self.st.count, count_norm: (self.st.count as f32 / self.cfg.time.steps_per_episode as f32).min(1.0), motion: self.motion() }
+    }
+
+    /// [`Observation::motion`] now.
+    fn motion(&self) -> [f32; MOTION_LEN] {
+        let cfg = &self.cfg;
+        let (a, d) = (&self.st.actor, &self.st.drone);
+        let (fwd, left) = (DVec2::new(a.heading.cos(), a.heading.sin()), DVec2::new(-a.heading.sin(), a.heading.cos()));
+        let frame = |v: DVec2| (v.dot(fwd), v.dot(left));
+        let off = d.pos.truncate() - a.pos;
+        let (of, ol) = frame(off);
+        let up = d.pos.z - ground_under(&self.geo.world.map, a.pos);
+        let (vf, vl) = frame(d.vel.truncate());
+        let (af, al) = frame(a.vel);
+        let rel = self.st.az - a.heading;
+        let dist = cfg.shot.distance.max(1e-6);
+        let vmax = cfg.drone.max_speed.max(1e-6);
+        let walk = cfg.actor.speed.max(1e-6);
+        let raw = [of / dist, ol / dist, up / dist, vf / vmax, vl / vmax, af / walk, al / walk, rel.sin(), rel.cos()];
+        raw.map(|x| if x.is_finite() { x.clamp(-4.0, 4.0) as f32 } else { 0.0 })
     }
 
     /// The request the planner gets next: the drone's state and, over the horizon, the
@@ -565,5 +605,30 @@ mod tests {
             d.reset(9);
             d.step(Shot::Left).info.frames.last().unwrap().drone
         });
+    }
+
+    #[test]
+    fn motion_says_where_the_drone_is_around_the_actor() {
+        let cfg = Config::default();
+        let world = cinedrone_world::generate::builtin("blockworld-test1").unwrap();
+        let geo = Arc::new(Geometry::new(world, &cfg));
+        let mut env = Env::new(geo, Arc::new(cfg), "path").unwrap();
+        let m = env.reset(4).motion;
+        // At rest behind the actor, above its feet, the camera at the back shot's azimuth.
+        assert!(m[0] < -0.5 && m[1].abs() < 0.3 && m[2] > 0.0, "{m:?}");
+        assert_eq!((m[3], m[4]), (0.0, 0.0));
+        assert!(m[8] < -0.95 && (m[7] * m[7] + m[8] * m[8] - 1.0).abs() < 1e-5, "{m:?}");
+        // Two steps of the left shot: the camera a quarter turn round, the drone come round
+        // to the actor's left (the crop's left), still catching up from behind, the actor
+        // walking forward.
+        env.step(Shot::Left);
+        let left = env.step(Shot::Left).obs.motion;
+        assert!(left[7] > 0.95 && left[1] > 0.2 && left[3] > 0.0, "{left:?}");
+        assert!(left[5] > 0.5 && left[6].abs() < 0.3, "{left:?}");
+        // Then the right shot: the camera swings to the other side, and the drone follows.
+        env.step(Shot::Right);
+        env.step(Shot::Right);
+        let right = env.step(Shot::Right).obs.motion;
+        assert!(right[7] < -0.95 && right[1] < -0.2, "{right:?}");
     }
 }

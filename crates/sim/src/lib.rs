@@ -15,7 +15,7 @@ pub mod shot;
 mod target;
 
 pub use config::{Config, ConfigError};
-pub use env::{Env, FrameRecord, Observation, OwnedPlanRequest, StepInfo, StepOutcome};
+pub use env::{Env, FrameRecord, MOTION_LATERAL, MOTION_LEN, Observation, OwnedPlanRequest, StepInfo, StepOutcome};
 pub use eval::{EvalRecord, evaluate, run_episode};
 pub use geometry::Geometry;
 pub use policy::{BUILTIN_POLICIES, Policy, builtin_policy};
