@@ -1,9 +1,9 @@
 //! `cinedrone fly` against `cinedrone sitl`, as real processes over UDP on loopback: a flown
-//! episode scores like `eval` of the same episode, and every fault ends safely — `fly`
-//! killed mid-flight (the vehicle holds within a second), the actor feed lost (hover, then
-//! HOLD), the vehicle outside the map (refused before anything is commanded), the link gone
-//! (exit 3). pytest (`python/tests/test_mavlink.py`) checks the same binaries against
-//! pymavlink and MAVSDK.
+//! episode scores like `eval` of the same episode, a director that reads motion flies from
+//! telemetry and the feed, and every fault ends safely — `fly` killed mid-flight (the
+//! vehicle holds within a second), the actor feed lost (hover, then HOLD), the vehicle
+//! outside the map (refused before anything is commanded), the link gone (exit 3). pytest
+//! (`python/tests/test_mavlink.py`) checks the same binaries against pymavlink and MAVSDK.
 
 use std::io::Read;
 use std::net::UdpSocket;
@@ -122,6 +122,30 @@ fn a_flown_episode_scores_like_eval_of_the_same_episode() {
     let f = Command::new(BIN).args(["film", "--world", "blockworld-test1", "--flight", log.to_str().unwrap(), "--out", frames.to_str().unwrap(), "--duration", "1", "--fps", "4"]).output().unwrap();
     assert!(f.status.success(), "{}", text(&f.stderr));
     assert_eq!(std::fs::read_dir(&frames).unwrap().count(), 4);
+}
+
+#[test]
+fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
+    // A small network built with `motion_state`: in a flight its motion inputs come from the
+    // vehicle's telemetry and the actor feed, not from the simulator.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("net.toml");
+    std::fs::write(&cfg, "[agent]\nmotion_state = true\nmap_hidden = [32]\njoint_hidden = [32]\n").unwrap();
+    let run = dir.path().join("run");
+    let t = Command::new(BIN).args(["train", "--world", "blockworld-test1", "--route", "path", "--episodes", "3", "--seed", "3", "--config", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()]).output().unwrap();
+    assert!(t.status.success(), "train: {}", text(&t.stderr));
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let f = spawn(&["fly", "--connect", &connect, "--world", "blockworld-test1", "--policy", run.to_str().unwrap(), "--log", log.to_str().unwrap(), "--duration", "31"]).wait_output(Duration::from_secs(60));
+    assert!(f.status.success(), "fly: {}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
+    assert!(s.wait_output(Duration::from_secs(30)).status.success());
+    let flown = read_json(&rec);
+    assert_eq!(flown["collision_rate"], 0.0);
+    assert_eq!(flown["decisions"], 5);
+    let shares: f64 = flown["shot_shares"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).sum();
+    assert!((shares - 1.0).abs() < 1e-9, "{}", flown["shot_shares"]);
 }
 
 #[test]
