@@ -1,5 +1,7 @@
 //! Criterion bench of one plan: CHOMP (cold and warm-started) and the direct planner, for a
-//! left shot beside the block world's blocks, the case where every CHOMP term is active.
+//! left shot beside the block world's blocks, the case where every CHOMP term is active; and
+//! of building the distance field the planner reads, which a training across generated worlds
+//! pays for every fresh layout.
 
 use cinedrone_planner::chomp::{ChompConfig, ChompPlanner};
 use cinedrone_planner::{DirectConfig, DirectPlanner, Limits, PlanRequest, Planner, Scene};
@@ -24,5 +26,12 @@ fn plan(c: &mut Criterion) {
     c.bench_function("plan/direct", |b| b.iter(|| direct.plan(&scene, &req)));
 }
 
-criterion_group!(benches, plan);
+fn field(c: &mut Criterion) {
+    for name in ["blockworld-train", "bigmap", "neighborhood"] {
+        let world = generate::builtin(name).unwrap();
+        c.bench_function(&format!("field/build_{name}"), |b| b.iter(|| DistanceField::new(&world.map, 10.0)));
+    }
+}
+
+criterion_group!(benches, plan, field);
 criterion_main!(benches);

@@ -227,12 +227,14 @@ fn squared_edt(occupied: &[bool], target: bool, nx: usize, ny: usize, nz: usize)
     let mut out = vec![0f32; longest];
     let mut v = vec![0usize; longest];
     let mut z = vec![0f32; longest + 1];
-    // Along x.
+    // Along x. The input is still 0 or INF, so each row's transform is the squared distance
+    // to its nearest target voxel, found by two scans (the same bits as the envelope's, see
+    // `edt_1d_binary`).
     for k in 0..nz {
         for y in 0..ny {
             let base = (k * ny + y) * nx;
             f[..nx].copy_from_slice(&d[base..base + nx]);
-            edt_1d(&f[..nx], &mut out[..nx], &mut v, &mut z);
+            edt_1d_binary(&f[..nx], &mut out[..nx], &mut v, &mut z);
             d[base..base + nx].copy_from_slice(&out[..nx]);
         }
     }
@@ -263,6 +265,49 @@ fn squared_edt(occupied: &[bool], target: bool, nx: usize, ny: usize, nz: usize)
     d
 }
 
+/// Rows up to this long get the exact shortcuts below: their squared distances and the
+/// envelope's intersections, (q + p)/2, are exact in f32 (q² < 2²⁴).
+const EXACT_ROW: usize = 4096;
+
+/// [`edt_1d`] of a row whose every value is 0 or INF (the first pass): the squared distance
+/// to the nearest 0, INF where there is none. The envelope's choice among the zeros is a
+/// nearest one (its breakpoints (q + p)/2 are exact on such rows), so this gives its bits;
+/// a test holds them equal. Longer rows take the envelope.
+fn edt_1d_binary(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
+    let n = f.len();
+    if n > EXACT_ROW {
+        return edt_1d(f, out, v, z);
+    }
+    // Forward: the distance to the nearest zero at or before q.
+    let mut last: Option<usize> = None;
+    for q in 0..n {
+        if f[q] < INF {
+            last = Some(q);
+        }
+        out[q] = match last {
+            Some(p) => {
+                let dq = q as f32 - p as f32;
+                dq * dq
+            }
+            None => INF,
+        };
+    }
+    // Backward: a nearer zero after q.
+    let mut next: Option<usize> = None;
+    for q in (0..n).rev() {
+        if f[q] < INF {
+            next = Some(q);
+        }
+        if let Some(p) = next {
+            let dq = p as f32 - q as f32;
+            let d = dq * dq;
+            if d < out[q] {
+                out[q] = d;
+            }
+        }
+    }
+}
+
 /// One-dimensional squared distance transform of a sampled function (lower envelope of
 /// parabolas), Felzenszwalb & Huttenlocher. `out[q] = min_p (q − p)² + f[p]`.
 fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
@@ -270,6 +315,18 @@ fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
     if n == 0 {
         return;
     }
+    // A row of zeros (free space far from any obstacle, or the inside transform above the
+    // roofs) is its own transform: every q has its own parabola at 0.
+    if n <= EXACT_ROW && f.iter().all(|&x| x == 0.0) {
+        out.fill(0.0);
+        return;
+    }
+    edt_1d_envelope(f, out, v, z);
+}
+
+/// [`edt_1d`] by the lower envelope itself, for every row.
+fn edt_1d_envelope(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
+    let n = f.len();
     // Skip parabolas at infinity: they never form part of the envelope.
     let mut k: isize = -1;
     for q in 0..n {
@@ -324,6 +381,26 @@ fn edt_1d(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_row_shortcuts_give_the_envelopes_bits() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n_max = 300;
+        let (mut v, mut z) = (vec![0usize; n_max], vec![0f32; n_max + 1]);
+        let (mut a, mut b) = (vec![0f32; n_max], vec![0f32; n_max]);
+        for trial in 0..2000 {
+            let n = rng.random_range(1..n_max);
+            // Rows of 0 and INF at every density, all-INF and all-zero ones included.
+            let p = [0.0, 1.0, 0.5, 0.02, 0.98][trial % 5];
+            let f: Vec<f32> = (0..n).map(|_| if rng.random_bool(p) { 0.0 } else { INF }).collect();
+            edt_1d_envelope(&f, &mut a[..n], &mut v, &mut z);
+            edt_1d_binary(&f, &mut b[..n], &mut v, &mut z);
+            assert_eq!(a[..n].iter().map(|x| x.to_bits()).collect::<Vec<_>>(), b[..n].iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "{f:?}");
+            edt_1d(&f, &mut b[..n], &mut v, &mut z);
+            assert_eq!(a[..n].iter().map(|x| x.to_bits()).collect::<Vec<_>>(), b[..n].iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "{f:?}");
+        }
+    }
 
     #[test]
     fn distance_to_a_block_matches_geometry() {
