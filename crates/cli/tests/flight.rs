@@ -58,9 +58,13 @@ fn sitl(port: u16, extra: &[&str]) -> Proc {
 }
 
 fn fly(port: u16, log: &Path, extra: &[&str]) -> Proc {
+    fly_policy(port, log, "back", extra)
+}
+
+fn fly_policy(port: u16, log: &Path, policy: &str, extra: &[&str]) -> Proc {
     let connect = format!("udpout:127.0.0.1:{port}");
     let log = log.to_str().unwrap().to_string();
-    let mut args = vec!["fly", "--connect", &connect, "--world", "blockworld-test1", "--policy", "back", "--log", &log];
+    let mut args = vec!["fly", "--connect", &connect, "--world", "blockworld-test1", "--policy", policy, "--log", &log];
     args.extend_from_slice(extra);
     spawn(&args)
 }
@@ -136,8 +140,7 @@ fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
     assert!(t.status.success(), "train: {}", text(&t.stderr));
     let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
     let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
-    let connect = format!("udpout:127.0.0.1:{port}");
-    let f = spawn(&["fly", "--connect", &connect, "--world", "blockworld-test1", "--policy", run.to_str().unwrap(), "--log", log.to_str().unwrap(), "--duration", "31"]).wait_output(Duration::from_secs(60));
+    let f = fly_policy(port, &log, run.to_str().unwrap(), &["--duration", "31"]).wait_output(Duration::from_secs(60));
     assert!(f.status.success(), "fly: {}", text(&f.stderr));
     assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
     assert!(s.wait_output(Duration::from_secs(30)).status.success());
