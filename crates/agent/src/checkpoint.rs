@@ -15,11 +15,12 @@ use burn::tensor::Bytes;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrainConfig;
-use crate::dqn::{Dqn, optimizer, train_device};
+use crate::config::{LearnerKind, TrainConfig};
+use crate::dqn::{Dqn, Learner, infer_device, optimizer, train_device};
+use crate::fused::Fused;
 use crate::error::AgentError;
 use crate::log::EpisodeLog;
-use crate::net::{NetShape, QNet};
+use crate::net::{FastNet, NetShape, QNet};
 use crate::replay::Replay;
 use crate::weights;
 
@@ -120,13 +121,16 @@ pub fn to_bytes(dqn: &Dqn, cfg: &TrainConfig, world: &str, route: &str) -> Resul
         rng_stream: dqn.rng.get_stream(),
         rng_word_pos: dqn.rng.get_word_pos().to_string(),
     };
-    let optim = dqn.optim.into_bytes().map_err(|e| AgentError::checkpoint("checkpoint", format!("cannot serialise the optimiser state: {e}")))?;
+    let optim = match &dqn.learner {
+        Learner::Burn { optim, .. } => optim.into_bytes().map_err(|e| AgentError::checkpoint("checkpoint", format!("cannot serialise the optimiser state: {e}")))?.to_vec(),
+        Learner::Fused(f) => f.optimizer_bytes(),
+    };
     let mut replay = Vec::new();
     dqn.replay.write_to(&mut replay, cfg.agent.motion_state).expect("writing to memory cannot fail");
     let mut out = MAGIC.to_vec();
     put(&mut out, &serde_json::to_vec(&info).expect("run info serialises"));
     put(&mut out, &encode_log(&dqn.log));
-    put(&mut out, &weights::to_bytes(&dqn.net));
+    put(&mut out, &weights::to_bytes(&dqn.net()));
     put(&mut out, &optim);
     put(&mut out, &replay);
     let h = fnv1a(&out);
@@ -177,11 +181,24 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<(RunInfo, TrainConfig, Dq
     if !(1..=VERSION).contains(&info.version) {
         return Err(bad(format!("checkpoint format version {} (this build reads {VERSION})", info.version)));
     }
-    let cfg = TrainConfig::from_toml(&info.config, None).map_err(|e| bad(format!("bad config in checkpoint: {e}")))?;
+    let mut cfg = TrainConfig::from_toml(&info.config, None).map_err(|e| bad(format!("bad config in checkpoint: {e}")))?;
+    // The optimiser's state says which learner wrote it; a checkpoint from before the fused
+    // learner (its config has no `learner`) goes on with burn's, as it was trained.
+    cfg.agent.learner = if Fused::is_state(optim) { LearnerKind::Fused } else { LearnerKind::Burn };
     let log = decode_log(log, info.version).ok_or_else(|| bad("bad episode log".into()))?;
-    let mut net = QNet::new(&NetShape::of(&cfg.agent), 0, &train_device());
-    weights::load_bytes(&mut net, model.to_vec(), path)?;
-    let optim = optimizer(&cfg.agent).from_bytes(Bytes::from_bytes_vec(optim.to_vec())).map_err(|e| bad(format!("bad optimiser state: {e}")))?;
+    let learner = match cfg.agent.learner {
+        LearnerKind::Burn => {
+            let mut net = QNet::new(&NetShape::of(&cfg.agent), 0, &train_device());
+            weights::load_bytes(&mut net, model.to_vec(), path)?;
+            let optim = optimizer(&cfg.agent).from_bytes(Bytes::from_bytes_vec(optim.to_vec())).map_err(|e| bad(format!("bad optimiser state: {e}")))?;
+            Learner::Burn { net, optim }
+        }
+        LearnerKind::Fused => {
+            let mut net = QNet::new(&NetShape::of(&cfg.agent), 0, &infer_device());
+            weights::load_bytes(&mut net, model.to_vec(), path)?;
+            Learner::Fused(Box::new(Fused::from_bytes(FastNet::of(&net), optim).map_err(|e| bad(format!("bad optimiser state: {e}")))?))
+        }
+    };
     let replay = Replay::read_from(&mut &replay[..]).map_err(|e| bad(format!("bad replay: {e}")))?;
     let seed_bytes: Vec<u8> = (0..info.rng_seed.len() / 2).filter_map(|k| u8::from_str_radix(info.rng_seed.get(2 * k..2 * k + 2)?, 16).ok()).collect();
     let rng_seed: [u8; 32] = seed_bytes.try_into().map_err(|_| bad("bad generator seed".into()))?;
@@ -192,6 +209,6 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<(RunInfo, TrainConfig, Dq
     if log.len() as u64 != info.episodes_done {
         return Err(bad(format!("log holds {} episodes, header says {}", log.len(), info.episodes_done)));
     }
-    let dqn = Dqn::from_parts(cfg.agent.clone(), info.seed, net, optim, replay, rng, info.episodes_done, log);
+    let dqn = Dqn::from_parts(cfg.agent.clone(), info.seed, learner, replay, rng, info.episodes_done, log);
     Ok((info, cfg, dqn))
 }

@@ -109,6 +109,13 @@ pub struct AgentConfig {
     /// flushing them halved a 300-episode run and left the model byte-identical in every run
     /// measured. Off gives strict IEEE arithmetic.
     pub flush_denormals: bool,
+    /// Which code computes the minibatch updates (default "fused"): "fused", the update
+    /// written out by hand for this network (`cinedrone_agent::fused`, 3–4× faster than
+    /// burn's on this network), or "burn", burn's autodiff and Adam, which the models of
+    /// before the fused learner were trained with and which it reproduces bit for bit. The
+    /// two do the same arithmetic in a different order of sums, so their runs agree to
+    /// float rounding at first and then drift apart like runs of two seeds.
+    pub learner: LearnerKind,
 }
 
 impl Default for AgentConfig {
@@ -139,6 +146,7 @@ impl Default for AgentConfig {
             checkpoint_every_episodes: 25,
             curve_episodes_per_point: 30,
             flush_denormals: true,
+            learner: LearnerKind::Fused,
         }
     }
 }
@@ -200,6 +208,17 @@ impl AgentConfig {
         let f = (episode as f64 / self.epsilon_decay_episodes as f64).min(1.0);
         self.epsilon_start + f * (self.epsilon_end - self.epsilon_start)
     }
+}
+
+/// Which code computes a run's minibatch updates (`[agent] learner`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LearnerKind {
+    /// The hand-written update of `cinedrone_agent::fused`.
+    #[default]
+    Fused,
+    /// burn's autodiff and Adam.
+    Burn,
 }
 
 /// Where a training run's step rewards come from.

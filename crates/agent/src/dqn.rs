@@ -33,7 +33,8 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{AgentConfig, TrainConfig};
+use crate::config::{AgentConfig, LearnerKind, TrainConfig};
+use crate::fused::{Adam, Fused};
 use crate::error::AgentError;
 use crate::log::EpisodeLog;
 use crate::net::{ACTIONS, FastNet, NetShape, QNet, State, greedy};
@@ -80,16 +81,38 @@ pub fn huber_loss(predictions: &[f32], targets: &[f32], delta: f32) -> f32 {
     HuberLossConfig::new(delta).init().forward(p, t, Reduction::Mean).into_scalar::<f32>()
 }
 
+/// The online network θ and its optimiser, kept by one of the two learners
+/// (`[agent] learner`).
+#[derive(Clone)]
+pub enum Learner {
+    /// burn's autodiff and Adam on its Flex backend.
+    Burn {
+        /// θ, on the autodiff device.
+        net: QNet,
+        /// Adam and its moments.
+        optim: ModuleOptimizer,
+    },
+    /// The hand-written update (`crate::fused`).
+    Fused(Box<Fused>),
+}
+
+/// The weights an update round's targets are computed with (θ_i, fixed for the round), in
+/// the form the learner reads them.
+pub enum Target {
+    /// For [`Learner::Burn`].
+    Burn(QNet),
+    /// For [`Learner::Fused`].
+    Fused(FastNet),
+}
+
 /// The learner's whole state: everything a checkpoint keeps.
 pub struct Dqn {
     /// The configuration.
     pub cfg: AgentConfig,
     /// The run's seed.
     pub seed: u64,
-    /// The online network θ (on the autodiff device).
-    pub net: QNet,
-    /// Adam and its moments.
-    pub optim: ModuleOptimizer,
+    /// The online network θ and its optimiser.
+    pub learner: Learner,
     /// Experience replay.
     pub replay: Replay,
     /// Exploration and shuffling generator.
@@ -104,18 +127,21 @@ pub struct Dqn {
 }
 
 impl Dqn {
-    /// A fresh learner: network initialised from `seed`, empty replay.
+    /// A fresh learner: network initialised from `seed` (the same weights for either
+    /// learner), empty replay.
     pub fn new(cfg: &TrainConfig, seed: u64) -> Dqn {
-        let device = train_device();
-        let net = QNet::new(&NetShape::of(&cfg.agent), init_seed(seed), &device);
-        Dqn::from_parts(cfg.agent.clone(), seed, net, optimizer(&cfg.agent), Replay::new(cfg.agent.replay_capacity), ChaCha8Rng::seed_from_u64(rng_seed(seed)), 0, vec![])
+        let shape = NetShape::of(&cfg.agent);
+        let learner = match cfg.agent.learner {
+            LearnerKind::Burn => Learner::Burn { net: QNet::new(&shape, init_seed(seed), &train_device()), optim: optimizer(&cfg.agent) },
+            LearnerKind::Fused => Learner::Fused(Box::new(Fused::new(FastNet::of(&QNet::new(&shape, init_seed(seed), &infer_device()))))),
+        };
+        Dqn::from_parts(cfg.agent.clone(), seed, learner, Replay::new(cfg.agent.replay_capacity), ChaCha8Rng::seed_from_u64(rng_seed(seed)), 0, vec![])
     }
 
     /// A learner from saved parts (see `checkpoint`).
-    #[allow(clippy::too_many_arguments)]
-    pub fn from_parts(cfg: AgentConfig, seed: u64, net: QNet, optim: ModuleOptimizer, replay: Replay, rng: ChaCha8Rng, episode: u64, log: Vec<EpisodeLog>) -> Dqn {
+    pub fn from_parts(cfg: AgentConfig, seed: u64, learner: Learner, replay: Replay, rng: ChaCha8Rng, episode: u64, log: Vec<EpisodeLog>) -> Dqn {
         let loss = HuberLossConfig::new(cfg.huber_delta).init();
-        Dqn { cfg, seed, net, optim, replay, rng, episode, log, loss, device: train_device(), plain: infer_device() }
+        Dqn { cfg, seed, learner, replay, rng, episode, log, loss, device: train_device(), plain: infer_device() }
     }
 
     /// ε of episode `episode`.
@@ -123,9 +149,28 @@ impl Dqn {
         self.cfg.epsilon(episode)
     }
 
-    /// The network without autodiff, for acting and for targets.
-    pub fn greedy_net(&self) -> QNet {
-        self.net.valid()
+    /// The network θ on the inference device (for saving, evaluating and burn's targets).
+    pub fn net(&self) -> QNet {
+        match &self.learner {
+            Learner::Burn { net, .. } => net.valid(),
+            Learner::Fused(f) => f.net.to_qnet(&self.plain),
+        }
+    }
+
+    /// θ as the plain-Rust forward pass that acts.
+    pub fn actor(&self) -> FastNet {
+        match &self.learner {
+            Learner::Burn { net, .. } => FastNet::of(net),
+            Learner::Fused(f) => f.net.clone(),
+        }
+    }
+
+    /// θ now, as the targets of an update round read it.
+    pub fn target(&self) -> Target {
+        match &self.learner {
+            Learner::Burn { net, .. } => Target::Burn(net.valid()),
+            Learner::Fused(f) => Target::Fused(f.net.clone()),
+        }
     }
 
     /// Runs the next episode on `env` with the hand-crafted reward: act, step, store for
@@ -141,7 +186,7 @@ impl Dqn {
         let i = self.episode;
         let epsilon = self.epsilon(i);
         // The weights change only in `learn`, so one inference copy serves the episode.
-        let actor = FastNet::of(&self.net);
+        let actor = self.actor();
         let seed = episode_seed(self.seed, i);
         source.episode_start(i, seed)?;
         let mut s = State::from(&env.reset(seed));
@@ -193,7 +238,7 @@ impl Dqn {
         if self.replay.is_empty() {
             return (None, 0);
         }
-        let target = self.greedy_net();
+        let target = self.target();
         let n = self.cfg.batch_size;
         let limit = if self.cfg.max_batches_per_update == 0 { usize::MAX } else { self.cfg.max_batches_per_update };
         let mut order: Vec<usize> = (0..self.replay.len()).collect();
@@ -211,25 +256,37 @@ impl Dqn {
 
     /// One Adam step on a minibatch toward y = R + γ·max_a' Q(s', a'; `target`). Returns the
     /// minibatch's mean Huber loss before the step.
-    pub fn update(&mut self, batch: &[Transition], target: &QNet) -> f32 {
-        let b = batch.len();
-        let next: Vec<&State> = batch.iter().map(|t| &t.s2).collect();
-        let q_next = target.forward_states(&next, &self.plain).into_data().try_to_vec::<f32>().expect("f32 Q-values");
-        let max_next: Vec<f32> = q_next.chunks(ACTIONS).map(|q| q.iter().copied().fold(f32::NEG_INFINITY, f32::max)).collect();
-        let rewards: Vec<f32> = batch.iter().map(|t| t.r).collect();
-        let done: Vec<bool> = batch.iter().map(|t| t.done).collect();
-        let y = td_targets(&rewards, &max_next, &done, self.cfg.gamma);
+    ///
+    /// # Panics
+    /// If `target` is of the other learner's kind (take it from [`Dqn::target`]).
+    pub fn update(&mut self, batch: &[Transition], target: &Target) -> f32 {
+        match (&mut self.learner, target) {
+            (Learner::Fused(f), Target::Fused(t)) => {
+                let adam = Adam { lr: self.cfg.learning_rate as f32, beta1: self.cfg.adam_beta1, beta2: self.cfg.adam_beta2, epsilon: self.cfg.adam_epsilon };
+                f.update(batch, t, self.cfg.gamma, self.cfg.huber_delta, &adam)
+            }
+            (Learner::Burn { net, optim }, Target::Burn(target)) => {
+                let b = batch.len();
+                let next: Vec<&State> = batch.iter().map(|t| &t.s2).collect();
+                let q_next = target.forward_states(&next, &self.plain).into_data().try_to_vec::<f32>().expect("f32 Q-values");
+                let max_next: Vec<f32> = q_next.chunks(ACTIONS).map(|q| q.iter().copied().fold(f32::NEG_INFINITY, f32::max)).collect();
+                let rewards: Vec<f32> = batch.iter().map(|t| t.r).collect();
+                let done: Vec<bool> = batch.iter().map(|t| t.done).collect();
+                let y = td_targets(&rewards, &max_next, &done, self.cfg.gamma);
 
-        let states: Vec<&State> = batch.iter().map(|t| &t.s).collect();
-        let actions: Vec<i64> = batch.iter().map(|t| t.a as i64).collect();
-        let q = self.net.forward_states(&states, &self.device);
-        let q_sa = q.gather(1, Tensor::<2, Int>::from_data(TensorData::new(actions, [b, 1]), &self.device));
-        let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &self.device);
-        let loss = self.loss.forward(q_sa, y, Reduction::Mean);
-        let value = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
-        self.net = self.optim.step(self.cfg.learning_rate, self.net.clone(), grads);
-        value
+                let states: Vec<&State> = batch.iter().map(|t| &t.s).collect();
+                let actions: Vec<i64> = batch.iter().map(|t| t.a as i64).collect();
+                let q = net.forward_states(&states, &self.device);
+                let q_sa = q.gather(1, Tensor::<2, Int>::from_data(TensorData::new(actions, [b, 1]), &self.device));
+                let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &self.device);
+                let loss = self.loss.forward(q_sa, y, Reduction::Mean);
+                let value = loss.clone().into_scalar::<f32>();
+                let grads = GradientsParams::from_grads(loss.backward(), &*net);
+                *net = optim.step(self.cfg.learning_rate, net.clone(), grads);
+                value
+            }
+            _ => panic!("an update's target must come from the same learner (Dqn::target)"),
+        }
     }
 }
 
@@ -260,48 +317,54 @@ mod tests {
         // A step that is not the episode's last: y = R + γ·max_a' Q(s', a'; target), and the
         // loss the update reports is the Huber loss of Q(s, a; θ) against that y, computed
         // here by hand from the two networks' Q-values.
-        let cfg = TrainConfig::default();
-        let mut dqn = Dqn::new(&cfg, 7);
-        let dev = infer_device();
-        let s = State::new([30; cinedrone_world::CROP_CELLS], 1, 0.2);
-        let s2 = State::new([90; cinedrone_world::CROP_CELLS], 2, 0.4);
-        // The round's weights: the network after a few updates elsewhere, then frozen.
-        let other = Transition { s: s2, a: 0, r: 3.0, s2, done: true };
-        for _ in 0..5 {
-            dqn.update(&[other], &dqn.greedy_net());
+        for learner in [LearnerKind::Fused, LearnerKind::Burn] {
+            let mut cfg = TrainConfig::default();
+            cfg.agent.learner = learner;
+            let mut dqn = Dqn::new(&cfg, 7);
+            let dev = infer_device();
+            let s = State::new([30; cinedrone_world::CROP_CELLS], 1, 0.2);
+            let s2 = State::new([90; cinedrone_world::CROP_CELLS], 2, 0.4);
+            // The round's weights: the network after a few updates elsewhere, then frozen.
+            let other = Transition { s: s2, a: 0, r: 3.0, s2, done: true };
+            for _ in 0..5 {
+                dqn.update(&[other], &dqn.target());
+            }
+            let target = dqn.target();
+            let max_next = dqn.net().q_values(&s2, &dev).iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let q_sa = dqn.net().q_values(&s, &dev)[3];
+            let r = 0.5;
+            let y = r + cfg.agent.gamma * max_next;
+            let e = (q_sa - y).abs();
+            let by_hand = if e <= 1.0 { 0.5 * e * e } else { e - 0.5 };
+            let t = Transition { s, a: 3, r, s2, done: false };
+            let reported = dqn.update(&[t], &target);
+            assert!((reported - by_hand).abs() < 1e-5, "{learner:?}: reported {reported}, by hand {by_hand} (q {q_sa}, y {y})");
+            // The same step marked as the episode's end targets R alone.
+            let q_sa = dqn.net().q_values(&s, &dev)[3];
+            let e = (q_sa - r).abs();
+            let by_hand = if e <= 1.0 { 0.5 * e * e } else { e - 0.5 };
+            let reported = dqn.update(&[Transition { done: true, ..t }], &target);
+            assert!((reported - by_hand).abs() < 1e-5, "{learner:?}: reported {reported}, by hand {by_hand}");
         }
-        let target = dqn.greedy_net();
-        let max_next = target.q_values(&s2, &dev).iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let q_sa = dqn.greedy_net().q_values(&s, &dev)[3];
-        let r = 0.5;
-        let y = r + cfg.agent.gamma * max_next;
-        let e = (q_sa - y).abs();
-        let by_hand = if e <= 1.0 { 0.5 * e * e } else { e - 0.5 };
-        let t = Transition { s, a: 3, r, s2, done: false };
-        let reported = dqn.update(&[t], &target);
-        assert!((reported - by_hand).abs() < 1e-5, "reported {reported}, by hand {by_hand} (q {q_sa}, y {y})");
-        // The same step marked as the episode's end targets R alone.
-        let q_sa = dqn.greedy_net().q_values(&s, &dev)[3];
-        let e = (q_sa - r).abs();
-        let by_hand = if e <= 1.0 { 0.5 * e * e } else { e - 0.5 };
-        let reported = dqn.update(&[Transition { done: true, ..t }], &target);
-        assert!((reported - by_hand).abs() < 1e-5, "reported {reported}, by hand {by_hand}");
     }
 
     #[test]
     fn an_update_moves_q_toward_the_target() {
-        let cfg = TrainConfig::default();
-        let mut dqn = Dqn::new(&cfg, 5);
-        let s = State::new([30; cinedrone_world::CROP_CELLS], 0, 0.2);
-        let t = Transition { s, a: 2, r: 1.0, s2: s, done: true };
-        let before = dqn.greedy_net().q_values(&s, &infer_device())[2];
-        let target = dqn.greedy_net();
-        let l0 = dqn.update(&[t; 4], &target);
-        for _ in 0..20 {
-            dqn.update(&[t; 4], &target);
+        for learner in [LearnerKind::Fused, LearnerKind::Burn] {
+            let mut cfg = TrainConfig::default();
+            cfg.agent.learner = learner;
+            let mut dqn = Dqn::new(&cfg, 5);
+            let s = State::new([30; cinedrone_world::CROP_CELLS], 0, 0.2);
+            let t = Transition { s, a: 2, r: 1.0, s2: s, done: true };
+            let before = dqn.net().q_values(&s, &infer_device())[2];
+            let target = dqn.target();
+            let l0 = dqn.update(&[t; 4], &target);
+            for _ in 0..20 {
+                dqn.update(&[t; 4], &target);
+            }
+            let after = dqn.net().q_values(&s, &infer_device())[2];
+            assert!((after - 1.0).abs() < (before - 1.0).abs(), "{learner:?}: {before} -> {after}");
+            assert!(l0 > 0.0);
         }
-        let after = dqn.greedy_net().q_values(&s, &infer_device())[2];
-        assert!((after - 1.0).abs() < (before - 1.0).abs(), "{before} -> {after}");
-        assert!(l0 > 0.0);
     }
 }

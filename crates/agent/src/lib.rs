@@ -7,6 +7,8 @@
 //!   simulator's config);
 //! - [`net`]: the three-lane Q-network and how observations become its inputs;
 //! - [`dqn`]: the ε schedule and the loop — act, step, store, learn, log;
+//! - [`fused`]: the default learner, the minibatch update written out for this network
+//!   (burn's autodiff and Adam remain as `learner = "burn"`);
 //! - [`replay`], [`checkpoint`], [`weights`]: experience replay, resumable checkpoints and
 //!   SafeTensors weight files;
 //! - [`policy`]: [`DqnPolicy`], the trained greedy policy for `cinedrone eval`;
@@ -20,7 +22,8 @@
 //! - [`plot`]: the reward curve;
 //! - [`denormals`]: flush-to-zero while training, so Adam's tiny moments cost nothing.
 //!
-//! Everything runs on burn's Flex CPU backend on one thread and is deterministic for a seed.
+//! Everything runs on one thread (the fused learner, or burn's Flex CPU backend) and is
+//! deterministic for a seed and learner.
 
 pub mod assist;
 pub mod checkpoint;
@@ -28,6 +31,7 @@ pub mod config;
 pub mod denormals;
 pub mod dqn;
 pub mod error;
+pub mod fused;
 pub mod log;
 pub mod mix;
 pub mod net;

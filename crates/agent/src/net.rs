@@ -64,7 +64,7 @@ impl State {
     }
 
     /// The count lane's inputs, `width` of them: the count, then the motion.
-    fn count_inputs(&self, width: usize) -> impl Iterator<Item = f32> + '_ {
+    pub(crate) fn count_inputs(&self, width: usize) -> impl Iterator<Item = f32> + '_ {
         std::iter::once(self.count_norm).chain(self.motion.iter().copied()).chain(std::iter::repeat(0.0)).take(width)
     }
 }
@@ -244,9 +244,9 @@ impl QNet {
 /// pass runs with denormals flushed, as training does.
 #[derive(Clone, Debug)]
 pub struct FastNet {
-    lanes: [Vec<Dense>; 4],
+    pub(crate) lanes: [Vec<Dense>; 4],
     /// The widest layer, for the scratch buffers.
-    width: usize,
+    pub(crate) width: usize,
 }
 
 /// Which compiled version of the forward pass to run.
@@ -299,12 +299,12 @@ impl Kernel {
 }
 
 #[derive(Clone, Debug)]
-struct Dense {
-    d_in: usize,
-    d_out: usize,
+pub(crate) struct Dense {
+    pub(crate) d_in: usize,
+    pub(crate) d_out: usize,
     /// `[d_in, d_out]`, row-major (burn's layout).
-    w: Vec<f32>,
-    b: Vec<f32>,
+    pub(crate) w: Vec<f32>,
+    pub(crate) b: Vec<f32>,
 }
 
 impl Dense {
@@ -377,6 +377,30 @@ impl FastNet {
         let lanes = [lane(&net.map), lane(&net.shot), lane(&net.count), lane(&net.joint)];
         let width = lanes.iter().flatten().map(|l| l.d_in.max(l.d_out)).max().unwrap_or(0).max(CROP_CELLS);
         FastNet { lanes, width }
+    }
+
+    /// The same weights as a burn [`QNet`] on `device`, parameters numbered as
+    /// [`QNet::new`] numbers them (for saving, and for burn's forward pass).
+    pub fn to_qnet(&self, device: &Device) -> QNet {
+        let mut id = 1u64;
+        let mut lane = |layers: &[Dense]| {
+            layers
+                .iter()
+                .map(|l| {
+                    let mut weight = Param::from_data(TensorData::new(l.w.clone(), [l.d_in, l.d_out]), device);
+                    weight.id = ParamId::from(id);
+                    let mut bias = Param::from_data(TensorData::new(l.b.clone(), [l.d_out]), device);
+                    bias.id = ParamId::from(id + 1);
+                    id += 2;
+                    Linear { weight, bias: Some(bias) }
+                })
+                .collect::<Vec<_>>()
+        };
+        let map = lane(&self.lanes[0]);
+        let shot = lane(&self.lanes[1]);
+        let count = lane(&self.lanes[2]);
+        let joint = lane(&self.lanes[3]);
+        QNet { map, shot, count, joint }
     }
 
     /// The Q-values of one state, by the widest kernel this CPU runs.

@@ -106,7 +106,7 @@ pub fn builtin_source(ctx: &SourceContext) -> Result<Box<dyn RewardSource>, Agen
 /// The files of a run in progress: the weights so far (so `eval --policy DIR` works on a
 /// running or interrupted run), the metrics and the resumable checkpoint, each atomically.
 fn write_progress(out: &Path, dqn: &Dqn, cfg: &TrainConfig, world: &str, route: &str) -> Result<(), AgentError> {
-    weights::save(&dqn.net, &out.join(files::MODEL))?;
+    weights::save(&dqn.net(), &out.join(files::MODEL))?;
     weights::atomic_write(&out.join(files::METRICS), log::metrics_csv(&dqn.log).as_bytes())?;
     checkpoint::save(&out.join(files::CHECKPOINT), dqn, cfg, world, route)
 }

@@ -7,9 +7,9 @@ use cinedrone_world::CROP_CELLS;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::TrainConfig;
-use crate::dqn::{Dqn, infer_device};
-use crate::net::{FastNet, Kernel, NetShape, QNet, State};
+use crate::config::{LearnerKind, TrainConfig};
+use crate::dqn::{Dqn, Target, infer_device};
+use crate::net::{Kernel, NetShape, State};
 use crate::replay::Transition;
 
 /// Parameters of the default network.
@@ -30,10 +30,13 @@ pub fn random_transitions(n: usize, seed: u64) -> Vec<Transition> {
     (0..n).map(|_| Transition { s: state(&mut rng), a: rng.random_range(0..4), r: rng.random_range(-1.0..1.0), s2: state(&mut rng), done: rng.random_bool(0.2) }).collect()
 }
 
-/// A learner with the default config and a target copy, ready for [`Dqn::update`].
-pub fn update_fixture() -> (Dqn, QNet) {
-    let dqn = Dqn::new(&TrainConfig::default(), 1);
-    let target = dqn.greedy_net();
+/// A learner with the default config and `learner`, and its target copy, ready for
+/// [`Dqn::update`].
+pub fn update_fixture(learner: LearnerKind) -> (Dqn, Target) {
+    let mut cfg = TrainConfig::default();
+    cfg.agent.learner = learner;
+    let dqn = Dqn::new(&cfg, 1);
+    let target = dqn.target();
     (dqn, target)
 }
 
@@ -42,10 +45,12 @@ fn median(mut v: Vec<Duration>) -> Duration {
     v[v.len() / 2]
 }
 
-/// Median wall time of one update on a minibatch of `batch` (targets, forward, backward,
-/// Adam step), over `iters` updates after a warm-up.
-pub fn update_time(batch: usize, iters: usize) -> Duration {
-    let (mut dqn, target) = update_fixture();
+/// Median wall time of one update by `learner` on a minibatch of `batch` (targets, forward,
+/// backward, Adam step), over `iters` updates after a warm-up, with denormals flushed as a
+/// training run flushes them by default.
+pub fn update_time(learner: LearnerKind, batch: usize, iters: usize) -> Duration {
+    let _flush = crate::denormals::FlushDenormals::new(true);
+    let (mut dqn, target) = update_fixture(learner);
     let data = random_transitions(batch, 2);
     for _ in 0..10 {
         dqn.update(&data, &target);
@@ -65,8 +70,8 @@ pub fn update_time(batch: usize, iters: usize) -> Duration {
 /// device, over `iters` passes after a warm-up.
 pub fn forward_time(iters: usize) -> Duration {
     let dev = infer_device();
-    let (dqn, _) = update_fixture();
-    let net = dqn.greedy_net();
+    let (dqn, _) = update_fixture(LearnerKind::Burn);
+    let net = dqn.net();
     let s = random_transitions(1, 3)[0].s;
     for _ in 0..200 {
         std::hint::black_box(net.q_values(&s, &dev));
@@ -88,8 +93,8 @@ pub fn fast_forward_time(iters: usize) -> Duration {
 
 /// [`fast_forward_time`] with a chosen kernel.
 pub fn fast_forward_time_with(iters: usize, kernel: Kernel) -> Duration {
-    let (dqn, _) = update_fixture();
-    let net = FastNet::of(&dqn.net);
+    let (dqn, _) = update_fixture(LearnerKind::Fused);
+    let net = dqn.actor();
     let s = random_transitions(1, 3)[0].s;
     for _ in 0..200 {
         std::hint::black_box(net.q_values_with(std::hint::black_box(&s), kernel));

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use cinedrone_agent::checkpoint;
-use cinedrone_agent::config::{TrainConfig, files};
+use cinedrone_agent::config::{LearnerKind, TrainConfig, files};
 use cinedrone_agent::dqn::{Dqn, infer_device};
 use cinedrone_agent::net::{FastNet, NetShape, QNet, State};
 use cinedrone_agent::weights;
@@ -64,7 +64,7 @@ fn smoke_training_learns_something_and_saves_a_loadable_policy() {
     // TD targets (r + γ max Q(s′), by the trained network) better than the same network
     // before training (its initial weights, from the same seed), by a clear margin.
     let (_, cfg, dqn) = checkpoint::load(&out.join(files::CHECKPOINT)).unwrap();
-    let (trained, initial) = (FastNet::of(&dqn.net), FastNet::of(&Dqn::new(&cfg, 11).net));
+    let (trained, initial) = (dqn.actor(), Dqn::new(&cfg, 11).actor());
     let items: Vec<_> = (0..dqn.replay.len()).map(|i| *dqn.replay.get(i)).collect();
     assert!(items.len() >= 10, "{} transitions", items.len());
     let max_next: Vec<f32> = items.iter().map(|t| trained.q_values(&t.s2).into_iter().fold(f32::MIN, f32::max)).collect();
@@ -86,18 +86,18 @@ fn save_then_load_gives_identical_q_values() {
     let mut dqn = Dqn::new(&cfg, 4);
     // A few updates, so the weights are not the initial ones.
     let data: Vec<_> = cinedrone_agent::speed::random_transitions(32, 1);
-    let target = dqn.greedy_net();
+    let target = dqn.target();
     for _ in 0..3 {
         dqn.update(&data, &target);
     }
     let path = tmp.path().join("model.safetensors");
-    weights::save(&dqn.net, &path).unwrap();
+    weights::save(&dqn.net(), &path).unwrap();
     // The same weights give the same bytes.
-    assert_eq!(std::fs::read(&path).unwrap(), weights::to_bytes(&dqn.net));
+    assert_eq!(std::fs::read(&path).unwrap(), weights::to_bytes(&dqn.net()));
     let loaded = DqnPolicy::load(&path).unwrap();
     let dev = infer_device();
-    let net = dqn.greedy_net();
-    let fast = FastNet::of(&dqn.net);
+    let net = dqn.net();
+    let fast = dqn.actor();
     for s in states() {
         let want = net.q_values(&s, &dev);
         assert_eq!(loaded.net().q_values(&s, &dev), want);
@@ -159,20 +159,26 @@ fn a_checkpoint_continues_the_run_exactly() {
 
 #[test]
 fn a_stopped_run_saves_its_checkpoint_and_resumes_to_the_same_model() {
-    let tmp = tempfile::tempdir().unwrap();
-    let whole = tmp.path().join("whole");
-    let stopped = tmp.path().join("stopped");
-    cinedrone_agent::train(job(&whole, 6, Some(small()), false), &mut |_, _| {}).unwrap();
-    // Stop after episode 3: not a checkpoint episode (every 2), so the stop itself saves.
-    let done = std::cell::Cell::new(0u64);
-    let e = cinedrone_agent::train_stoppable(job(&stopped, 6, Some(small()), false), &mut cinedrone_agent::run::builtin_source, &|| done.get() >= 3, &mut |_, _| done.set(done.get() + 1)).unwrap_err();
-    assert!(matches!(e, AgentError::Stopped { episodes: 3, .. }), "{e}");
-    assert!(e.to_string().contains("--resume"), "{e}");
-    let (info, _, _) = checkpoint::load(&stopped.join(files::CHECKPOINT)).unwrap();
-    assert_eq!(info.episodes_done, 3);
-    let r = cinedrone_agent::train(job(&stopped, 6, None, true), &mut |_, _| {}).unwrap();
-    assert_eq!(r.resumed_from, Some(3));
-    for f in [files::MODEL, files::METRICS] {
-        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(stopped.join(f)).unwrap(), "{f} differs");
+    // Both learners: each writes its own optimiser state, and a resumed run reads it back.
+    for learner in [LearnerKind::Fused, LearnerKind::Burn] {
+        let tmp = tempfile::tempdir().unwrap();
+        let whole = tmp.path().join("whole");
+        let stopped = tmp.path().join("stopped");
+        let mut cfg = small();
+        cfg.agent.learner = learner;
+        cinedrone_agent::train(job(&whole, 6, Some(cfg.clone()), false), &mut |_, _| {}).unwrap();
+        // Stop after episode 3: not a checkpoint episode (every 2), so the stop itself saves.
+        let done = std::cell::Cell::new(0u64);
+        let e = cinedrone_agent::train_stoppable(job(&stopped, 6, Some(cfg.clone()), false), &mut cinedrone_agent::run::builtin_source, &|| done.get() >= 3, &mut |_, _| done.set(done.get() + 1)).unwrap_err();
+        assert!(matches!(e, AgentError::Stopped { episodes: 3, .. }), "{e}");
+        assert!(e.to_string().contains("--resume"), "{e}");
+        let (info, saved, _) = checkpoint::load(&stopped.join(files::CHECKPOINT)).unwrap();
+        assert_eq!(info.episodes_done, 3);
+        assert_eq!(saved.agent.learner, learner);
+        let r = cinedrone_agent::train(job(&stopped, 6, None, true), &mut |_, _| {}).unwrap();
+        assert_eq!(r.resumed_from, Some(3));
+        for f in [files::MODEL, files::METRICS] {
+            assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(stopped.join(f)).unwrap(), "{learner:?}: {f} differs");
+        }
     }
 }

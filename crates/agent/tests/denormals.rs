@@ -4,7 +4,7 @@
 //! flags set and without them.
 
 use cinedrone_agent::TrainJob;
-use cinedrone_agent::config::{TrainConfig, files};
+use cinedrone_agent::config::{LearnerKind, TrainConfig, files};
 use cinedrone_agent::denormals::flushing;
 use cinedrone_world::generate;
 
@@ -20,15 +20,18 @@ fn flushing_denormals_leaves_the_trained_model_byte_identical() {
     cfg.agent.batch_size = 4;
     cfg.agent.epsilon_decay_episodes = 20;
     cfg.agent.checkpoint_every_episodes = 1000;
-    let mut outputs = vec![];
-    for flush in [false, true] {
-        cfg.agent.flush_denormals = flush;
-        let out = tmp.path().join(format!("flush-{flush}"));
-        let job = TrainJob { world: generate::builtin("blockworld-train").unwrap(), route: "path".into(), config: Some(cfg.clone()), seed: 5, episodes: 45, out: out.clone(), resume: false };
-        cinedrone_agent::train(job, &mut |_, _| {}).unwrap();
-        assert!(!flushing(), "the flags are restored after the run");
-        outputs.push([files::MODEL, files::METRICS].map(|f| std::fs::read(out.join(f)).unwrap()));
+    for learner in [LearnerKind::Fused, LearnerKind::Burn] {
+        cfg.agent.learner = learner;
+        let mut outputs = vec![];
+        for flush in [false, true] {
+            cfg.agent.flush_denormals = flush;
+            let out = tmp.path().join(format!("{learner:?}-flush-{flush}"));
+            let job = TrainJob { world: generate::builtin("blockworld-train").unwrap(), route: "path".into(), config: Some(cfg.clone()), seed: 5, episodes: 45, out: out.clone(), resume: false };
+            cinedrone_agent::train(job, &mut |_, _| {}).unwrap();
+            assert!(!flushing(), "the flags are restored after the run");
+            outputs.push([files::MODEL, files::METRICS].map(|f| std::fs::read(out.join(f)).unwrap()));
+        }
+        assert!(outputs[0][0] == outputs[1][0], "{learner:?}: model.safetensors differs with flush_denormals");
+        assert!(outputs[0][1] == outputs[1][1], "{learner:?}: metrics.csv differs with flush_denormals");
     }
-    assert!(outputs[0][0] == outputs[1][0], "model.safetensors differs with flush_denormals");
-    assert!(outputs[0][1] == outputs[1][1], "metrics.csv differs with flush_denormals");
 }

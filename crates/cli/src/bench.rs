@@ -114,15 +114,18 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// The DQN's speed on one thread: one minibatch update (batch 32 and 256) and one
-/// single-state forward pass: updates the median of 200 timed updates, forward passes the
-/// mean over 20,000 (one pass is too short to time alone).
+/// The DQN's speed on one thread: one minibatch update (batch 32 and 256) by each learner
+/// and one single-state forward pass: updates the median of 200 timed updates, forward
+/// passes the mean over 20,000 (one pass is too short to time alone).
 fn bench_agent() -> Result<()> {
+    use cinedrone_agent::config::LearnerKind;
     use cinedrone_agent::net::Kernel;
     use cinedrone_agent::speed;
-    println!("DQN speed, one thread (burn Flex CPU backend), default network ({} parameters)", speed::num_params());
+    println!("DQN speed, one thread, default network ({} parameters)", speed::num_params());
     for batch in [32, 256] {
-        println!("update, batch {batch:<4} {:>10.3} ms", speed::update_time(batch, 200).as_secs_f64() * 1e3);
+        for (learner, name) in [(LearnerKind::Fused, "fused, the default"), (LearnerKind::Burn, "burn Flex CPU backend")] {
+            println!("update, batch {batch:<4} {:>10.3} ms  ({name})", speed::update_time(learner, batch, 200).as_secs_f64() * 1e3);
+        }
     }
     println!("forward, 1 state     {:>10.2} us  (burn)", speed::forward_time(20_000).as_secs_f64() * 1e6);
     println!("forward, 1 state     {:>10.2} us  (plain Rust copy of the weights: what the policy uses)", speed::fast_forward_time(20_000).as_secs_f64() * 1e6);

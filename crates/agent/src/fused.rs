@@ -1,0 +1,585 @@
+//! The DQN's minibatch update written out by hand for this small, fixed network
+//! (`[agent] learner = "fused"`): forward pass, Huber loss, backward pass and Adam step in
+//! plain Rust over flat `f32` buffers, compiled for AVX-512, AVX2 and the x86-64 baseline and
+//! chosen at run time, like the acting pass ([`FastNet`]).
+//!
+//! Why: with burn, an update of 32 transitions spent most of its time in per-operation
+//! overhead (every layer, activation, gather and Adam term is a tensor operation with its own
+//! allocation) and in a matrix kernel that stops at AVX2. This network is 11 dense layers
+//! of fixed shape, so the whole update fits in a few hundred lines.
+//!
+//! The arithmetic is burn's, term for term: `y = x·W + b` with `W` stored `[in, out]`, ReLU
+//! after every layer but the last (its gradient passes where the output is above zero), the
+//! mean Huber loss of `Q(s, a)` against the target (gradient `clamp(Q − y, −δ, δ) / n`), and
+//! burn's Adam (`m̂ / (√v + ε·√(1 − β₂ᵗ))` scaled by `√(1 − β₂ᵗ) / (1 − β₁ᵗ)`). Only the
+//! rounding of the sums differs from burn's matrix kernel, so a fused run follows a burn run
+//! to float rounding and then drifts as any two seeds' rounding would; it is not bit for bit.
+//!
+//! The three products — `x·W`, `xᵀ·dy` for the weights' gradient and `dy·Wᵀ` for the
+//! inputs' — are one kernel: a tile of outputs (up to 64) for a block of 4 rows held in
+//! registers while the inputs stream past, each product added by a fused multiply-add.
+//!
+//! **Invariant:** every kernel gives the same bits. Vectors run across outputs, never along a
+//! sum, so each output is summed in input order whatever the vector width; and a fused
+//! multiply-add is exactly rounded wherever it runs (in hardware on AVX2 and AVX-512, by
+//! libm's `fmaf` on the baseline, which is correct but slow there).
+
+use crate::net::{ACTIONS, Dense, FastNet, Kernel, State};
+use crate::replay::Transition;
+use cinedrone_world::crop::CROP_CELLS;
+
+/// Adam's settings (see [`crate::AgentConfig`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Adam {
+    /// Learning rate.
+    pub lr: f32,
+    /// First moment decay β₁.
+    pub beta1: f32,
+    /// Second moment decay β₂.
+    pub beta2: f32,
+    /// ε of the denominator.
+    pub epsilon: f32,
+}
+
+/// The optimiser's state of one layer, and its gradient buffers.
+#[derive(Clone, Debug, PartialEq)]
+struct Moments {
+    gw: Vec<f32>,
+    gb: Vec<f32>,
+    mw: Vec<f32>,
+    vw: Vec<f32>,
+    mb: Vec<f32>,
+    vb: Vec<f32>,
+}
+
+impl Moments {
+    fn zeros(l: &Dense) -> Moments {
+        let (w, b) = (l.w.len(), l.b.len());
+        Moments { gw: vec![0.0; w], gb: vec![0.0; b], mw: vec![0.0; w], vw: vec![0.0; w], mb: vec![0.0; b], vb: vec![0.0; b] }
+    }
+}
+
+/// The online network θ and Adam's state, updated in place by [`Fused::update`].
+#[derive(Clone, Debug)]
+pub struct Fused {
+    /// The weights.
+    pub net: FastNet,
+    moments: [Vec<Moments>; 4],
+    /// Adam steps taken.
+    pub time: u32,
+}
+
+/// Magic bytes of a fused optimiser state.
+const MAGIC: &[u8; 8] = b"CDADAM01";
+
+/// Samples per block: the kernels share each weight row among this many samples, and the
+/// buffers are padded to a multiple of it with rows whose gradient is zero.
+const BLOCK: usize = 4;
+
+/// One sample block's activations of every layer of every lane, row-major `[rows, width]`.
+struct Pass {
+    /// `inputs[lane]`: the lane's input.
+    inputs: [Vec<f32>; 4],
+    /// `outputs[lane][layer]`: the layer's output, after its ReLU.
+    outputs: [Vec<Vec<f32>>; 4],
+}
+
+impl Fused {
+    /// A learner starting from `net`'s weights with Adam's moments at zero.
+    pub fn new(net: FastNet) -> Fused {
+        let moments = std::array::from_fn(|k| net.lanes[k].iter().map(Moments::zeros).collect());
+        Fused { net, moments, time: 0 }
+    }
+
+    /// Adam's state as bytes: the magic, the step count, then every layer's first and second
+    /// moments (weights, then biases) as little-endian `f32`, in lane and layer order.
+    pub fn optimizer_bytes(&self) -> Vec<u8> {
+        let mut out = MAGIC.to_vec();
+        out.extend_from_slice(&self.time.to_le_bytes());
+        for m in self.moments.iter().flatten() {
+            for v in [&m.mw, &m.vw, &m.mb, &m.vb] {
+                out.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+            }
+        }
+        out
+    }
+
+    /// Whether `bytes` are a fused optimiser state (rather than burn's record).
+    pub fn is_state(bytes: &[u8]) -> bool {
+        bytes.starts_with(MAGIC)
+    }
+
+    /// A learner from `net`'s weights and an optimiser state written by
+    /// [`Fused::optimizer_bytes`] for a network of the same shape.
+    pub fn from_bytes(net: FastNet, bytes: &[u8]) -> Result<Fused, String> {
+        let mut f = Fused::new(net);
+        let body = bytes.strip_prefix(MAGIC.as_slice()).ok_or("not a fused optimiser state (learner = \"fused\"); was the run trained with learner = \"burn\"?")?;
+        let want = 4 + 4 * 2 * f.moments.iter().flatten().map(|m| m.gw.len() + m.gb.len()).sum::<usize>();
+        if body.len() != want {
+            return Err(format!("optimiser state of {} bytes does not fit the network ({want} expected)", body.len()));
+        }
+        f.time = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
+        let mut at = 4;
+        for m in f.moments.iter_mut().flatten() {
+            for v in [&mut m.mw, &mut m.vw, &mut m.mb, &mut m.vb] {
+                for x in v.iter_mut() {
+                    *x = f32::from_le_bytes(body[at..at + 4].try_into().expect("4 bytes"));
+                    at += 4;
+                }
+            }
+        }
+        Ok(f)
+    }
+
+    /// One Adam step on `batch` toward y = R + γ·max_a' Q(s', a'; `target`) (y = R where the
+    /// episode ended), with the mean Huber loss of threshold `delta`. Returns that loss
+    /// before the step. Runs the widest kernel this CPU has, under the thread's
+    /// floating-point flags (a training run flushes denormals per `[agent] flush_denormals`).
+    pub fn update(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
+        self.update_with(batch, target, gamma, delta, adam, Kernel::best())
+    }
+
+    /// [`Fused::update`] by `kernel` (the baseline if the CPU lacks it).
+    pub fn update_with(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam, kernel: Kernel) -> f32 {
+        match kernel {
+            // SAFETY: each arm runs only where the CPU reports the features it was compiled
+            // for.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 if kernel.available() => unsafe { self.update_avx512(batch, target, gamma, delta, adam) },
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 if kernel.available() && std::arch::is_x86_feature_detected!("fma") => unsafe { self.update_avx2(batch, target, gamma, delta, adam) },
+            _ => self.update_portable(batch, target, gamma, delta, adam),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn update_avx512(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
+        self.update_portable(batch, target, gamma, delta, adam)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn update_avx2(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
+        self.update_portable(batch, target, gamma, delta, adam)
+    }
+
+    /// The update itself, inlined into each kernel so each is compiled for its features.
+    #[inline(always)]
+    fn update_portable(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
+        let n = batch.len();
+        if n == 0 {
+            return 0.0;
+        }
+        // Targets: the round's weights on the next states.
+        let next = forward(target, batch.iter().map(|t| &t.s2));
+        let q_next = next.outputs[3].last().expect("a joint lane");
+        let y: Vec<f32> = batch
+            .iter()
+            .enumerate()
+            .map(|(k, t)| {
+                let max = q_next[k * ACTIONS..(k + 1) * ACTIONS].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                if t.done { t.r } else { t.r + gamma * max }
+            })
+            .collect();
+
+        // Forward pass of θ, keeping every activation.
+        let pass = forward(&self.net, batch.iter().map(|t| &t.s));
+        let rows = pass.inputs[0].len() / CROP_CELLS;
+        let q = pass.outputs[3].last().expect("a joint lane");
+
+        // The loss and its gradient with respect to the Q-values: only Q(s, a) has one.
+        let mut dq = vec![0.0f32; rows * ACTIONS];
+        let mut loss = 0.0f32;
+        for (k, t) in batch.iter().enumerate() {
+            let i = k * ACTIONS + t.a as usize % ACTIONS;
+            let r = y[k] - q[i];
+            loss += if r.abs() > delta { delta * r.abs() - 0.5 * delta * delta } else { 0.5 * r * r };
+            dq[i] = -r.clamp(-delta, delta) / n as f32;
+        }
+        let loss = loss / n as f32;
+
+        // Backward through the joint lane, then the three lanes from their slice of the
+        // concatenation's gradient.
+        let cat_grad = backward_lane(&self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], dq, rows, true);
+        let cat_width = self.net.lanes[3][0].d_in;
+        let mut at = 0;
+        for lane in 0..3 {
+            let width = self.net.lanes[lane].last().map_or(0, |l| l.d_out);
+            let out = pass.outputs[lane].last().expect("a lane with layers");
+            let mut dy = vec![0.0f32; rows * width];
+            for s in 0..rows {
+                for o in 0..width {
+                    // The lane's last ReLU.
+                    if out[s * width + o] > 0.0 {
+                        dy[s * width + o] = cat_grad[s * cat_width + at + o];
+                    }
+                }
+            }
+            backward_lane(&self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], dy, rows, false);
+            at += width;
+        }
+
+        // Adam.
+        self.time += 1;
+        let t = self.time as i32;
+        let bc2 = (1.0 - adam.beta2.powi(t)).sqrt();
+        let step = Step { lr: adam.lr, b1: adam.beta1, b2: adam.beta2, f1: 1.0 - adam.beta1, f2: 1.0 - adam.beta2, scale: bc2 / (1.0 - adam.beta1.powi(t)), eps: adam.epsilon * bc2 };
+        for (layers, moments) in self.net.lanes.iter_mut().zip(self.moments.iter_mut()) {
+            for (l, m) in layers.iter_mut().zip(moments.iter_mut()) {
+                step.apply(&mut l.w, &m.gw, &mut m.mw, &mut m.vw);
+                step.apply(&mut l.b, &m.gb, &mut m.mb, &mut m.vb);
+            }
+        }
+        loss
+    }
+}
+
+/// The network's inputs for `states`, padded with zero rows to a multiple of [`BLOCK`]:
+/// map (grey / 255), shot (one-hot), count (the count, then the motion) — as
+/// [`crate::net::encode`].
+#[inline(always)]
+fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> [Vec<f32>; 3] {
+    let count_width = net.lanes[2].first().map_or(1, |l| l.d_in);
+    let (mut map, mut shot, mut count) = (vec![], vec![], vec![]);
+    let mut rows = 0usize;
+    for s in states {
+        map.extend(s.crop.iter().map(|&g| g as f32 / 255.0));
+        let mut one_hot = [0.0f32; ACTIONS];
+        one_hot[s.shot as usize % ACTIONS] = 1.0;
+        shot.extend(one_hot);
+        count.extend(s.count_inputs(count_width));
+        rows += 1;
+    }
+    let padded = rows.div_ceil(BLOCK) * BLOCK;
+    map.resize(padded * CROP_CELLS, 0.0);
+    shot.resize(padded * ACTIONS, 0.0);
+    count.resize(padded * count_width, 0.0);
+    [map, shot, count]
+}
+
+/// The forward pass of `net` on a batch, every activation kept.
+#[inline(always)]
+fn forward<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> Pass {
+    let [map, shot, count] = inputs(net, states);
+    let rows = map.len() / CROP_CELLS;
+    let mut outputs: [Vec<Vec<f32>>; 4] = Default::default();
+    for (lane, x) in [&map, &shot, &count].into_iter().enumerate() {
+        outputs[lane] = forward_lane(&net.lanes[lane], x, rows, true);
+    }
+    // The concatenation of the three lanes' outputs, row by row.
+    let widths: Vec<usize> = (0..3).map(|k| net.lanes[k].last().map_or(0, |l| l.d_out)).collect();
+    let mut cat = Vec::with_capacity(rows * widths.iter().sum::<usize>());
+    for s in 0..rows {
+        for lane in 0..3 {
+            let w = widths[lane];
+            cat.extend_from_slice(&outputs[lane].last().expect("a lane with layers")[s * w..(s + 1) * w]);
+        }
+    }
+    outputs[3] = forward_lane(&net.lanes[3], &cat, rows, false);
+    Pass { inputs: [map, shot, count, cat], outputs }
+}
+
+/// Every layer's output of a lane fed `x` (`rows` rows), ReLU after each but the last unless
+/// `relu_last`.
+#[inline(always)]
+fn forward_lane(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool) -> Vec<Vec<f32>> {
+    let mut outs: Vec<Vec<f32>> = Vec::with_capacity(layers.len());
+    for (k, l) in layers.iter().enumerate() {
+        let mut out = vec![0.0f32; rows * l.d_out];
+        let input = if k == 0 { x } else { &outs[k - 1] };
+        forward_layer(l, input, rows, &mut out, relu_last || k + 1 < layers.len());
+        outs.push(out);
+    }
+    outs
+}
+
+/// `out = x·W + b` for `rows` rows of `x` (`[rows, d_in]`, `rows` a multiple of
+/// [`BLOCK`]), ReLU'd when `relu`. Each output is the bias plus the products in input
+/// order; an input that is zero in all of a block's rows (frequent on flat ground and after
+/// a ReLU) is skipped.
+#[inline(always)]
+fn forward_layer(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
+    let n = l.d_out;
+    for s0 in (0..rows).step_by(BLOCK) {
+        let mut o0 = 0;
+        while o0 < n {
+            let left = n - o0;
+            o0 += if left >= 64 {
+                forward_tile::<64>(l, x, s0, o0, out)
+            } else if left >= 16 {
+                forward_tile::<16>(l, x, s0, o0, out)
+            } else if left >= 4 {
+                forward_tile::<4>(l, x, s0, o0, out)
+            } else {
+                forward_tile::<1>(l, x, s0, o0, out)
+            };
+        }
+    }
+    if relu {
+        for v in out[..rows * n].iter_mut() {
+            *v = v.max(0.0);
+        }
+    }
+}
+
+/// Outputs `o0..o0 + T` of the block of rows from `s0`, summed in registers. Returns `T`.
+#[inline(always)]
+fn forward_tile<const T: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out: &mut [f32]) -> usize {
+    let (d, n) = (l.d_in, l.d_out);
+    let bias: &[f32; T] = l.b[o0..o0 + T].try_into().expect("a tile");
+    let (mut a0, mut a1, mut a2, mut a3) = (*bias, *bias, *bias, *bias);
+    let (x0, x1, x2, x3) = (&x[s0 * d..][..d], &x[(s0 + 1) * d..][..d], &x[(s0 + 2) * d..][..d], &x[(s0 + 3) * d..][..d]);
+    for k in 0..d {
+        let (v0, v1, v2, v3) = (x0[k], x1[k], x2[k], x3[k]);
+        let w: &[f32; T] = l.w[k * n + o0..][..T].try_into().expect("a tile");
+        for j in 0..T {
+            a0[j] = v0.mul_add(w[j], a0[j]);
+            a1[j] = v1.mul_add(w[j], a1[j]);
+            a2[j] = v2.mul_add(w[j], a2[j]);
+            a3[j] = v3.mul_add(w[j], a3[j]);
+        }
+    }
+    for (s, a) in [a0, a1, a2, a3].iter().enumerate() {
+        out[(s0 + s) * n + o0..][..T].copy_from_slice(a);
+    }
+    T
+}
+
+/// Backward through a lane whose layers saw `input` and gave `outputs`, from `dy`, the loss's
+/// gradient with respect to the last layer's output (already through its ReLU, if any).
+/// Adds each layer's gradients to `moments`' buffers and returns the gradient with respect to
+/// the lane's input when `want_input` (an empty vector otherwise: the map, shot and count
+/// lanes start at the network's inputs).
+#[inline(always)]
+fn backward_lane(layers: &[Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], mut dy: Vec<f32>, rows: usize, want_input: bool) -> Vec<f32> {
+    for k in (0..layers.len()).rev() {
+        let l = &layers[k];
+        let x = if k == 0 { input } else { &outputs[k - 1] };
+        grad_params(l, x, &dy, rows, &mut moments[k]);
+        if k == 0 && !want_input {
+            return vec![];
+        }
+        // dx = dy·Wᵀ is the forward pass of the transposed layer without a bias: the same
+        // kernel, vectors across the inputs, and the rows of dy that the ReLU and the one
+        // chosen action leave at zero cost nothing.
+        let mut dx = vec![0.0f32; rows * l.d_in];
+        forward_layer(&transposed(l), &dy, rows, &mut dx, false);
+        if k > 0 {
+            // The previous layer's ReLU.
+            for (g, &a) in dx.iter_mut().zip(x) {
+                if a <= 0.0 {
+                    *g = 0.0;
+                }
+            }
+        }
+        dy = dx;
+    }
+    dy
+}
+
+/// `gb = Σ_s dy[s]` and `gw[k] = Σ_s x[s][k]·dy[s]`, the rows summed in order (a row whose
+/// input is zero adds nothing and is skipped). The gradients are written, not added to:
+/// one minibatch makes one step.
+#[inline(always)]
+fn grad_params(l: &Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments) {
+    let (d, n) = (l.d_in, l.d_out);
+    m.gb.fill(0.0);
+    for s in 0..rows {
+        for (g, &v) in m.gb.iter_mut().zip(&dy[s * n..(s + 1) * n]) {
+            *g += v;
+        }
+    }
+    let mut k = 0;
+    while k < d {
+        let ks = if d - k >= 4 { 4 } else { 1 };
+        let mut o0 = 0;
+        while o0 < n {
+            let left = n - o0;
+            o0 += match (ks, left) {
+                (4, 64..) => grad_tile::<4, 64>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (4, 16..) => grad_tile::<4, 16>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (4, 4..) => grad_tile::<4, 4>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (4, _) => grad_tile::<4, 1>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (_, 64..) => grad_tile::<1, 64>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (_, 16..) => grad_tile::<1, 16>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (_, 4..) => grad_tile::<1, 4>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                _ => grad_tile::<1, 1>(x, dy, rows, d, n, k, o0, &mut m.gw),
+            };
+        }
+        k += ks;
+    }
+}
+
+/// `gw[k..k + K][o0..o0 + T]`, summed in registers over the rows; a row whose `K` inputs
+/// are all zero is skipped. Returns `T`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn grad_tile<const K: usize, const T: usize>(x: &[f32], dy: &[f32], rows: usize, d: usize, n: usize, k: usize, o0: usize, gw: &mut [f32]) -> usize {
+    let mut acc = [[0.0f32; T]; K];
+    for s in 0..rows {
+        let v: &[f32; K] = x[s * d + k..][..K].try_into().expect("K inputs");
+        if v.iter().all(|&v| v == 0.0) {
+            continue;
+        }
+        let y: &[f32; T] = dy[s * n + o0..][..T].try_into().expect("a tile");
+        for (a, &v) in acc.iter_mut().zip(v) {
+            for j in 0..T {
+                a[j] = v.mul_add(y[j], a[j]);
+            }
+        }
+    }
+    for (i, a) in acc.iter().enumerate() {
+        gw[(k + i) * n + o0..][..T].copy_from_slice(a);
+    }
+    T
+}
+
+/// The layer `Wᵀ` (`[d_out, d_in]`) with a zero bias.
+#[inline(always)]
+fn transposed(l: &Dense) -> Dense {
+    let (d, n) = (l.d_in, l.d_out);
+    let mut w = vec![0.0f32; d * n];
+    for (k, row) in l.w.chunks_exact(n).enumerate() {
+        for (o, &v) in row.iter().enumerate() {
+            w[o * d + k] = v;
+        }
+    }
+    Dense { d_in: n, d_out: d, w, b: vec![0.0; d] }
+}
+
+/// One Adam step's constants (burn's `AdaptiveMomentum`).
+struct Step {
+    lr: f32,
+    b1: f32,
+    b2: f32,
+    f1: f32,
+    f2: f32,
+    /// √(1 − β₂ᵗ) / (1 − β₁ᵗ).
+    scale: f32,
+    /// ε·√(1 − β₂ᵗ).
+    eps: f32,
+}
+
+impl Step {
+    /// `w -= lr · (m·scale) / (√v + eps)` after the moments take in `g`.
+    #[inline(always)]
+    fn apply(&self, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        for (((w, &gi), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = *m * self.b1 + gi * self.f1;
+            *v = *v * self.b2 + gi * gi * self.f2;
+            *w = *w - *m * self.scale / (v.sqrt() + self.eps) * self.lr;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::AgentConfig;
+    use crate::dqn::{infer_device, optimizer, td_targets, train_device};
+    use crate::net::{NetShape, QNet};
+    use burn::module::Module;
+    use burn::nn::loss::{HuberLossConfig, Reduction};
+    use burn::optim::GradientsParams;
+    use burn::tensor::{Int, Tensor, TensorData};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_state(rng: &mut ChaCha8Rng) -> State {
+        let crop = std::array::from_fn(|_| if rng.random_bool(0.4) { rng.random_range(0..=255) } else { 0 });
+        State { crop, shot: rng.random_range(0..4), count_norm: rng.random_range(0.0..1.0), motion: std::array::from_fn(|_| rng.random_range(-2.0..2.0)) }
+    }
+
+    fn batch(rng: &mut ChaCha8Rng, n: usize) -> Vec<Transition> {
+        (0..n).map(|_| Transition { s: random_state(rng), a: rng.random_range(0..4), r: rng.random_range(-1.0..2.0), s2: random_state(rng), done: rng.random_bool(0.2) }).collect()
+    }
+
+    fn adam_of(cfg: &AgentConfig) -> Adam {
+        Adam { lr: cfg.learning_rate as f32, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, epsilon: cfg.adam_epsilon }
+    }
+
+    /// Ten Adam steps by burn's autodiff and optimiser and by the fused update, from the same
+    /// weights on the same minibatches (6 and 32 transitions, with and without motion): the
+    /// losses and the weights agree to float rounding.
+    #[test]
+    fn the_fused_update_follows_burns() {
+        for motion_state in [false, true] {
+            let cfg = AgentConfig { motion_state, ..AgentConfig::default() };
+            let shape = NetShape::of(&cfg);
+            let dev = train_device();
+            let mut net = QNet::new(&shape, 3, &dev);
+            let mut optim = optimizer(&cfg);
+            let mut fused = Fused::new(FastNet::of(&net));
+            let target = FastNet::of(&QNet::new(&shape, 4, &infer_device()));
+            let target_burn = target.to_qnet(&infer_device());
+            let loss_fn = HuberLossConfig::new(cfg.huber_delta).init();
+            let mut rng = ChaCha8Rng::seed_from_u64(8);
+            for step in 0..10 {
+                let b = batch(&mut rng, if step % 2 == 0 { 32 } else { 6 });
+                // burn, as `Dqn::update` does it.
+                let next: Vec<&State> = b.iter().map(|t| &t.s2).collect();
+                let qn = target_burn.forward_states(&next, &infer_device()).into_data().try_to_vec::<f32>().unwrap();
+                let max: Vec<f32> = qn.chunks(4).map(|q| q.iter().copied().fold(f32::NEG_INFINITY, f32::max)).collect();
+                let y = td_targets(&b.iter().map(|t| t.r).collect::<Vec<_>>(), &max, &b.iter().map(|t| t.done).collect::<Vec<_>>(), cfg.gamma);
+                let states: Vec<&State> = b.iter().map(|t| &t.s).collect();
+                let q = net.forward_states(&states, &dev);
+                let acts: Vec<i64> = b.iter().map(|t| t.a as i64).collect();
+                let q_sa = q.gather(1, Tensor::<2, Int>::from_data(TensorData::new(acts, [b.len(), 1]), &dev));
+                let loss = loss_fn.forward(q_sa, Tensor::<2>::from_data(TensorData::new(y.clone(), [b.len(), 1]), &dev), Reduction::Mean);
+                let want = loss.clone().into_scalar::<f32>();
+                let grads = GradientsParams::from_grads(loss.backward(), &net);
+                net = optim.step(cfg.learning_rate, net.clone(), grads);
+
+                let got = fused.update(&b, &target, cfg.gamma, cfg.huber_delta, &adam_of(&cfg));
+                assert!((got - want).abs() <= 1e-4 * (1.0 + want.abs()), "step {step}: loss {got} vs burn's {want}");
+            }
+            let burn_net = FastNet::of(&net.valid());
+            for (a, b) in burn_net.lanes.iter().flatten().zip(fused.net.lanes.iter().flatten()) {
+                for (x, y) in a.w.iter().chain(&a.b).zip(b.w.iter().chain(&b.b)) {
+                    assert!((x - y).abs() <= 2e-5, "weight {x} (burn) vs {y} (fused), motion_state {motion_state}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_kernel_gives_the_same_bits() {
+        let cfg = AgentConfig { motion_state: true, ..AgentConfig::default() };
+        let shape = NetShape::of(&cfg);
+        let start = Fused::new(FastNet::of(&QNet::new(&shape, 5, &infer_device())));
+        let target = FastNet::of(&QNet::new(&shape, 6, &infer_device()));
+        let mut runs = vec![];
+        for kernel in [Kernel::Baseline, Kernel::Avx2, Kernel::Avx512] {
+            let mut f = start.clone();
+            let mut rng = ChaCha8Rng::seed_from_u64(2);
+            let mut losses = vec![];
+            for n in [32, 5, 32] {
+                losses.push(f.update_with(&batch(&mut rng, n), &target, cfg.gamma, cfg.huber_delta, &adam_of(&cfg), kernel).to_bits());
+            }
+            runs.push((kernel, losses, f.optimizer_bytes(), f.net.lanes.iter().flatten().flat_map(|l| l.w.iter().chain(&l.b).map(|x| x.to_bits())).collect::<Vec<_>>()));
+        }
+        for r in &runs[1..] {
+            assert_eq!(r.1, runs[0].1, "losses of {}", r.0.name());
+            assert!(r.2 == runs[0].2 && r.3 == runs[0].3, "state of {}", r.0.name());
+        }
+    }
+
+    #[test]
+    fn the_optimizer_state_round_trips_and_refuses_a_foreign_one() {
+        let cfg = AgentConfig::default();
+        let shape = NetShape::of(&cfg);
+        let mut f = Fused::new(FastNet::of(&QNet::new(&shape, 5, &infer_device())));
+        let target = f.net.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        f.update(&batch(&mut rng, 8), &target, 0.3, 1.0, &adam_of(&cfg));
+        let bytes = f.optimizer_bytes();
+        let g = Fused::from_bytes(f.net.clone(), &bytes).unwrap();
+        assert_eq!(g.time, 1);
+        assert_eq!(g.optimizer_bytes(), bytes);
+        let e = Fused::from_bytes(f.net.clone(), &bytes[..bytes.len() - 4]).unwrap_err();
+        assert!(e.contains("does not fit"), "{e}");
+        let e = Fused::from_bytes(f.net.clone(), b"burn record").unwrap_err();
+        assert!(e.contains("learner = \"burn\""), "{e}");
+    }
+}
