@@ -41,8 +41,8 @@ pub struct Adam {
     pub epsilon: f32,
 }
 
-/// The optimiser's state of one layer, and its gradient buffers.
-#[derive(Clone, Debug, PartialEq)]
+/// The optimiser's state of one layer, its gradient buffers, and room for its transpose.
+#[derive(Clone, Debug)]
 struct Moments {
     gw: Vec<f32>,
     gb: Vec<f32>,
@@ -50,12 +50,15 @@ struct Moments {
     vw: Vec<f32>,
     mb: Vec<f32>,
     vb: Vec<f32>,
+    /// `Wᵀ` with a zero bias, rewritten by each backward pass (kept to reuse its memory).
+    wt: Dense,
 }
 
 impl Moments {
     fn zeros(l: &Dense) -> Moments {
         let (w, b) = (l.w.len(), l.b.len());
-        Moments { gw: vec![0.0; w], gb: vec![0.0; b], mw: vec![0.0; w], vw: vec![0.0; w], mb: vec![0.0; b], vb: vec![0.0; b] }
+        let wt = Dense { d_in: l.d_out, d_out: l.d_in, w: vec![0.0; w], b: vec![0.0; l.d_in] };
+        Moments { gw: vec![0.0; w], gb: vec![0.0; b], mw: vec![0.0; w], vw: vec![0.0; w], mb: vec![0.0; b], vb: vec![0.0; b], wt }
     }
 }
 
@@ -296,8 +299,8 @@ fn forward_lane(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool) -> Ve
 
 /// `out = x·W + b` for `rows` rows of `x` (`[rows, d_in]`, `rows` a multiple of
 /// [`BLOCK`]), ReLU'd when `relu`. Each output is the bias plus the products in input
-/// order; an input that is zero in all of a block's rows (frequent on flat ground and after
-/// a ReLU) is skipped.
+/// order. (Skipping the inputs that are zero in all of a block's rows made the update of
+/// `cinedrone bench agent` a third slower: the branch is unpredictable.)
 #[inline(always)]
 fn forward_layer(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
     let n = l.d_out;
@@ -364,7 +367,8 @@ fn backward_lane(layers: &[Dense], moments: &mut [Moments], input: &[f32], outpu
         // kernel, vectors across the inputs, and the rows of dy that the ReLU and the one
         // chosen action leave at zero cost nothing.
         let mut dx = vec![0.0f32; rows * l.d_in];
-        forward_layer(&transposed(l), &dy, rows, &mut dx, false);
+        transpose(l, &mut moments[k].wt.w);
+        forward_layer(&moments[k].wt, &dy, rows, &mut dx, false);
         if k > 0 {
             // The previous layer's ReLU.
             for (g, &a) in dx.iter_mut().zip(x) {
@@ -435,17 +439,38 @@ fn grad_tile<const K: usize, const T: usize>(x: &[f32], dy: &[f32], rows: usize,
     T
 }
 
-/// The layer `Wᵀ` (`[d_out, d_in]`) with a zero bias.
+/// Writes `Wᵀ` (`[d_out, d_in]`) into `wt`.
 #[inline(always)]
-fn transposed(l: &Dense) -> Dense {
+fn transpose(l: &Dense, wt: &mut [f32]) {
     let (d, n) = (l.d_in, l.d_out);
-    let mut w = vec![0.0f32; d * n];
-    for (k, row) in l.w.chunks_exact(n).enumerate() {
-        for (o, &v) in row.iter().enumerate() {
-            w[o * d + k] = v;
+    // Eight columns of W at a time, each written as a row of Wᵀ: every row of W read is
+    // used eight times while it is in the cache, and the writes run in order.
+    let mut o0 = 0;
+    while o0 + 8 <= n {
+        let rows: [&mut [f32]; 8] = {
+            let (head, _) = wt[o0 * d..].split_at_mut(8 * d);
+            let mut it = head.chunks_exact_mut(d);
+            std::array::from_fn(|_| it.next().expect("8 rows"))
+        };
+        let [r0, r1, r2, r3, r4, r5, r6, r7] = rows;
+        for k in 0..d {
+            let w: &[f32; 8] = l.w[k * n + o0..][..8].try_into().expect("8 columns");
+            r0[k] = w[0];
+            r1[k] = w[1];
+            r2[k] = w[2];
+            r3[k] = w[3];
+            r4[k] = w[4];
+            r5[k] = w[5];
+            r6[k] = w[6];
+            r7[k] = w[7];
+        }
+        o0 += 8;
+    }
+    for o in o0..n {
+        for k in 0..d {
+            wt[o * d + k] = l.w[k * n + o];
         }
     }
-    Dense { d_in: n, d_out: d, w, b: vec![0.0; d] }
 }
 
 /// One Adam step's constants (burn's `AdaptiveMomentum`).
