@@ -41,10 +41,10 @@ pub struct Adam {
     pub epsilon: f32,
 }
 
-/// The optimiser's state of one layer, its gradient buffers, and room for its transpose.
+/// The optimiser's state of one layer, its bias gradient, and room for its transpose. (The
+/// weights' gradient is never stored: each tile of it is applied by Adam as it is summed.)
 #[derive(Clone, Debug)]
 struct Moments {
-    gw: Vec<f32>,
     gb: Vec<f32>,
     mw: Vec<f32>,
     vw: Vec<f32>,
@@ -58,7 +58,7 @@ impl Moments {
     fn zeros(l: &Dense) -> Moments {
         let (w, b) = (l.w.len(), l.b.len());
         let wt = Dense { d_in: l.d_out, d_out: l.d_in, w: vec![0.0; w], b: vec![0.0; l.d_in] };
-        Moments { gw: vec![0.0; w], gb: vec![0.0; b], mw: vec![0.0; w], vw: vec![0.0; w], mb: vec![0.0; b], vb: vec![0.0; b], wt }
+        Moments { gb: vec![0.0; b], mw: vec![0.0; w], vw: vec![0.0; w], mb: vec![0.0; b], vb: vec![0.0; b], wt }
     }
 }
 
@@ -117,7 +117,7 @@ impl Fused {
     pub fn from_bytes(net: FastNet, bytes: &[u8]) -> Result<Fused, String> {
         let mut f = Fused::new(net);
         let body = bytes.strip_prefix(MAGIC.as_slice()).ok_or("not a fused optimiser state (learner = \"fused\"); was the run trained with learner = \"burn\"?")?;
-        let want = 4 + 4 * 2 * f.moments.iter().flatten().map(|m| m.gw.len() + m.gb.len()).sum::<usize>();
+        let want = 4 + 4 * 2 * f.moments.iter().flatten().map(|m| m.mw.len() + m.mb.len()).sum::<usize>();
         if body.len() != want {
             return Err(format!("optimiser state of {} bytes does not fit the network ({want} expected)", body.len()));
         }
@@ -174,15 +174,20 @@ impl Fused {
         if n == 0 {
             return 0.0;
         }
-        // Targets: the round's weights on the next states.
-        let next = forward(target, batch.iter().map(|t| &t.s2));
+        // Targets: the round's weights on the next states of the steps that did not end their
+        // episode (the others' target is R alone).
+        let next = forward(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2));
         let q_next = next.outputs[3].last().expect("a joint lane");
+        let mut going_on = 0;
         let y: Vec<f32> = batch
             .iter()
-            .enumerate()
-            .map(|(k, t)| {
-                let max = q_next[k * ACTIONS..(k + 1) * ACTIONS].iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                if t.done { t.r } else { t.r + gamma * max }
+            .map(|t| {
+                if t.done {
+                    return t.r;
+                }
+                let max = q_next[going_on * ACTIONS..(going_on + 1) * ACTIONS].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                going_on += 1;
+                t.r + gamma * max
             })
             .collect();
 
@@ -202,10 +207,17 @@ impl Fused {
         }
         let loss = loss / n as f32;
 
+        // Adam's constants for this step: the backward pass applies it layer by layer, as
+        // each gradient is summed.
+        self.time += 1;
+        let t = self.time as i32;
+        let bc2 = (1.0 - adam.beta2.powi(t)).sqrt();
+        let step = Step { lr: adam.lr, b1: adam.beta1, b2: adam.beta2, f1: 1.0 - adam.beta1, f2: 1.0 - adam.beta2, scale: bc2 / (1.0 - adam.beta1.powi(t)), eps: adam.epsilon * bc2 };
+
         // Backward through the joint lane, then the three lanes from their slice of the
         // concatenation's gradient.
-        let cat_grad = backward_lane(&self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], dq, rows, true);
         let cat_width = self.net.lanes[3][0].d_in;
+        let cat_grad = backward_lane(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], dq, rows, true, &step);
         let mut at = 0;
         for lane in 0..3 {
             let width = self.net.lanes[lane].last().map_or(0, |l| l.d_out);
@@ -219,20 +231,8 @@ impl Fused {
                     }
                 }
             }
-            backward_lane(&self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], dy, rows, false);
+            backward_lane(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], dy, rows, false, &step);
             at += width;
-        }
-
-        // Adam.
-        self.time += 1;
-        let t = self.time as i32;
-        let bc2 = (1.0 - adam.beta2.powi(t)).sqrt();
-        let step = Step { lr: adam.lr, b1: adam.beta1, b2: adam.beta2, f1: 1.0 - adam.beta1, f2: 1.0 - adam.beta2, scale: bc2 / (1.0 - adam.beta1.powi(t)), eps: adam.epsilon * bc2 };
-        for (layers, moments) in self.net.lanes.iter_mut().zip(self.moments.iter_mut()) {
-            for (l, m) in layers.iter_mut().zip(moments.iter_mut()) {
-                step.apply(&mut l.w, &m.gw, &mut m.mw, &mut m.vw);
-                step.apply(&mut l.b, &m.gb, &mut m.mb, &mut m.vb);
-            }
         }
         loss
     }
@@ -351,23 +351,27 @@ fn forward_tile<const T: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out:
 
 /// Backward through a lane whose layers saw `input` and gave `outputs`, from `dy`, the loss's
 /// gradient with respect to the last layer's output (already through its ReLU, if any).
-/// Adds each layer's gradients to `moments`' buffers and returns the gradient with respect to
-/// the lane's input when `want_input` (an empty vector otherwise: the map, shot and count
-/// lanes start at the network's inputs).
+/// Takes Adam's `step` on each layer's parameters once their gradient is summed, and returns
+/// the gradient with respect to the lane's input when `want_input` (an empty vector
+/// otherwise: the map, shot and count lanes start at the network's inputs). Every gradient
+/// is that of the weights before the step.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn backward_lane(layers: &[Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], mut dy: Vec<f32>, rows: usize, want_input: bool) -> Vec<f32> {
+fn backward_lane(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], mut dy: Vec<f32>, rows: usize, want_input: bool, step: &Step) -> Vec<f32> {
     for k in (0..layers.len()).rev() {
-        let l = &layers[k];
         let x = if k == 0 { input } else { &outputs[k - 1] };
-        grad_params(l, x, &dy, rows, &mut moments[k]);
-        if k == 0 && !want_input {
+        let want_dx = k > 0 || want_input;
+        if want_dx {
+            // Wᵀ before the step, for dx below.
+            transpose(&layers[k], &mut moments[k].wt.w);
+        }
+        grad_step(&mut layers[k], x, &dy, rows, &mut moments[k], step);
+        if !want_dx {
             return vec![];
         }
         // dx = dy·Wᵀ is the forward pass of the transposed layer without a bias: the same
-        // kernel, vectors across the inputs, and the rows of dy that the ReLU and the one
-        // chosen action leave at zero cost nothing.
-        let mut dx = vec![0.0f32; rows * l.d_in];
-        transpose(l, &mut moments[k].wt.w);
+        // kernel, vectors across the inputs.
+        let mut dx = vec![0.0f32; rows * layers[k].d_in];
         forward_layer(&moments[k].wt, &dy, rows, &mut dx, false);
         if k > 0 {
             // The previous layer's ReLU.
@@ -382,11 +386,11 @@ fn backward_lane(layers: &[Dense], moments: &mut [Moments], input: &[f32], outpu
     dy
 }
 
-/// `gb = Σ_s dy[s]` and `gw[k] = Σ_s x[s][k]·dy[s]`, the rows summed in order (a row whose
-/// input is zero adds nothing and is skipped). The gradients are written, not added to:
-/// one minibatch makes one step.
+/// The gradients `gb = Σ_s dy[s]` and `gw[k] = Σ_s x[s][k]·dy[s]` (the rows summed in order;
+/// a row whose inputs are zero adds nothing and is skipped), each tile of `gw` taken by Adam's
+/// `step` as soon as it is summed.
 #[inline(always)]
-fn grad_params(l: &Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments) {
+fn grad_step(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments, step: &Step) {
     let (d, n) = (l.d_in, l.d_out);
     m.gb.fill(0.0);
     for s in 0..rows {
@@ -394,6 +398,8 @@ fn grad_params(l: &Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments) {
             *g += v;
         }
     }
+    step.apply(&mut l.b, &m.gb, &mut m.mb, &mut m.vb);
+    let mut tile = Tile { x, dy, rows, d, n, w: &mut l.w, m: &mut m.mw, v: &mut m.vw, step };
     let mut k = 0;
     while k < d {
         let ks = if d - k >= 4 { 4 } else { 1 };
@@ -401,42 +407,58 @@ fn grad_params(l: &Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments) {
         while o0 < n {
             let left = n - o0;
             o0 += match (ks, left) {
-                (4, 64..) => grad_tile::<4, 64>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                (4, 16..) => grad_tile::<4, 16>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                (4, 4..) => grad_tile::<4, 4>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                (4, _) => grad_tile::<4, 1>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                (_, 64..) => grad_tile::<1, 64>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                (_, 16..) => grad_tile::<1, 16>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                (_, 4..) => grad_tile::<1, 4>(x, dy, rows, d, n, k, o0, &mut m.gw),
-                _ => grad_tile::<1, 1>(x, dy, rows, d, n, k, o0, &mut m.gw),
+                (4, 64..) => tile.run::<4, 64>(k, o0),
+                (4, 16..) => tile.run::<4, 16>(k, o0),
+                (4, 4..) => tile.run::<4, 4>(k, o0),
+                (4, _) => tile.run::<4, 1>(k, o0),
+                (_, 64..) => tile.run::<1, 64>(k, o0),
+                (_, 16..) => tile.run::<1, 16>(k, o0),
+                (_, 4..) => tile.run::<1, 4>(k, o0),
+                _ => tile.run::<1, 1>(k, o0),
             };
         }
         k += ks;
     }
 }
 
-/// `gw[k..k + K][o0..o0 + T]`, summed in registers over the rows; a row whose `K` inputs
-/// are all zero is skipped. Returns `T`.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn grad_tile<const K: usize, const T: usize>(x: &[f32], dy: &[f32], rows: usize, d: usize, n: usize, k: usize, o0: usize, gw: &mut [f32]) -> usize {
-    let mut acc = [[0.0f32; T]; K];
-    for s in 0..rows {
-        let v: &[f32; K] = x[s * d + k..][..K].try_into().expect("K inputs");
-        if v.iter().all(|&v| v == 0.0) {
-            continue;
-        }
-        let y: &[f32; T] = dy[s * n + o0..][..T].try_into().expect("a tile");
-        for (a, &v) in acc.iter_mut().zip(v) {
-            for j in 0..T {
-                a[j] = v.mul_add(y[j], a[j]);
+/// What one layer's weight-gradient tiles read and write.
+struct Tile<'a> {
+    x: &'a [f32],
+    dy: &'a [f32],
+    rows: usize,
+    d: usize,
+    n: usize,
+    w: &'a mut [f32],
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+    step: &'a Step,
+}
+
+impl Tile<'_> {
+    /// `gw[k..k + K][o0..o0 + T]`, summed in registers over the rows (a row whose `K` inputs
+    /// are all zero is skipped), then Adam's step on those weights. Returns `T`.
+    #[inline(always)]
+    fn run<const K: usize, const T: usize>(&mut self, k: usize, o0: usize) -> usize {
+        let (d, n) = (self.d, self.n);
+        let mut acc = [[0.0f32; T]; K];
+        for s in 0..self.rows {
+            let v: &[f32; K] = self.x[s * d + k..][..K].try_into().expect("K inputs");
+            if v.iter().all(|&v| v == 0.0) {
+                continue;
+            }
+            let y: &[f32; T] = self.dy[s * n + o0..][..T].try_into().expect("a tile");
+            for (a, &v) in acc.iter_mut().zip(v) {
+                for j in 0..T {
+                    a[j] = v.mul_add(y[j], a[j]);
+                }
             }
         }
+        for (i, g) in acc.iter().enumerate() {
+            let at = (k + i) * n + o0;
+            self.step.apply(&mut self.w[at..][..T], g, &mut self.m[at..][..T], &mut self.v[at..][..T]);
+        }
+        T
     }
-    for (i, a) in acc.iter().enumerate() {
-        gw[(k + i) * n + o0..][..T].copy_from_slice(a);
-    }
-    T
 }
 
 /// Writes `Wᵀ` (`[d_out, d_in]`) into `wt`.
