@@ -218,8 +218,9 @@ fn the_generalist_preset_needs_no_world_and_flags_and_files_win() {
     let text = ok(&o);
     assert!(text.contains("trained a mix of worlds (") && text.contains(": 3 episodes"), "{text}");
     let written = std::fs::read_to_string(out.join("config.toml")).unwrap();
-    // From the preset: the mix; from the file: the small network and the direct planner.
-    assert!(written.contains("[mix]") && written.contains("map_hidden = [16]") && written.contains("kind = \"direct\""), "{written}");
+    // From the preset: the mix and burn's learner; from the file: the small network and the
+    // direct planner.
+    assert!(written.contains("[mix]") && written.contains("learner = \"burn\"") && written.contains("map_hidden = [16]") && written.contains("kind = \"direct\""), "{written}");
     fails_with(&cinedrone(&["train", "--preset", "nothing", "--out", dir.path().join("n").to_str().unwrap()]), &["--preset nothing: unknown preset (paper, generalist)"]);
     fails_with(&cinedrone(&["train", "--out", dir.path().join("n").to_str().unwrap()]), &["--world is required"]);
 }
