@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{LearnerKind, TrainConfig};
 use crate::dqn::{Dqn, Learner, infer_device, optimizer, train_device};
-use crate::fused::Fused;
 use crate::error::AgentError;
+use crate::fused::Fused;
 use crate::log::EpisodeLog;
 use crate::net::{FastNet, NetShape, QNet};
 use crate::replay::Replay;

@@ -34,8 +34,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{AgentConfig, LearnerKind, TrainConfig};
-use crate::fused::{Adam, Fused};
 use crate::error::AgentError;
+use crate::fused::{Adam, Fused};
 use crate::log::EpisodeLog;
 use crate::net::{ACTIONS, FastNet, NetShape, QNet, State, greedy};
 use crate::replay::{Replay, Transition};

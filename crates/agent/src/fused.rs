@@ -151,32 +151,35 @@ impl Fused {
             Kernel::Avx512 if kernel.available() => unsafe { self.update_avx512(batch, target, gamma, delta, adam) },
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 if kernel.available() && std::arch::is_x86_feature_detected!("fma") => unsafe { self.update_avx2(batch, target, gamma, delta, adam) },
-            _ => self.update_portable(batch, target, gamma, delta, adam),
+            _ => self.update_portable::<false>(batch, target, gamma, delta, adam),
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn update_avx512(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
-        self.update_portable(batch, target, gamma, delta, adam)
+        self.update_portable::<true>(batch, target, gamma, delta, adam)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn update_avx2(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
-        self.update_portable(batch, target, gamma, delta, adam)
+        self.update_portable::<false>(batch, target, gamma, delta, adam)
     }
 
     /// The update itself, inlined into each kernel so each is compiled for its features.
+    /// `WIDE`: tiles of up to 64 outputs, for 32 vector registers of 16 floats (AVX-512);
+    /// else of up to 16, for 16 registers of 8 (AVX2). The tiles change the speed only: each
+    /// output is summed in the same order whatever its tile.
     #[inline(always)]
-    fn update_portable(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
+    fn update_portable<const WIDE: bool>(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
         let n = batch.len();
         if n == 0 {
             return 0.0;
         }
         // Targets: the round's weights on the next states of the steps that did not end their
         // episode (the others' target is R alone).
-        let next = forward(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2));
+        let next = forward::<WIDE>(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2));
         let q_next = next.outputs[3].last().expect("a joint lane");
         let mut going_on = 0;
         let y: Vec<f32> = batch
@@ -192,7 +195,7 @@ impl Fused {
             .collect();
 
         // Forward pass of θ, keeping every activation.
-        let pass = forward(&self.net, batch.iter().map(|t| &t.s));
+        let pass = forward::<WIDE>(&self.net, batch.iter().map(|t| &t.s));
         let rows = pass.inputs[0].len() / CROP_CELLS;
         let q = pass.outputs[3].last().expect("a joint lane");
 
@@ -217,7 +220,7 @@ impl Fused {
         // Backward through the joint lane, then the three lanes from their slice of the
         // concatenation's gradient.
         let cat_width = self.net.lanes[3][0].d_in;
-        let cat_grad = backward_lane(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], dq, rows, true, &step);
+        let cat_grad = backward_lane::<WIDE>(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], dq, rows, true, &step);
         let mut at = 0;
         for lane in 0..3 {
             let width = self.net.lanes[lane].last().map_or(0, |l| l.d_out);
@@ -231,7 +234,7 @@ impl Fused {
                     }
                 }
             }
-            backward_lane(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], dy, rows, false, &step);
+            backward_lane::<WIDE>(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], dy, rows, false, &step);
             at += width;
         }
         loss
@@ -263,12 +266,12 @@ fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> [Vec<f3
 
 /// The forward pass of `net` on a batch, every activation kept.
 #[inline(always)]
-fn forward<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> Pass {
+fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> Pass {
     let [map, shot, count] = inputs(net, states);
     let rows = map.len() / CROP_CELLS;
     let mut outputs: [Vec<Vec<f32>>; 4] = Default::default();
     for (lane, x) in [&map, &shot, &count].into_iter().enumerate() {
-        outputs[lane] = forward_lane(&net.lanes[lane], x, rows, true);
+        outputs[lane] = forward_lane::<WIDE>(&net.lanes[lane], x, rows, true);
     }
     // The concatenation of the three lanes' outputs, row by row.
     let widths: Vec<usize> = (0..3).map(|k| net.lanes[k].last().map_or(0, |l| l.d_out)).collect();
@@ -279,19 +282,19 @@ fn forward<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> Pass {
             cat.extend_from_slice(&outputs[lane].last().expect("a lane with layers")[s * w..(s + 1) * w]);
         }
     }
-    outputs[3] = forward_lane(&net.lanes[3], &cat, rows, false);
+    outputs[3] = forward_lane::<WIDE>(&net.lanes[3], &cat, rows, false);
     Pass { inputs: [map, shot, count, cat], outputs }
 }
 
 /// Every layer's output of a lane fed `x` (`rows` rows), ReLU after each but the last unless
 /// `relu_last`.
 #[inline(always)]
-fn forward_lane(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool) -> Vec<Vec<f32>> {
+fn forward_lane<const WIDE: bool>(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool) -> Vec<Vec<f32>> {
     let mut outs: Vec<Vec<f32>> = Vec::with_capacity(layers.len());
     for (k, l) in layers.iter().enumerate() {
         let mut out = vec![0.0f32; rows * l.d_out];
         let input = if k == 0 { x } else { &outs[k - 1] };
-        forward_layer(l, input, rows, &mut out, relu_last || k + 1 < layers.len());
+        forward_layer::<WIDE>(l, input, rows, &mut out, relu_last || k + 1 < layers.len());
         outs.push(out);
     }
     outs
@@ -302,13 +305,13 @@ fn forward_lane(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool) -> Ve
 /// order. (Skipping the inputs that are zero in all of a block's rows made the update of
 /// `cinedrone bench agent` a third slower: the branch is unpredictable.)
 #[inline(always)]
-fn forward_layer(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
+fn forward_layer<const WIDE: bool>(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
     let n = l.d_out;
     for s0 in (0..rows).step_by(BLOCK) {
         let mut o0 = 0;
         while o0 < n {
             let left = n - o0;
-            o0 += if left >= 64 {
+            o0 += if WIDE && left >= 64 {
                 forward_tile::<64>(l, x, s0, o0, out)
             } else if left >= 16 {
                 forward_tile::<16>(l, x, s0, o0, out)
@@ -357,7 +360,7 @@ fn forward_tile<const T: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out:
 /// is that of the weights before the step.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn backward_lane(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], mut dy: Vec<f32>, rows: usize, want_input: bool, step: &Step) -> Vec<f32> {
+fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], mut dy: Vec<f32>, rows: usize, want_input: bool, step: &Step) -> Vec<f32> {
     for k in (0..layers.len()).rev() {
         let x = if k == 0 { input } else { &outputs[k - 1] };
         let want_dx = k > 0 || want_input;
@@ -365,14 +368,14 @@ fn backward_lane(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], o
             // Wᵀ before the step, for dx below.
             transpose(&layers[k], &mut moments[k].wt.w);
         }
-        grad_step(&mut layers[k], x, &dy, rows, &mut moments[k], step);
+        grad_step::<WIDE>(&mut layers[k], x, &dy, rows, &mut moments[k], step);
         if !want_dx {
             return vec![];
         }
         // dx = dy·Wᵀ is the forward pass of the transposed layer without a bias: the same
         // kernel, vectors across the inputs.
         let mut dx = vec![0.0f32; rows * layers[k].d_in];
-        forward_layer(&moments[k].wt, &dy, rows, &mut dx, false);
+        forward_layer::<WIDE>(&moments[k].wt, &dy, rows, &mut dx, false);
         if k > 0 {
             // The previous layer's ReLU.
             for (g, &a) in dx.iter_mut().zip(x) {
@@ -390,7 +393,7 @@ fn backward_lane(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], o
 /// a row whose inputs are zero adds nothing and is skipped), each tile of `gw` taken by Adam's
 /// `step` as soon as it is summed.
 #[inline(always)]
-fn grad_step(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments, step: &Step) {
+fn grad_step<const WIDE: bool>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments, step: &Step) {
     let (d, n) = (l.d_in, l.d_out);
     m.gb.fill(0.0);
     for s in 0..rows {
@@ -407,11 +410,11 @@ fn grad_step(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments,
         while o0 < n {
             let left = n - o0;
             o0 += match (ks, left) {
-                (4, 64..) => tile.run::<4, 64>(k, o0),
+                (4, 64..) if WIDE => tile.run::<4, 64>(k, o0),
                 (4, 16..) => tile.run::<4, 16>(k, o0),
                 (4, 4..) => tile.run::<4, 4>(k, o0),
                 (4, _) => tile.run::<4, 1>(k, o0),
-                (_, 64..) => tile.run::<1, 64>(k, o0),
+                (_, 64..) if WIDE => tile.run::<1, 64>(k, o0),
                 (_, 16..) => tile.run::<1, 16>(k, o0),
                 (_, 4..) => tile.run::<1, 4>(k, o0),
                 _ => tile.run::<1, 1>(k, o0),
