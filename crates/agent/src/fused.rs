@@ -518,7 +518,7 @@ impl Step {
         for (((w, &gi), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
             *m = *m * self.b1 + gi * self.f1;
             *v = *v * self.b2 + gi * gi * self.f2;
-            *w = *w - *m * self.scale / (v.sqrt() + self.eps) * self.lr;
+            *w -= *m * self.scale / (v.sqrt() + self.eps) * self.lr;
         }
     }
 }
