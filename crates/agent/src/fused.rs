@@ -16,8 +16,9 @@
 //! to float rounding and then drifts as any two seeds' rounding would; it is not bit for bit.
 //!
 //! The three products — `x·W`, `xᵀ·dy` for the weights' gradient and `dy·Wᵀ` for the
-//! inputs' — are one kernel: a tile of outputs (up to 64) for a block of 4 rows held in
-//! registers while the inputs stream past, each product added by a fused multiply-add.
+//! inputs' — are one kernel: a tile of outputs (up to 64 with AVX-512, 16 with AVX2) for a
+//! block of 4 rows held in registers while the inputs stream past, each product added by a
+//! fused multiply-add; Adam takes each weight tile as soon as its gradient is summed.
 //!
 //! **Invariant:** every kernel gives the same bits. Vectors run across outputs, never along a
 //! sum, so each output is summed in input order whatever the vector width; and a fused
