@@ -80,7 +80,7 @@ const MAGIC: &[u8; 8] = b"CDADAM01";
 /// buffers are padded to a multiple of it with rows whose gradient is zero.
 const BLOCK: usize = 4;
 
-/// One sample block's activations of every layer of every lane, row-major `[rows, width]`.
+/// A batch's activations of every layer of every lane, row-major `[rows, width]`.
 struct Pass {
     /// `inputs[lane]`: the lane's input.
     inputs: [Vec<f32>; 4],
@@ -527,13 +527,9 @@ impl Step {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::AgentConfig;
-    use crate::dqn::{infer_device, optimizer, td_targets, train_device};
+    use crate::config::{AgentConfig, LearnerKind, TrainConfig};
+    use crate::dqn::{Dqn, Target, infer_device};
     use crate::net::{NetShape, QNet};
-    use burn::module::Module;
-    use burn::nn::loss::{HuberLossConfig, Reduction};
-    use burn::optim::GradientsParams;
-    use burn::tensor::{Int, Tensor, TensorData};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -550,43 +546,32 @@ mod tests {
         Adam { lr: cfg.learning_rate as f32, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, epsilon: cfg.adam_epsilon }
     }
 
-    /// Ten Adam steps by burn's autodiff and optimiser and by the fused update, from the same
-    /// weights on the same minibatches (6 and 32 transitions, with and without motion): the
-    /// losses and the weights agree to float rounding.
+    /// Ten Adam steps by each learner's `Dqn::update` (burn's autodiff and optimiser, and
+    /// the fused update), from the same weights toward the same round weights on the same
+    /// minibatches (6 and 32 transitions, with and without motion): the losses and the
+    /// weights agree to float rounding.
     #[test]
     fn the_fused_update_follows_burns() {
         for motion_state in [false, true] {
-            let cfg = AgentConfig { motion_state, ..AgentConfig::default() };
-            let shape = NetShape::of(&cfg);
-            let dev = train_device();
-            let mut net = QNet::new(&shape, 3, &dev);
-            let mut optim = optimizer(&cfg);
-            let mut fused = Fused::new(FastNet::of(&net));
-            let target = FastNet::of(&QNet::new(&shape, 4, &infer_device()));
-            let target_burn = target.to_qnet(&infer_device());
-            let loss_fn = HuberLossConfig::new(cfg.huber_delta).init();
+            let mut cfg = TrainConfig::default();
+            cfg.agent.motion_state = motion_state;
+            // The same seed gives both learners the same initial weights.
+            let mut learners = [LearnerKind::Burn, LearnerKind::Fused].map(|learner| {
+                let mut c = cfg.clone();
+                c.agent.learner = learner;
+                Dqn::new(&c, 3)
+            });
+            let round = FastNet::of(&QNet::new(&NetShape::of(&cfg.agent), 4, &infer_device()));
+            let targets = [Target::Burn(round.to_qnet(&infer_device())), Target::Fused(round)];
             let mut rng = ChaCha8Rng::seed_from_u64(8);
             for step in 0..10 {
                 let b = batch(&mut rng, if step % 2 == 0 { 32 } else { 6 });
-                // burn, as `Dqn::update` does it.
-                let next: Vec<&State> = b.iter().map(|t| &t.s2).collect();
-                let qn = target_burn.forward_states(&next, &infer_device()).into_data().try_to_vec::<f32>().unwrap();
-                let max: Vec<f32> = qn.chunks(4).map(|q| q.iter().copied().fold(f32::NEG_INFINITY, f32::max)).collect();
-                let y = td_targets(&b.iter().map(|t| t.r).collect::<Vec<_>>(), &max, &b.iter().map(|t| t.done).collect::<Vec<_>>(), cfg.gamma);
-                let states: Vec<&State> = b.iter().map(|t| &t.s).collect();
-                let q = net.forward_states(&states, &dev);
-                let acts: Vec<i64> = b.iter().map(|t| t.a as i64).collect();
-                let q_sa = q.gather(1, Tensor::<2, Int>::from_data(TensorData::new(acts, [b.len(), 1]), &dev));
-                let loss = loss_fn.forward(q_sa, Tensor::<2>::from_data(TensorData::new(y.clone(), [b.len(), 1]), &dev), Reduction::Mean);
-                let want = loss.clone().into_scalar::<f32>();
-                let grads = GradientsParams::from_grads(loss.backward(), &net);
-                net = optim.step(cfg.learning_rate, net.clone(), grads);
-
-                let got = fused.update(&b, &target, cfg.gamma, cfg.huber_delta, &adam_of(&cfg));
+                let want = learners[0].update(&b, &targets[0]);
+                let got = learners[1].update(&b, &targets[1]);
                 assert!((got - want).abs() <= 1e-4 * (1.0 + want.abs()), "step {step}: loss {got} vs burn's {want}");
             }
-            let burn_net = FastNet::of(&net.valid());
-            for (a, b) in burn_net.lanes.iter().flatten().zip(fused.net.lanes.iter().flatten()) {
+            let (burn_net, fused_net) = (learners[0].actor(), learners[1].actor());
+            for (a, b) in burn_net.lanes.iter().flatten().zip(fused_net.lanes.iter().flatten()) {
                 for (x, y) in a.w.iter().chain(&a.b).zip(b.w.iter().chain(&b.b)) {
                     assert!((x - y).abs() <= 2e-5, "weight {x} (burn) vs {y} (fused), motion_state {motion_state}");
                 }
