@@ -16,9 +16,11 @@
 //! to float rounding and then drifts as any two seeds' rounding would; it is not bit for bit.
 //!
 //! The three products — `x·W`, `xᵀ·dy` for the weights' gradient and `dy·Wᵀ` for the
-//! inputs' — are one kernel: a tile of outputs (up to 64 with AVX-512, 16 with AVX2) for a
-//! block of 4 rows held in registers while the inputs stream past, each product added by a
-//! fused multiply-add; Adam takes each weight tile as soon as its gradient is summed.
+//! inputs' — are one kernel: a tile of outputs for a block of rows held in registers while
+//! the inputs stream past, each product added by a fused multiply-add; Adam takes each weight
+//! tile as soon as its gradient is summed. With AVX-512 the blocks are 8 rows by up to 48
+//! outputs, written with `std::arch` vectors ([`wide`]); elsewhere 4 rows by up to 16, plain
+//! arrays that LLVM vectorises.
 //!
 //! **Invariant:** every kernel gives the same bits. Vectors run across outputs, never along a
 //! sum, so each output is summed in input order whatever the vector width; and a fused
@@ -76,9 +78,17 @@ pub struct Fused {
 /// Magic bytes of a fused optimiser state.
 const MAGIC: &[u8; 8] = b"CDADAM01";
 
-/// Samples per block: the kernels share each weight row among this many samples, and the
-/// buffers are padded to a multiple of it with rows whose gradient is zero.
+/// Samples per block of the portable kernels: they share each weight row among this many
+/// samples.
 const BLOCK: usize = 4;
+
+/// Rows per block of the AVX-512 kernels ([`wide`]).
+const WIDE_ROWS: usize = 8;
+
+/// Rows every buffer is padded to a multiple of (with rows whose gradient is zero).
+const fn padding(wide: bool) -> usize {
+    if wide { WIDE_ROWS } else { BLOCK }
+}
 
 /// A batch's activations of every layer of every lane, row-major `[rows, width]`.
 struct Pass {
@@ -169,9 +179,10 @@ impl Fused {
     }
 
     /// The update itself, inlined into each kernel so each is compiled for its features.
-    /// `WIDE`: tiles of up to 64 outputs, for 32 vector registers of 16 floats (AVX-512);
-    /// else of up to 16, for 16 registers of 8 (AVX2). The tiles change the speed only: each
-    /// output is summed in the same order whatever its tile.
+    /// `WIDE`: the AVX-512 kernels of [`wide`], blocks of 8 rows by up to 48 outputs for 32
+    /// vector registers of 16 floats; else 4 rows by up to 16 outputs, for 16 registers of 8
+    /// (AVX2). The tiles change the speed only: each output is summed in the same order
+    /// whatever its tile.
     #[inline(always)]
     fn update_portable<const WIDE: bool>(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
         let n = batch.len();
@@ -242,23 +253,35 @@ impl Fused {
     }
 }
 
-/// The network's inputs for `states`, padded with zero rows to a multiple of [`BLOCK`]:
+/// `g / 255` for every grey level `g`, the map lane's input (a table: the division per cell
+/// was a few per cent of an update).
+static GREY: [f32; 256] = {
+    let mut t = [0.0f32; 256];
+    let mut g = 0;
+    while g < 256 {
+        t[g] = g as f32 / 255.0;
+        g += 1;
+    }
+    t
+};
+
+/// The network's inputs for `states`, padded with zero rows to a multiple of `block`:
 /// map (grey / 255), shot (one-hot), count (the count, then the motion) — as
 /// [`crate::net::encode`].
 #[inline(always)]
-fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> [Vec<f32>; 3] {
+fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>, block: usize) -> [Vec<f32>; 3] {
     let count_width = net.lanes[2].first().map_or(1, |l| l.d_in);
     let (mut map, mut shot, mut count) = (vec![], vec![], vec![]);
     let mut rows = 0usize;
     for s in states {
-        map.extend(s.crop.iter().map(|&g| g as f32 / 255.0));
+        map.extend(s.crop.iter().map(|&g| GREY[g as usize]));
         let mut one_hot = [0.0f32; ACTIONS];
         one_hot[s.shot as usize % ACTIONS] = 1.0;
         shot.extend(one_hot);
         count.extend(s.count_inputs(count_width));
         rows += 1;
     }
-    let padded = rows.div_ceil(BLOCK) * BLOCK;
+    let padded = rows.div_ceil(block) * block;
     map.resize(padded * CROP_CELLS, 0.0);
     shot.resize(padded * ACTIONS, 0.0);
     count.resize(padded * count_width, 0.0);
@@ -268,7 +291,7 @@ fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> [Vec<f3
 /// The forward pass of `net` on a batch, every activation kept.
 #[inline(always)]
 fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> Pass {
-    let [map, shot, count] = inputs(net, states);
+    let [map, shot, count] = inputs(net, states, padding(WIDE));
     let rows = map.len() / CROP_CELLS;
     let mut outputs: [Vec<Vec<f32>>; 4] = Default::default();
     for (lane, x) in [&map, &shot, &count].into_iter().enumerate() {
@@ -302,19 +325,56 @@ fn forward_lane<const WIDE: bool>(layers: &[Dense], x: &[f32], rows: usize, relu
 }
 
 /// `out = x·W + b` for `rows` rows of `x` (`[rows, d_in]`, `rows` a multiple of
-/// [`BLOCK`]), ReLU'd when `relu`. Each output is the bias plus the products in input
+/// `padding(WIDE)`), ReLU'd when `relu`. Each output is the bias plus the products in input
 /// order. (Skipping the inputs that are zero in all of a block's rows made the update of
 /// `cinedrone bench agent` a third slower: the branch is unpredictable.)
 #[inline(always)]
 fn forward_layer<const WIDE: bool>(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
     let n = l.d_out;
+    #[cfg(target_arch = "x86_64")]
+    if WIDE {
+        // The outputs from `narrow` on take the portable tiles, and the ReLU after them.
+        let mut narrow = n;
+        for s0 in (0..rows).step_by(wide::ROWS) {
+            let mut o0 = 0;
+            while o0 < n {
+                let left = n - o0;
+                // SAFETY: `WIDE` kernels run only under `update_avx512`, where the CPU has
+                // AVX-512F.
+                o0 += unsafe {
+                    if left >= 48 {
+                        wide::forward_tile::<3>(l, x, s0, o0, out, relu)
+                    } else if left >= 32 {
+                        wide::forward_tile::<2>(l, x, s0, o0, out, relu)
+                    } else if left >= 16 {
+                        wide::forward_tile::<1>(l, x, s0, o0, out, relu)
+                    } else {
+                        narrow = narrow.min(o0);
+                        // The narrow layers (the count and shot lanes, the Q-values) take
+                        // the portable tiles, block by block.
+                        let mut t = 0;
+                        for s in (s0..s0 + wide::ROWS).step_by(BLOCK) {
+                            t = if left >= 4 { forward_tile::<4>(l, x, s, o0, out) } else { forward_tile::<1>(l, x, s, o0, out) };
+                        }
+                        t
+                    }
+                };
+            }
+        }
+        if relu && narrow < n {
+            for row in out[..rows * n].chunks_exact_mut(n) {
+                for v in row[narrow..].iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+        return;
+    }
     for s0 in (0..rows).step_by(BLOCK) {
         let mut o0 = 0;
         while o0 < n {
             let left = n - o0;
-            o0 += if WIDE && left >= 64 {
-                forward_tile::<64>(l, x, s0, o0, out)
-            } else if left >= 16 {
+            o0 += if left >= 16 {
                 forward_tile::<16>(l, x, s0, o0, out)
             } else if left >= 4 {
                 forward_tile::<4>(l, x, s0, o0, out)
@@ -405,6 +465,49 @@ fn grad_step<const WIDE: bool>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize
     step.apply(&mut l.b, &m.gb, &mut m.mb, &mut m.vb);
     let mut tile = Tile { x, dy, rows, d, n, w: &mut l.w, m: &mut m.mw, v: &mut m.vw, step };
     let mut k = 0;
+    #[cfg(target_arch = "x86_64")]
+    if WIDE {
+        // Tiles of 8 inputs by 32 or 16 outputs; what is left (the narrow lanes, the
+        // Q-values, a remainder of inputs) takes the portable tiles below.
+        let mut acc = [0.0f32; wide::ROWS * 48];
+        let mut live = Vec::with_capacity(rows);
+        while d - k >= wide::ROWS && n >= 16 {
+            // The rows whose 8 inputs from `k` are not all zero, listed once for all the
+            // output tiles: the others add nothing (crops are mostly empty space).
+            live.clear();
+            live.extend((0..rows).filter(|&s| x[s * d + k..][..wide::ROWS].iter().any(|&v| v != 0.0)));
+            let mut o0 = 0;
+            while n - o0 >= 16 {
+                // SAFETY: as in `forward_layer`.
+                let t = unsafe {
+                    if n - o0 >= 48 {
+                        wide::grad_tile::<3>(&tile, &live, k, o0, &mut acc)
+                    } else if n - o0 >= 32 {
+                        wide::grad_tile::<2>(&tile, &live, k, o0, &mut acc)
+                    } else {
+                        wide::grad_tile::<1>(&tile, &live, k, o0, &mut acc)
+                    }
+                };
+                for (i, g) in acc[..wide::ROWS * t].chunks_exact(t).enumerate() {
+                    let at = (k + i) * n + o0;
+                    step.apply(&mut tile.w[at..][..t], g, &mut tile.m[at..][..t], &mut tile.v[at..][..t]);
+                }
+                o0 += t;
+            }
+            while o0 < n {
+                let t = if n - o0 >= 4 { 4 } else { 1 };
+                for i in 0..wide::ROWS {
+                    if t == 4 {
+                        tile.run::<1, 4>(k + i, o0);
+                    } else {
+                        tile.run::<1, 1>(k + i, o0);
+                    }
+                }
+                o0 += t;
+            }
+            k += wide::ROWS;
+        }
+    }
     while k < d {
         let ks = if d - k >= 4 { 4 } else { 1 };
         let mut o0 = 0;
@@ -496,6 +599,95 @@ fn transpose(l: &Dense, wt: &mut [f32]) {
         for k in 0..d {
             wt[o * d + k] = l.w[k * n + o];
         }
+    }
+}
+
+/// The AVX-512 kernels: blocks of 8 rows (8 samples, or 8 inputs for the weights' gradient)
+/// by 16 or 32 outputs in registers, written with explicit vector types because LLVM did not
+/// vectorise 8-row blocks of arrays (it did 4-row ones, the portable kernels above). Each
+/// output is still summed in the portable kernels' order, by the same fused multiply-adds,
+/// so they give the same bits.
+#[cfg(target_arch = "x86_64")]
+mod wide {
+    use super::Tile;
+    use crate::net::Dense;
+    use std::arch::x86_64::*;
+
+    /// Rows per block.
+    pub const ROWS: usize = super::WIDE_ROWS;
+
+    /// `out = x·W + b` for rows `s0..s0 + 8` and outputs `o0..o0 + 16·Z`, the products added
+    /// in input order, ReLU'd when `relu`. Returns `16·Z`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub fn forward_tile<const Z: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out: &mut [f32], relu: bool) -> usize {
+        let (d, n, t) = (l.d_in, l.d_out, 16 * Z);
+        assert!(o0 + t <= n && (s0 + ROWS) * d <= x.len() && (s0 + ROWS - 1) * n + o0 + t <= out.len() && l.w.len() == d * n && l.b.len() == n);
+        // SAFETY: the assertion bounds every pointer below.
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); Z]; ROWS];
+            for z in 0..Z {
+                let b = _mm512_loadu_ps(l.b.as_ptr().add(o0 + 16 * z));
+                for a in acc.iter_mut() {
+                    a[z] = b;
+                }
+            }
+            let (xp, wp) = (x.as_ptr().add(s0 * d), l.w.as_ptr().add(o0));
+            for k in 0..d {
+                let w: [__m512; Z] = std::array::from_fn(|z| _mm512_loadu_ps(wp.add(k * n + 16 * z)));
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let v = _mm512_set1_ps(*xp.add(r * d + k));
+                    for z in 0..Z {
+                        a[z] = _mm512_fmadd_ps(v, w[z], a[z]);
+                    }
+                }
+            }
+            if relu {
+                // `max(a, 0)` is 0 where `a` is NaN, like `f32::max`; the sign of a zero
+                // output never reaches a later sum (a zero input adds nothing).
+                for a in acc.iter_mut() {
+                    for v in a.iter_mut() {
+                        *v = _mm512_max_ps(*v, _mm512_setzero_ps());
+                    }
+                }
+            }
+            for (r, a) in acc.iter().enumerate() {
+                for (z, &v) in a.iter().enumerate() {
+                    _mm512_storeu_ps(out.as_mut_ptr().add((s0 + r) * n + o0 + 16 * z), v);
+                }
+            }
+        }
+        t
+    }
+
+    /// The weights' gradient `Σ_s x[s][k + i]·dy[s][o0..o0 + 16·Z]` for the 8 inputs from
+    /// `k`, summed over the rows `live` in order (the rows left out must have those 8 inputs
+    /// zero: they add nothing), written row by row into `acc[..8 · 16·Z]`. Returns `16·Z`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub fn grad_tile<const Z: usize>(tile: &Tile, live: &[usize], k: usize, o0: usize, acc_out: &mut [f32]) -> usize {
+        let (d, n, t, rows) = (tile.d, tile.n, 16 * Z, tile.rows);
+        assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len() && acc_out.len() >= ROWS * t && live.iter().all(|&s| s < rows));
+        // SAFETY: the assertion bounds every pointer below.
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); Z]; ROWS];
+            for &s in live {
+                let xp = tile.x.as_ptr().add(s * d + k);
+                let y: [__m512; Z] = std::array::from_fn(|z| _mm512_loadu_ps(tile.dy.as_ptr().add(s * n + o0 + 16 * z)));
+                for (i, a) in acc.iter_mut().enumerate() {
+                    let v = _mm512_set1_ps(*xp.add(i));
+                    for z in 0..Z {
+                        a[z] = _mm512_fmadd_ps(v, y[z], a[z]);
+                    }
+                }
+            }
+            for (i, a) in acc.iter().enumerate() {
+                for (z, &v) in a.iter().enumerate() {
+                    _mm512_storeu_ps(acc_out.as_mut_ptr().add(i * t + 16 * z), v);
+                }
+            }
+        }
+        t
     }
 }
 
