@@ -347,13 +347,102 @@ impl Dense {
     }
 }
 
+/// The acting pass's layer for AVX-512, with explicit vectors: [`Dense::forward`]'s
+/// arithmetic (each output the bias plus `x[k]·W[k]` for the non-zero inputs in order, a
+/// multiply then an add, no fused multiply-add), so the same bits, but with up to 256
+/// outputs held in registers while the non-zero inputs' rows stream past, and the non-zero
+/// inputs listed first without a branch. (LLVM kept `Dense::forward`'s outputs in memory,
+/// loading and storing them once per four rows.)
+#[cfg(target_arch = "x86_64")]
+mod wide {
+    use super::Dense;
+    use std::arch::x86_64::*;
+
+    /// `out[..d_out] = x·W + b` (ReLU'd when `relu`), `live` room for `d_in` indices.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub fn forward(l: &Dense, x: &[f32], out: &mut [f32], relu: bool, live: &mut [u32]) {
+        let (d, n) = (l.d_in, l.d_out);
+        assert!(x.len() >= d && out.len() >= n && live.len() >= d && l.w.len() == d * n && l.b.len() == n);
+        let mut count = 0;
+        for (k, &v) in x[..d].iter().enumerate() {
+            live[count] = k as u32;
+            count += (v != 0.0) as usize;
+        }
+        let live = &live[..count];
+        let mut o0 = 0;
+        while n - o0 >= 16 {
+            let left = n - o0;
+            // SAFETY: the assertion above and `o0 + 16·Z <= n` bound every access.
+            o0 += unsafe {
+                if left >= 256 {
+                    tile::<16>(l, x, live, o0, out, relu)
+                } else if left >= 128 {
+                    tile::<8>(l, x, live, o0, out, relu)
+                } else if left >= 64 {
+                    tile::<4>(l, x, live, o0, out, relu)
+                } else if left >= 32 {
+                    tile::<2>(l, x, live, o0, out, relu)
+                } else {
+                    tile::<1>(l, x, live, o0, out, relu)
+                }
+            };
+        }
+        for o in o0..n {
+            let mut v = l.b[o];
+            for &k in live {
+                v += x[k as usize] * l.w[k as usize * n + o];
+            }
+            out[o] = if relu { v.max(0.0) } else { v };
+        }
+    }
+
+    /// Outputs `o0..o0 + 16·Z`. Returns `16·Z`.
+    ///
+    /// # Safety
+    /// `o0 + 16·Z <= d_out`, every `live` index below `d_in <= x.len()`, `out.len() >= d_out`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile<const Z: usize>(l: &Dense, x: &[f32], live: &[u32], o0: usize, out: &mut [f32], relu: bool) -> usize {
+        let n = l.d_out;
+        // SAFETY: per the function's contract.
+        unsafe {
+            let mut acc: [__m512; Z] = std::array::from_fn(|z| _mm512_loadu_ps(l.b.as_ptr().add(o0 + 16 * z)));
+            let wp = l.w.as_ptr().add(o0);
+            for &k in live {
+                let k = k as usize;
+                let v = _mm512_set1_ps(*x.get_unchecked(k));
+                let row = wp.add(k * n);
+                for (z, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_add_ps(*a, _mm512_mul_ps(v, _mm512_loadu_ps(row.add(16 * z))));
+                }
+            }
+            for (z, a) in acc.iter().enumerate() {
+                let a = if relu { _mm512_max_ps(*a, _mm512_setzero_ps()) } else { *a };
+                _mm512_storeu_ps(out.as_mut_ptr().add(o0 + 16 * z), a);
+            }
+        }
+        16 * Z
+    }
+}
+
 /// Runs a lane on the first `n` entries of `a`, leaving its output in `a`, and returns the
 /// output's length. A function, not a closure, so that it is inlined into every kernel and
 /// compiled with its features.
 #[inline(always)]
-fn run_lane(layers: &[Dense], mut n: usize, relu_last: bool, a: &mut Vec<f32>, b: &mut Vec<f32>) -> usize {
+fn run_lane<const WIDE: bool>(layers: &[Dense], mut n: usize, relu_last: bool, a: &mut Vec<f32>, b: &mut Vec<f32>, live: &mut [u32]) -> usize {
     for (k, l) in layers.iter().enumerate() {
-        l.forward(&a[..n], b, relu_last || k + 1 < layers.len());
+        let relu = relu_last || k + 1 < layers.len();
+        #[cfg(target_arch = "x86_64")]
+        if WIDE {
+            // SAFETY: `WIDE` runs only under `q_values_avx512`, where the CPU has AVX-512F.
+            unsafe { wide::forward(l, &a[..n], b, relu, live) };
+            n = l.d_out;
+            std::mem::swap(a, b);
+            continue;
+        }
+        let _ = &live;
+        l.forward(&a[..n], b, relu);
         n = l.d_out;
         std::mem::swap(a, b);
     }
@@ -418,49 +507,51 @@ impl FastNet {
             Kernel::Avx512 if kernel.available() => unsafe { self.q_values_avx512(s) },
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 if kernel.available() => unsafe { self.q_values_avx2(s) },
-            _ => self.q_values_portable(s),
+            _ => self.q_values_portable::<false>(s),
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn q_values_avx512(&self, s: &State) -> [f32; ACTIONS] {
-        self.q_values_portable(s)
+        self.q_values_portable::<true>(s)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn q_values_avx2(&self, s: &State) -> [f32; ACTIONS] {
-        self.q_values_portable(s)
+        self.q_values_portable::<false>(s)
     }
 
     /// The pass itself, inlined into each kernel so each is compiled for its features.
+    /// `WIDE`: the layers run by [`wide::forward`] (AVX-512), else by [`Dense::forward`].
     #[inline(always)]
-    fn q_values_portable(&self, s: &State) -> [f32; ACTIONS] {
-        // Two scratch buffers the layers ping-pong between, and the concatenation of the
-        // three lanes' outputs.
+    fn q_values_portable<const WIDE: bool>(&self, s: &State) -> [f32; ACTIONS] {
+        // Two scratch buffers the layers ping-pong between, the concatenation of the three
+        // lanes' outputs, and room for the list of a layer's non-zero inputs.
         let mut a = vec![0.0f32; self.width];
         let mut b = vec![0.0f32; self.width];
         let mut cat = vec![0.0f32; self.width];
+        let mut live = vec![0u32; if WIDE { self.width } else { 0 }];
         for (x, &g) in a.iter_mut().zip(&s.crop) {
             *x = g as f32 / 255.0;
         }
-        let mut m = run_lane(&self.lanes[0], CROP_CELLS, true, &mut a, &mut b);
+        let mut m = run_lane::<WIDE>(&self.lanes[0], CROP_CELLS, true, &mut a, &mut b, &mut live);
         cat[..m].copy_from_slice(&a[..m]);
         a[..ACTIONS].fill(0.0);
         a[s.shot as usize % ACTIONS] = 1.0;
-        let n = run_lane(&self.lanes[1], ACTIONS, true, &mut a, &mut b);
+        let n = run_lane::<WIDE>(&self.lanes[1], ACTIONS, true, &mut a, &mut b, &mut live);
         cat[m..m + n].copy_from_slice(&a[..n]);
         m += n;
         let width = self.lanes[2].first().map_or(1, |l| l.d_in);
         for (x, v) in a.iter_mut().zip(s.count_inputs(width)) {
             *x = v;
         }
-        let n = run_lane(&self.lanes[2], width, true, &mut a, &mut b);
+        let n = run_lane::<WIDE>(&self.lanes[2], width, true, &mut a, &mut b, &mut live);
         cat[m..m + n].copy_from_slice(&a[..n]);
         m += n;
         std::mem::swap(&mut a, &mut cat);
-        run_lane(&self.lanes[3], m, false, &mut a, &mut b);
+        run_lane::<WIDE>(&self.lanes[3], m, false, &mut a, &mut b, &mut live);
         [a[0], a[1], a[2], a[3]]
     }
 }
