@@ -73,6 +73,25 @@ pub struct Fused {
     moments: [Vec<Moments>; 4],
     /// Adam steps taken.
     pub time: u32,
+    /// Buffers kept from one update to the next, for their memory only: every update
+    /// rewrites what it reads of them. (Allocating and zeroing them anew was a tenth of an
+    /// update of 256.)
+    scratch: Scratch,
+}
+
+/// The update's buffers (see [`Fused`]).
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    /// The target network's pass on the next states.
+    next: Pass,
+    /// θ's pass on the states.
+    pass: Pass,
+    /// The gradient through the joint lane: the Q-values', then the concatenation's.
+    grad: Vec<f32>,
+    /// The gradient through a map, shot or count lane.
+    lane: Vec<f32>,
+    /// The other half of either's ping-pong.
+    spare: Vec<f32>,
 }
 
 /// Magic bytes of a fused optimiser state.
@@ -91,6 +110,7 @@ const fn padding(wide: bool) -> usize {
 }
 
 /// A batch's activations of every layer of every lane, row-major `[rows, width]`.
+#[derive(Clone, Debug, Default)]
 struct Pass {
     /// `inputs[lane]`: the lane's input.
     inputs: [Vec<f32>; 4],
@@ -102,7 +122,7 @@ impl Fused {
     /// A learner starting from `net`'s weights with Adam's moments at zero.
     pub fn new(net: FastNet) -> Fused {
         let moments = std::array::from_fn(|k| net.lanes[k].iter().map(Moments::zeros).collect());
-        Fused { net, moments, time: 0 }
+        Fused { net, moments, time: 0, scratch: Scratch::default() }
     }
 
     /// Adam's state as bytes: the magic, the step count, then every layer's first and second
@@ -191,8 +211,9 @@ impl Fused {
         }
         // Targets: the round's weights on the next states of the steps that did not end their
         // episode (the others' target is R alone).
-        let next = forward::<WIDE>(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2));
-        let q_next = next.outputs[3].last().expect("a joint lane");
+        let mut sc = std::mem::take(&mut self.scratch);
+        forward::<WIDE>(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2), &mut sc.next);
+        let q_next = sc.next.outputs[3].last().expect("a joint lane");
         let mut going_on = 0;
         let y: Vec<f32> = batch
             .iter()
@@ -207,12 +228,15 @@ impl Fused {
             .collect();
 
         // Forward pass of θ, keeping every activation.
-        let pass = forward::<WIDE>(&self.net, batch.iter().map(|t| &t.s));
+        forward::<WIDE>(&self.net, batch.iter().map(|t| &t.s), &mut sc.pass);
+        let pass = &sc.pass;
         let rows = pass.inputs[0].len() / CROP_CELLS;
         let q = pass.outputs[3].last().expect("a joint lane");
 
         // The loss and its gradient with respect to the Q-values: only Q(s, a) has one.
-        let mut dq = vec![0.0f32; rows * ACTIONS];
+        let dq = &mut sc.grad;
+        dq.clear();
+        dq.resize(rows * ACTIONS, 0.0);
         let mut loss = 0.0f32;
         for (k, t) in batch.iter().enumerate() {
             let i = k * ACTIONS + t.a as usize % ACTIONS;
@@ -232,49 +256,45 @@ impl Fused {
         // Backward through the joint lane, then the three lanes from their slice of the
         // concatenation's gradient.
         let cat_width = self.net.lanes[3][0].d_in;
-        let cat_grad = backward_lane::<WIDE>(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], dq, rows, true, &step);
+        backward_lane::<WIDE>(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], &mut sc.grad, &mut sc.spare, rows, true, &step);
+        let cat_grad = &sc.grad;
         let mut at = 0;
         for lane in 0..3 {
             let width = self.net.lanes[lane].last().map_or(0, |l| l.d_out);
             let out = pass.outputs[lane].last().expect("a lane with layers");
-            let mut dy = vec![0.0f32; rows * width];
+            let dy = &mut sc.lane;
+            dy.resize(rows * width, 0.0);
             for s in 0..rows {
                 for o in 0..width {
                     // The lane's last ReLU.
-                    if out[s * width + o] > 0.0 {
-                        dy[s * width + o] = cat_grad[s * cat_width + at + o];
-                    }
+                    dy[s * width + o] = if out[s * width + o] > 0.0 { cat_grad[s * cat_width + at + o] } else { 0.0 };
                 }
             }
-            backward_lane::<WIDE>(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], dy, rows, false, &step);
+            backward_lane::<WIDE>(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], &mut sc.lane, &mut sc.spare, rows, false, &step);
             at += width;
         }
+        self.scratch = sc;
         loss
     }
 }
-
-/// `g / 255` for every grey level `g`, the map lane's input (a table: the division per cell
-/// was a few per cent of an update).
-static GREY: [f32; 256] = {
-    let mut t = [0.0f32; 256];
-    let mut g = 0;
-    while g < 256 {
-        t[g] = g as f32 / 255.0;
-        g += 1;
-    }
-    t
-};
 
 /// The network's inputs for `states`, padded with zero rows to a multiple of `block`:
 /// map (grey / 255), shot (one-hot), count (the count, then the motion) — as
 /// [`crate::net::encode`].
 #[inline(always)]
-fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>, block: usize) -> [Vec<f32>; 3] {
+fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>, block: usize, [map, shot, count]: [&mut Vec<f32>; 3]) {
     let count_width = net.lanes[2].first().map_or(1, |l| l.d_in);
-    let (mut map, mut shot, mut count) = (vec![], vec![], vec![]);
+    map.clear();
+    shot.clear();
+    count.clear();
     let mut rows = 0usize;
     for s in states {
-        map.extend(s.crop.iter().map(|&g| GREY[g as usize]));
+        // Into a slice of known length, which LLVM vectorises (an `extend` it did not).
+        let at = map.len();
+        map.resize(at + CROP_CELLS, 0.0);
+        for (x, &g) in map[at..].iter_mut().zip(&s.crop) {
+            *x = g as f32 / 255.0;
+        }
         let mut one_hot = [0.0f32; ACTIONS];
         one_hot[s.shot as usize % ACTIONS] = 1.0;
         shot.extend(one_hot);
@@ -285,43 +305,43 @@ fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>, block: usi
     map.resize(padded * CROP_CELLS, 0.0);
     shot.resize(padded * ACTIONS, 0.0);
     count.resize(padded * count_width, 0.0);
-    [map, shot, count]
 }
 
-/// The forward pass of `net` on a batch, every activation kept.
+/// The forward pass of `net` on a batch into `pass`, every activation kept.
 #[inline(always)]
-fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a State>) -> Pass {
-    let [map, shot, count] = inputs(net, states, padding(WIDE));
+fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a State>, pass: &mut Pass) {
+    let [map, shot, count, _] = &mut pass.inputs;
+    inputs(net, states, padding(WIDE), [map, shot, count]);
     let rows = map.len() / CROP_CELLS;
-    let mut outputs: [Vec<Vec<f32>>; 4] = Default::default();
-    for (lane, x) in [&map, &shot, &count].into_iter().enumerate() {
-        outputs[lane] = forward_lane::<WIDE>(&net.lanes[lane], x, rows, true);
+    for lane in 0..3 {
+        forward_lane::<WIDE>(&net.lanes[lane], &pass.inputs[lane], rows, true, &mut pass.outputs[lane]);
     }
     // The concatenation of the three lanes' outputs, row by row.
     let widths: Vec<usize> = (0..3).map(|k| net.lanes[k].last().map_or(0, |l| l.d_out)).collect();
-    let mut cat = Vec::with_capacity(rows * widths.iter().sum::<usize>());
+    let cat = &mut pass.inputs[3];
+    cat.clear();
     for s in 0..rows {
         for lane in 0..3 {
             let w = widths[lane];
-            cat.extend_from_slice(&outputs[lane].last().expect("a lane with layers")[s * w..(s + 1) * w]);
+            cat.extend_from_slice(&pass.outputs[lane].last().expect("a lane with layers")[s * w..(s + 1) * w]);
         }
     }
-    outputs[3] = forward_lane::<WIDE>(&net.lanes[3], &cat, rows, false);
-    Pass { inputs: [map, shot, count, cat], outputs }
+    forward_lane::<WIDE>(&net.lanes[3], &pass.inputs[3], rows, false, &mut pass.outputs[3]);
 }
 
-/// Every layer's output of a lane fed `x` (`rows` rows), ReLU after each but the last unless
-/// `relu_last`.
+/// Every layer's output of a lane fed `x` (`rows` rows) into `outs`, ReLU after each but the
+/// last unless `relu_last`.
 #[inline(always)]
-fn forward_lane<const WIDE: bool>(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool) -> Vec<Vec<f32>> {
-    let mut outs: Vec<Vec<f32>> = Vec::with_capacity(layers.len());
+fn forward_lane<const WIDE: bool>(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool, outs: &mut Vec<Vec<f32>>) {
+    outs.resize_with(layers.len(), Vec::new);
     for (k, l) in layers.iter().enumerate() {
-        let mut out = vec![0.0f32; rows * l.d_out];
-        let input = if k == 0 { x } else { &outs[k - 1] };
-        forward_layer::<WIDE>(l, input, rows, &mut out, relu_last || k + 1 < layers.len());
-        outs.push(out);
+        let (before, rest) = outs.split_at_mut(k);
+        let out = &mut rest[0];
+        // Every entry is written below: only a longer batch than the last zeroes memory.
+        out.resize(rows * l.d_out, 0.0);
+        let input = if k == 0 { x } else { &before[k - 1] };
+        forward_layer::<WIDE>(l, input, rows, out, relu_last || k + 1 < layers.len());
     }
-    outs
 }
 
 /// `out = x·W + b` for `rows` rows of `x` (`[rows, d_in]`, `rows` a multiple of
@@ -415,13 +435,13 @@ fn forward_tile<const T: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out:
 
 /// Backward through a lane whose layers saw `input` and gave `outputs`, from `dy`, the loss's
 /// gradient with respect to the last layer's output (already through its ReLU, if any).
-/// Takes Adam's `step` on each layer's parameters once their gradient is summed, and returns
-/// the gradient with respect to the lane's input when `want_input` (an empty vector
-/// otherwise: the map, shot and count lanes start at the network's inputs). Every gradient
-/// is that of the weights before the step.
+/// Takes Adam's `step` on each layer's parameters once their gradient is summed, and leaves
+/// in `dy` the gradient with respect to the lane's input when `want_input` (the map, shot and
+/// count lanes start at the network's inputs: they leave `dy` as it is). `spare` is room for
+/// the layers' gradients in turn. Every gradient is that of the weights before the step.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], mut dy: Vec<f32>, rows: usize, want_input: bool, step: &Step) -> Vec<f32> {
+fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], dy: &mut Vec<f32>, spare: &mut Vec<f32>, rows: usize, want_input: bool, step: &Step) {
     for k in (0..layers.len()).rev() {
         let x = if k == 0 { input } else { &outputs[k - 1] };
         let want_dx = k > 0 || want_input;
@@ -429,14 +449,15 @@ fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments]
             // Wᵀ before the step, for dx below.
             transpose(&layers[k], &mut moments[k].wt.w);
         }
-        grad_step::<WIDE>(&mut layers[k], x, &dy, rows, &mut moments[k], step);
+        grad_step::<WIDE>(&mut layers[k], x, dy, rows, &mut moments[k], step);
         if !want_dx {
-            return vec![];
+            return;
         }
         // dx = dy·Wᵀ is the forward pass of the transposed layer without a bias: the same
-        // kernel, vectors across the inputs.
-        let mut dx = vec![0.0f32; rows * layers[k].d_in];
-        forward_layer::<WIDE>(&moments[k].wt, &dy, rows, &mut dx, false);
+        // kernel, vectors across the inputs. It writes every entry.
+        let dx = &mut *spare;
+        dx.resize(rows * layers[k].d_in, 0.0);
+        forward_layer::<WIDE>(&moments[k].wt, dy, rows, dx, false);
         if k > 0 {
             // The previous layer's ReLU.
             for (g, &a) in dx.iter_mut().zip(x) {
@@ -445,9 +466,8 @@ fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments]
                 }
             }
         }
-        dy = dx;
+        std::mem::swap(dy, spare);
     }
-    dy
 }
 
 /// The gradients `gb = Σ_s dy[s]` and `gw[k] = Σ_s x[s][k]·dy[s]` (the rows summed in order;
@@ -470,12 +490,12 @@ fn grad_step<const WIDE: bool>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize
         // Tiles of 8 inputs by 32 or 16 outputs; what is left (the narrow lanes, the
         // Q-values, a remainder of inputs) takes the portable tiles below.
         let mut acc = [0.0f32; wide::ROWS * 48];
-        let mut live = Vec::with_capacity(rows);
+        let mut live = vec![0; rows];
         while d - k >= wide::ROWS && n >= 16 {
             // The rows whose 8 inputs from `k` are not all zero, listed once for all the
             // output tiles: the others add nothing (crops are mostly empty space).
-            live.clear();
-            live.extend((0..rows).filter(|&s| x[s * d + k..][..wide::ROWS].iter().any(|&v| v != 0.0)));
+            // SAFETY: as in `forward_layer`.
+            unsafe { wide::live_rows(x, rows, d, k, &mut live) };
             let mut o0 = 0;
             while n - o0 >= 16 {
                 // SAFETY: as in `forward_layer`.
@@ -658,6 +678,23 @@ mod wide {
             }
         }
         t
+    }
+
+    /// Into `live`, the rows `s < rows` whose 8 inputs `x[s][k..k + 8]` are not all zero, in
+    /// order (listed without a branch: which rows are zero is unpredictable).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub fn live_rows(x: &[f32], rows: usize, d: usize, k: usize, live: &mut Vec<usize>) {
+        assert!(k + ROWS <= d && rows * d <= x.len());
+        live.resize(rows, 0);
+        let mut count = 0;
+        for s in 0..rows {
+            // SAFETY: the assertion bounds the 8 floats read.
+            let nonzero = unsafe { _mm512_cmpneq_ps_mask(_mm512_maskz_loadu_ps(0xff, x.as_ptr().add(s * d + k)), _mm512_setzero_ps()) } != 0;
+            live[count] = s;
+            count += nonzero as usize;
+        }
+        live.truncate(count);
     }
 
     /// The weights' gradient `Σ_s x[s][k + i]·dy[s][o0..o0 + 16·Z]` for the 8 inputs from
