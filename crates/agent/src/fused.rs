@@ -321,9 +321,8 @@ fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a
     let cat = &mut pass.inputs[3];
     cat.clear();
     for s in 0..rows {
-        for lane in 0..3 {
-            let w = widths[lane];
-            cat.extend_from_slice(&pass.outputs[lane].last().expect("a lane with layers")[s * w..(s + 1) * w]);
+        for (out, &w) in pass.outputs[..3].iter().zip(&widths) {
+            cat.extend_from_slice(&out.last().expect("a lane with layers")[s * w..(s + 1) * w]);
         }
     }
     forward_lane::<WIDE>(&net.lanes[3], &pass.inputs[3], rows, false, &mut pass.outputs[3]);

@@ -388,12 +388,12 @@ mod wide {
                 }
             };
         }
-        for o in o0..n {
+        for (o, y) in out[..n].iter_mut().enumerate().skip(o0) {
             let mut v = l.b[o];
             for &k in live {
                 v += x[k as usize] * l.w[k as usize * n + o];
             }
-            out[o] = if relu { v.max(0.0) } else { v };
+            *y = if relu { v.max(0.0) } else { v };
         }
     }
 
