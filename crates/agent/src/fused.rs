@@ -807,10 +807,18 @@ mod tests {
         }
     }
 
+    /// On the default network and on one whose widths are not multiples of the tiles (the
+    /// remainders take the narrower kernels).
     #[test]
     fn every_kernel_gives_the_same_bits() {
-        let cfg = AgentConfig { motion_state: true, ..AgentConfig::default() };
-        let shape = NetShape::of(&cfg);
+        let odd = AgentConfig { map_hidden: vec![100, 37], shot_hidden: vec![20], joint_hidden: vec![50, 19], ..AgentConfig::default() };
+        for cfg in [AgentConfig { motion_state: true, ..AgentConfig::default() }, odd] {
+            same_bits_on(&cfg);
+        }
+    }
+
+    fn same_bits_on(cfg: &AgentConfig) {
+        let shape = NetShape::of(cfg);
         let start = Fused::new(FastNet::of(&QNet::new(&shape, 5, &infer_device())));
         let target = FastNet::of(&QNet::new(&shape, 6, &infer_device()));
         let mut runs = vec![];
@@ -819,7 +827,7 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(2);
             let mut losses = vec![];
             for n in [32, 5, 32] {
-                losses.push(f.update_with(&batch(&mut rng, n), &target, cfg.gamma, cfg.huber_delta, &adam_of(&cfg), kernel).to_bits());
+                losses.push(f.update_with(&batch(&mut rng, n), &target, cfg.gamma, cfg.huber_delta, &adam_of(cfg), kernel).to_bits());
             }
             runs.push((kernel, losses, f.optimizer_bytes(), f.net.lanes.iter().flatten().flat_map(|l| l.w.iter().chain(&l.b).map(|x| x.to_bits())).collect::<Vec<_>>()));
         }

@@ -641,7 +641,9 @@ mod tests {
     #[test]
     fn every_kernel_gives_the_same_bits() {
         let dev = Device::flex();
-        for shape in both_shapes() {
+        // And widths that are not multiples of the vector tiles.
+        let odd = AgentConfig { map_hidden: vec![300, 37], shot_hidden: vec![20], joint_hidden: vec![50, 19], ..AgentConfig::default() };
+        for shape in both_shapes().into_iter().chain([NetShape::of(&odd)]) {
             let net = QNet::new(&shape, 5, &dev);
             let fast = FastNet::of(&net);
             let mut rng = ChaCha8Rng::seed_from_u64(2);
