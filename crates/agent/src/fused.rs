@@ -19,8 +19,9 @@
 //! inputs' — are one kernel: a tile of outputs for a block of rows held in registers while
 //! the inputs stream past, each product added by a fused multiply-add; Adam takes each weight
 //! tile as soon as its gradient is summed. With AVX-512 the blocks are 8 rows by up to 48
-//! outputs, written with `std::arch` vectors ([`wide`]); elsewhere 4 rows by up to 16, plain
-//! arrays that LLVM vectorises.
+//! outputs, with AVX2 4 rows by up to 24, both written with `std::arch` vectors (the
+//! `vector_kernels` macro); the x86-64 baseline (and any other architecture) runs 4 rows by
+//! up to 16 in plain arrays.
 //!
 //! **Invariant:** every kernel gives the same bits. Vectors run across outputs, never along a
 //! sum, so each output is summed in input order whatever the vector width; and a fused
@@ -101,8 +102,14 @@ const MAGIC: &[u8; 8] = b"CDADAM01";
 /// samples.
 const BLOCK: usize = 4;
 
-/// Rows per block of the AVX-512 kernels ([`wide`]).
+/// Rows per block of the AVX-512 kernels.
 const WIDE_ROWS: usize = 8;
+
+/// The kernels an update runs (the const parameter `V`): the portable tiles alone, or the
+/// AVX2 or AVX-512 vector kernels before them.
+const BASE: u8 = 0;
+const AVX2: u8 = 1;
+const AVX512: u8 = 2;
 
 /// Rows every buffer is padded to a multiple of (with rows whose gradient is zero).
 const fn padding(wide: bool) -> usize {
@@ -182,29 +189,27 @@ impl Fused {
             Kernel::Avx512 if kernel.available() => unsafe { self.update_avx512(batch, target, gamma, delta, adam) },
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 if kernel.available() && std::arch::is_x86_feature_detected!("fma") => unsafe { self.update_avx2(batch, target, gamma, delta, adam) },
-            _ => self.update_portable::<false>(batch, target, gamma, delta, adam),
+            _ => self.update_portable::<BASE>(batch, target, gamma, delta, adam),
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn update_avx512(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
-        self.update_portable::<true>(batch, target, gamma, delta, adam)
+        self.update_portable::<AVX512>(batch, target, gamma, delta, adam)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn update_avx2(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
-        self.update_portable::<false>(batch, target, gamma, delta, adam)
+        self.update_portable::<AVX2>(batch, target, gamma, delta, adam)
     }
 
     /// The update itself, inlined into each kernel so each is compiled for its features.
-    /// `WIDE`: the AVX-512 kernels of [`wide`], blocks of 8 rows by up to 48 outputs for 32
-    /// vector registers of 16 floats; else 4 rows by up to 16 outputs, for 16 registers of 8
-    /// (AVX2). The tiles change the speed only: each output is summed in the same order
-    /// whatever its tile.
+    /// `V`: which kernels ([`BASE`], [`AVX2`], [`AVX512`]; see `vector_kernels`). The tiles
+    /// change the speed only: each output is summed in the same order whatever its tile.
     #[inline(always)]
-    fn update_portable<const WIDE: bool>(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
+    fn update_portable<const V: u8>(&mut self, batch: &[Transition], target: &FastNet, gamma: f32, delta: f32, adam: &Adam) -> f32 {
         let n = batch.len();
         if n == 0 {
             return 0.0;
@@ -212,7 +217,7 @@ impl Fused {
         // Targets: the round's weights on the next states of the steps that did not end their
         // episode (the others' target is R alone).
         let mut sc = std::mem::take(&mut self.scratch);
-        forward::<WIDE>(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2), &mut sc.next);
+        forward::<V>(target, batch.iter().filter(|t| !t.done).map(|t| &t.s2), &mut sc.next);
         let q_next = sc.next.outputs[3].last().expect("a joint lane");
         let mut going_on = 0;
         let y: Vec<f32> = batch
@@ -228,7 +233,7 @@ impl Fused {
             .collect();
 
         // Forward pass of θ, keeping every activation.
-        forward::<WIDE>(&self.net, batch.iter().map(|t| &t.s), &mut sc.pass);
+        forward::<V>(&self.net, batch.iter().map(|t| &t.s), &mut sc.pass);
         let pass = &sc.pass;
         let rows = pass.inputs[0].len() / CROP_CELLS;
         let q = pass.outputs[3].last().expect("a joint lane");
@@ -256,7 +261,7 @@ impl Fused {
         // Backward through the joint lane, then the three lanes from their slice of the
         // concatenation's gradient.
         let cat_width = self.net.lanes[3][0].d_in;
-        backward_lane::<WIDE>(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], &mut sc.grad, &mut sc.spare, rows, true, &step);
+        backward_lane::<V>(&mut self.net.lanes[3], &mut self.moments[3], &pass.inputs[3], &pass.outputs[3], &mut sc.grad, &mut sc.spare, rows, true, &step);
         let cat_grad = &sc.grad;
         let mut at = 0;
         for lane in 0..3 {
@@ -270,7 +275,7 @@ impl Fused {
                     dy[s * width + o] = if out[s * width + o] > 0.0 { cat_grad[s * cat_width + at + o] } else { 0.0 };
                 }
             }
-            backward_lane::<WIDE>(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], &mut sc.lane, &mut sc.spare, rows, false, &step);
+            backward_lane::<V>(&mut self.net.lanes[lane], &mut self.moments[lane], &pass.inputs[lane], &pass.outputs[lane], &mut sc.lane, &mut sc.spare, rows, false, &step);
             at += width;
         }
         self.scratch = sc;
@@ -309,12 +314,12 @@ fn inputs<'a>(net: &FastNet, states: impl Iterator<Item = &'a State>, block: usi
 
 /// The forward pass of `net` on a batch into `pass`, every activation kept.
 #[inline(always)]
-fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a State>, pass: &mut Pass) {
+fn forward<'a, const V: u8>(net: &FastNet, states: impl Iterator<Item = &'a State>, pass: &mut Pass) {
     let [map, shot, count, _] = &mut pass.inputs;
-    inputs(net, states, padding(WIDE), [map, shot, count]);
+    inputs(net, states, padding(V == AVX512), [map, shot, count]);
     let rows = map.len() / CROP_CELLS;
     for lane in 0..3 {
-        forward_lane::<WIDE>(&net.lanes[lane], &pass.inputs[lane], rows, true, &mut pass.outputs[lane]);
+        forward_lane::<V>(&net.lanes[lane], &pass.inputs[lane], rows, true, &mut pass.outputs[lane]);
     }
     // The concatenation of the three lanes' outputs, row by row.
     let widths: Vec<usize> = (0..3).map(|k| net.lanes[k].last().map_or(0, |l| l.d_out)).collect();
@@ -325,13 +330,13 @@ fn forward<'a, const WIDE: bool>(net: &FastNet, states: impl Iterator<Item = &'a
             cat.extend_from_slice(&out.last().expect("a lane with layers")[s * w..(s + 1) * w]);
         }
     }
-    forward_lane::<WIDE>(&net.lanes[3], &pass.inputs[3], rows, false, &mut pass.outputs[3]);
+    forward_lane::<V>(&net.lanes[3], &pass.inputs[3], rows, false, &mut pass.outputs[3]);
 }
 
 /// Every layer's output of a lane fed `x` (`rows` rows) into `outs`, ReLU after each but the
 /// last unless `relu_last`.
 #[inline(always)]
-fn forward_lane<const WIDE: bool>(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool, outs: &mut Vec<Vec<f32>>) {
+fn forward_lane<const V: u8>(layers: &[Dense], x: &[f32], rows: usize, relu_last: bool, outs: &mut Vec<Vec<f32>>) {
     outs.resize_with(layers.len(), Vec::new);
     for (k, l) in layers.iter().enumerate() {
         let (before, rest) = outs.split_at_mut(k);
@@ -339,54 +344,25 @@ fn forward_lane<const WIDE: bool>(layers: &[Dense], x: &[f32], rows: usize, relu
         // Every entry is written below: only a longer batch than the last zeroes memory.
         out.resize(rows * l.d_out, 0.0);
         let input = if k == 0 { x } else { &before[k - 1] };
-        forward_layer::<WIDE>(l, input, rows, out, relu_last || k + 1 < layers.len());
+        forward_layer::<V>(l, input, rows, out, relu_last || k + 1 < layers.len());
     }
 }
 
 /// `out = x·W + b` for `rows` rows of `x` (`[rows, d_in]`, `rows` a multiple of
-/// `padding(WIDE)`), ReLU'd when `relu`. Each output is the bias plus the products in input
+/// `padding(V == AVX512)`), ReLU'd when `relu`. Each output is the bias plus the products in input
 /// order. (Skipping the inputs that are zero in all of a block's rows made the update of
 /// `cinedrone bench agent` a third slower: the branch is unpredictable.)
 #[inline(always)]
-fn forward_layer<const WIDE: bool>(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
+fn forward_layer<const V: u8>(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
     let n = l.d_out;
+    // SAFETY: the vector kernels run only under `update_avx512` and `update_avx2`, where the
+    // CPU has their features.
     #[cfg(target_arch = "x86_64")]
-    if WIDE {
-        // The outputs from `narrow` on take the portable tiles, and the ReLU after them.
-        let mut narrow = n;
-        for s0 in (0..rows).step_by(wide::ROWS) {
-            let mut o0 = 0;
-            while o0 < n {
-                let left = n - o0;
-                // SAFETY: `WIDE` kernels run only under `update_avx512`, where the CPU has
-                // AVX-512F.
-                o0 += unsafe {
-                    if left >= 48 {
-                        wide::forward_tile::<3>(l, x, s0, o0, out, relu)
-                    } else if left >= 32 {
-                        wide::forward_tile::<2>(l, x, s0, o0, out, relu)
-                    } else if left >= 16 {
-                        wide::forward_tile::<1>(l, x, s0, o0, out, relu)
-                    } else {
-                        narrow = narrow.min(o0);
-                        // The narrow layers (the count and shot lanes, the Q-values) take
-                        // the portable tiles, block by block.
-                        let mut t = 0;
-                        for s in (s0..s0 + wide::ROWS).step_by(BLOCK) {
-                            t = if left >= 4 { forward_tile::<4>(l, x, s, o0, out) } else { forward_tile::<1>(l, x, s, o0, out) };
-                        }
-                        t
-                    }
-                };
-            }
-        }
-        if relu && narrow < n {
-            for row in out[..rows * n].chunks_exact_mut(n) {
-                for v in row[narrow..].iter_mut() {
-                    *v = v.max(0.0);
-                }
-            }
-        }
+    if V == AVX512 {
+        unsafe { avx512::layer(l, x, rows, out, relu) };
+        return;
+    } else if V == AVX2 {
+        unsafe { avx2::layer(l, x, rows, out, relu) };
         return;
     }
     for s0 in (0..rows).step_by(BLOCK) {
@@ -440,7 +416,7 @@ fn forward_tile<const T: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out:
 /// the layers' gradients in turn. Every gradient is that of the weights before the step.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], dy: &mut Vec<f32>, spare: &mut Vec<f32>, rows: usize, want_input: bool, step: &Step) {
+fn backward_lane<const V: u8>(layers: &mut [Dense], moments: &mut [Moments], input: &[f32], outputs: &[Vec<f32>], dy: &mut Vec<f32>, spare: &mut Vec<f32>, rows: usize, want_input: bool, step: &Step) {
     for k in (0..layers.len()).rev() {
         let x = if k == 0 { input } else { &outputs[k - 1] };
         let want_dx = k > 0 || want_input;
@@ -448,7 +424,7 @@ fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments]
             // Wᵀ before the step, for dx below.
             transpose(&layers[k], &mut moments[k].wt.w);
         }
-        grad_step::<WIDE>(&mut layers[k], x, dy, rows, &mut moments[k], step);
+        grad_step::<V>(&mut layers[k], x, dy, rows, &mut moments[k], step);
         if !want_dx {
             return;
         }
@@ -456,7 +432,7 @@ fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments]
         // kernel, vectors across the inputs. It writes every entry.
         let dx = &mut *spare;
         dx.resize(rows * layers[k].d_in, 0.0);
-        forward_layer::<WIDE>(&moments[k].wt, dy, rows, dx, false);
+        forward_layer::<V>(&moments[k].wt, dy, rows, dx, false);
         if k > 0 {
             // The previous layer's ReLU.
             for (g, &a) in dx.iter_mut().zip(x) {
@@ -473,7 +449,7 @@ fn backward_lane<const WIDE: bool>(layers: &mut [Dense], moments: &mut [Moments]
 /// a row whose inputs are zero adds nothing and is skipped), each tile of `gw` taken by Adam's
 /// `step` as soon as it is summed.
 #[inline(always)]
-fn grad_step<const WIDE: bool>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments, step: &Step) {
+fn grad_step<const V: u8>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize, m: &mut Moments, step: &Step) {
     let (d, n) = (l.d_in, l.d_out);
     m.gb.fill(0.0);
     for s in 0..rows {
@@ -484,48 +460,14 @@ fn grad_step<const WIDE: bool>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize
     step.apply(&mut l.b, &m.gb, &mut m.mb, &mut m.vb);
     let mut tile = Tile { x, dy, rows, d, n, w: &mut l.w, m: &mut m.mw, v: &mut m.vw, step };
     let mut k = 0;
+    // The vector kernels take the blocks of inputs they can; what is left (the narrow lanes,
+    // the Q-values, a remainder of inputs) takes the portable tiles below.
+    // SAFETY: as in `forward_layer`.
     #[cfg(target_arch = "x86_64")]
-    if WIDE {
-        // Tiles of 8 inputs by 32 or 16 outputs; what is left (the narrow lanes, the
-        // Q-values, a remainder of inputs) takes the portable tiles below.
-        let mut acc = [0.0f32; wide::ROWS * 48];
-        let mut live = vec![0; rows];
-        while d - k >= wide::ROWS && n >= 16 {
-            // The rows whose 8 inputs from `k` are not all zero, listed once for all the
-            // output tiles: the others add nothing (crops are mostly empty space).
-            // SAFETY: as in `forward_layer`.
-            unsafe { wide::live_rows(x, rows, d, k, &mut live) };
-            let mut o0 = 0;
-            while n - o0 >= 16 {
-                // SAFETY: as in `forward_layer`.
-                let t = unsafe {
-                    if n - o0 >= 48 {
-                        wide::grad_tile::<3>(&tile, &live, k, o0, &mut acc)
-                    } else if n - o0 >= 32 {
-                        wide::grad_tile::<2>(&tile, &live, k, o0, &mut acc)
-                    } else {
-                        wide::grad_tile::<1>(&tile, &live, k, o0, &mut acc)
-                    }
-                };
-                for (i, g) in acc[..wide::ROWS * t].chunks_exact(t).enumerate() {
-                    let at = (k + i) * n + o0;
-                    step.apply(&mut tile.w[at..][..t], g, &mut tile.m[at..][..t], &mut tile.v[at..][..t]);
-                }
-                o0 += t;
-            }
-            while o0 < n {
-                let t = if n - o0 >= 4 { 4 } else { 1 };
-                for i in 0..wide::ROWS {
-                    if t == 4 {
-                        tile.run::<1, 4>(k + i, o0);
-                    } else {
-                        tile.run::<1, 1>(k + i, o0);
-                    }
-                }
-                o0 += t;
-            }
-            k += wide::ROWS;
-        }
+    if V == AVX512 {
+        k = unsafe { avx512::grad_layer(&mut tile, step) };
+    } else if V == AVX2 {
+        k = unsafe { avx2::grad_layer(&mut tile, step) };
     }
     while k < d {
         let ks = if d - k >= 4 { 4 } else { 1 };
@@ -533,11 +475,9 @@ fn grad_step<const WIDE: bool>(l: &mut Dense, x: &[f32], dy: &[f32], rows: usize
         while o0 < n {
             let left = n - o0;
             o0 += match (ks, left) {
-                (4, 64..) if WIDE => tile.run::<4, 64>(k, o0),
                 (4, 16..) => tile.run::<4, 16>(k, o0),
                 (4, 4..) => tile.run::<4, 4>(k, o0),
                 (4, _) => tile.run::<4, 1>(k, o0),
-                (_, 64..) if WIDE => tile.run::<1, 64>(k, o0),
                 (_, 16..) => tile.run::<1, 16>(k, o0),
                 (_, 4..) => tile.run::<1, 4>(k, o0),
                 _ => tile.run::<1, 1>(k, o0),
@@ -621,111 +561,212 @@ fn transpose(l: &Dense, wt: &mut [f32]) {
     }
 }
 
-/// The AVX-512 kernels: blocks of 8 rows (8 samples, or 8 inputs for the weights' gradient)
-/// by 16 or 32 outputs in registers, written with explicit vector types because LLVM did not
-/// vectorise 8-row blocks of arrays (it did 4-row ones, the portable kernels above). Each
-/// output is still summed in the portable kernels' order, by the same fused multiply-adds,
-/// so they give the same bits.
+/// The vector kernels, written with explicit `std::arch` vectors because LLVM did not
+/// vectorise 8-row blocks of plain arrays. `avx512`: blocks of 8 rows (8 samples, or 8 inputs
+/// for the weights' gradient) by 16, 32 or 48 outputs, for 32 registers of 16 floats;
+/// `avx2`: blocks of 4 by 8, 16 or 24, for 16 registers of 8. Each output is still summed
+/// in the portable kernels' order, by the same fused multiply-adds, so all give the same
+/// bits; what they leave (narrow layers, remainders) they hand to the portable tiles.
 #[cfg(target_arch = "x86_64")]
-mod wide {
-    use super::Tile;
-    use crate::net::Dense;
-    use std::arch::x86_64::*;
+macro_rules! vector_kernels {
+    ($module:ident, $feature:literal, $rows:expr, $lanes:expr, $fwd_z:expr, $grad_z:expr, $vec:ty, $load:ident, $store:ident, $set1:ident, $fmadd:ident, $max:ident, $zero:ident) => {
+        mod $module {
+            use super::{BLOCK, Step, Tile};
+            use crate::net::Dense;
+            use std::arch::x86_64::*;
 
-    /// Rows per block.
-    pub const ROWS: usize = super::WIDE_ROWS;
+            /// Rows per block.
+            pub const ROWS: usize = $rows;
+            /// Floats per vector.
+            const L: usize = $lanes;
+            /// The widest tiles, in vectors, of the forward and the gradient kernels (2 or
+            /// 3: the accumulators, a row of weights and a broadcast must fit the registers).
+            const FWD_Z: usize = $fwd_z;
+            const GRAD_Z: usize = $grad_z;
 
-    /// `out = x·W + b` for rows `s0..s0 + 8` and outputs `o0..o0 + 16·Z`, the products added
-    /// in input order, ReLU'd when `relu`. Returns `16·Z`.
-    #[target_feature(enable = "avx512f")]
-    #[inline]
-    pub fn forward_tile<const Z: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out: &mut [f32], relu: bool) -> usize {
-        let (d, n, t) = (l.d_in, l.d_out, 16 * Z);
-        assert!(o0 + t <= n && (s0 + ROWS) * d <= x.len() && (s0 + ROWS - 1) * n + o0 + t <= out.len() && l.w.len() == d * n && l.b.len() == n);
-        // SAFETY: the assertion bounds every pointer below.
-        unsafe {
-            let mut acc = [[_mm512_setzero_ps(); Z]; ROWS];
-            for z in 0..Z {
-                let b = _mm512_loadu_ps(l.b.as_ptr().add(o0 + 16 * z));
-                for a in acc.iter_mut() {
-                    a[z] = b;
+            /// `out = x·W + b` for `rows` rows (a multiple of `ROWS`), ReLU'd when `relu`.
+            #[target_feature(enable = $feature)]
+            pub fn layer(l: &Dense, x: &[f32], rows: usize, out: &mut [f32], relu: bool) {
+                let n = l.d_out;
+                // The outputs from `narrow` on take the portable tiles, and the ReLU after
+                // them.
+                let mut narrow = n;
+                for s0 in (0..rows).step_by(ROWS) {
+                    let mut o0 = 0;
+                    while o0 < n {
+                        let left = n - o0;
+                        o0 += if FWD_Z >= 3 && left >= 3 * L {
+                            tile::<3>(l, x, s0, o0, out, relu)
+                        } else if left >= 2 * L {
+                            tile::<2>(l, x, s0, o0, out, relu)
+                        } else if left >= L {
+                            tile::<1>(l, x, s0, o0, out, relu)
+                        } else {
+                            // The narrow layers (the count and shot lanes, the Q-values).
+                            narrow = narrow.min(o0);
+                            let mut t = 0;
+                            for s in (s0..s0 + ROWS).step_by(BLOCK) {
+                                t = if left >= 4 { super::forward_tile::<4>(l, x, s, o0, out) } else { super::forward_tile::<1>(l, x, s, o0, out) };
+                            }
+                            t
+                        };
+                    }
+                }
+                if relu && narrow < n {
+                    for row in out[..rows * n].chunks_exact_mut(n) {
+                        for v in row[narrow..].iter_mut() {
+                            *v = v.max(0.0);
+                        }
+                    }
                 }
             }
-            let (xp, wp) = (x.as_ptr().add(s0 * d), l.w.as_ptr().add(o0));
-            for k in 0..d {
-                let w: [__m512; Z] = std::array::from_fn(|z| _mm512_loadu_ps(wp.add(k * n + 16 * z)));
-                for (r, a) in acc.iter_mut().enumerate() {
-                    let v = _mm512_set1_ps(*xp.add(r * d + k));
+
+            /// Outputs `o0..o0 + L·Z` of rows `s0..s0 + ROWS`, the products added in input
+            /// order, ReLU'd when `relu`. Returns `L·Z`.
+            #[target_feature(enable = $feature)]
+            #[inline]
+            fn tile<const Z: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out: &mut [f32], relu: bool) -> usize {
+                let (d, n, t) = (l.d_in, l.d_out, L * Z);
+                assert!(o0 + t <= n && (s0 + ROWS) * d <= x.len() && (s0 + ROWS - 1) * n + o0 + t <= out.len() && l.w.len() == d * n && l.b.len() == n);
+                // SAFETY: the assertion bounds every pointer below.
+                unsafe {
+                    let mut acc = [[$zero(); Z]; ROWS];
                     for z in 0..Z {
-                        a[z] = _mm512_fmadd_ps(v, w[z], a[z]);
+                        let b = $load(l.b.as_ptr().add(o0 + L * z));
+                        for a in acc.iter_mut() {
+                            a[z] = b;
+                        }
+                    }
+                    let (xp, wp) = (x.as_ptr().add(s0 * d), l.w.as_ptr().add(o0));
+                    for k in 0..d {
+                        let w: [$vec; Z] = std::array::from_fn(|z| $load(wp.add(k * n + L * z)));
+                        for (r, a) in acc.iter_mut().enumerate() {
+                            let v = $set1(*xp.add(r * d + k));
+                            for z in 0..Z {
+                                a[z] = $fmadd(v, w[z], a[z]);
+                            }
+                        }
+                    }
+                    if relu {
+                        // `max(a, 0)` is 0 where `a` is NaN, like `f32::max`; the sign of a
+                        // zero output never reaches a later sum (a zero input adds nothing).
+                        for a in acc.iter_mut() {
+                            for v in a.iter_mut() {
+                                *v = $max(*v, $zero());
+                            }
+                        }
+                    }
+                    for (r, a) in acc.iter().enumerate() {
+                        for (z, &v) in a.iter().enumerate() {
+                            $store(out.as_mut_ptr().add((s0 + r) * n + o0 + L * z), v);
+                        }
                     }
                 }
+                t
             }
-            if relu {
-                // `max(a, 0)` is 0 where `a` is NaN, like `f32::max`; the sign of a zero
-                // output never reaches a later sum (a zero input adds nothing).
-                for a in acc.iter_mut() {
-                    for v in a.iter_mut() {
-                        *v = _mm512_max_ps(*v, _mm512_setzero_ps());
-                    }
-                }
-            }
-            for (r, a) in acc.iter().enumerate() {
-                for (z, &v) in a.iter().enumerate() {
-                    _mm512_storeu_ps(out.as_mut_ptr().add((s0 + r) * n + o0 + 16 * z), v);
-                }
-            }
-        }
-        t
-    }
 
-    /// Into `live`, the rows `s < rows` whose 8 inputs `x[s][k..k + 8]` are not all zero, in
-    /// order (listed without a branch: which rows are zero is unpredictable).
-    #[target_feature(enable = "avx512f")]
-    #[inline]
-    pub fn live_rows(x: &[f32], rows: usize, d: usize, k: usize, live: &mut Vec<usize>) {
-        assert!(k + ROWS <= d && rows * d <= x.len());
-        live.resize(rows, 0);
-        let mut count = 0;
-        for s in 0..rows {
-            // SAFETY: the assertion bounds the 8 floats read.
-            let nonzero = unsafe { _mm512_cmpneq_ps_mask(_mm512_maskz_loadu_ps(0xff, x.as_ptr().add(s * d + k)), _mm512_setzero_ps()) } != 0;
-            live[count] = s;
-            count += nonzero as usize;
-        }
-        live.truncate(count);
-    }
+            /// The weights' gradient and Adam's step for the inputs `0..k` of `tile`'s
+            /// layer, in blocks of `ROWS` inputs; returns `k`, where the portable tiles take
+            /// over (0 for a layer narrower than a vector).
+            #[target_feature(enable = $feature)]
+            pub fn grad_layer(tile: &mut Tile, step: &Step) -> usize {
+                let (rows, d, n) = (tile.rows, tile.d, tile.n);
+                if n < L {
+                    return 0;
+                }
+                let mut acc = [0.0f32; ROWS * 3 * L];
+                let mut live = vec![0; rows];
+                let mut k = 0;
+                while d - k >= ROWS {
+                    // The rows whose inputs `k..k + ROWS` are not all zero, listed once for
+                    // all the output tiles: the others add nothing (crops are mostly empty
+                    // space).
+                    live_rows(tile.x, rows, d, k, &mut live);
+                    let mut o0 = 0;
+                    while n - o0 >= L {
+                        let t = if GRAD_Z >= 3 && n - o0 >= 3 * L {
+                            grad_tile::<3>(tile, &live, k, o0, &mut acc)
+                        } else if n - o0 >= 2 * L {
+                            grad_tile::<2>(tile, &live, k, o0, &mut acc)
+                        } else {
+                            grad_tile::<1>(tile, &live, k, o0, &mut acc)
+                        };
+                        for (i, g) in acc[..ROWS * t].chunks_exact(t).enumerate() {
+                            let at = (k + i) * n + o0;
+                            step.apply(&mut tile.w[at..][..t], g, &mut tile.m[at..][..t], &mut tile.v[at..][..t]);
+                        }
+                        o0 += t;
+                    }
+                    while o0 < n {
+                        let t = if n - o0 >= 4 { 4 } else { 1 };
+                        for i in 0..ROWS {
+                            if t == 4 {
+                                tile.run::<1, 4>(k + i, o0);
+                            } else {
+                                tile.run::<1, 1>(k + i, o0);
+                            }
+                        }
+                        o0 += t;
+                    }
+                    k += ROWS;
+                }
+                k
+            }
 
-    /// The weights' gradient `Σ_s x[s][k + i]·dy[s][o0..o0 + 16·Z]` for the 8 inputs from
-    /// `k`, summed over the rows `live` in order (the rows left out must have those 8 inputs
-    /// zero: they add nothing), written row by row into `acc[..8 · 16·Z]`. Returns `16·Z`.
-    #[target_feature(enable = "avx512f")]
-    #[inline]
-    pub fn grad_tile<const Z: usize>(tile: &Tile, live: &[usize], k: usize, o0: usize, acc_out: &mut [f32]) -> usize {
-        let (d, n, t, rows) = (tile.d, tile.n, 16 * Z, tile.rows);
-        assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len() && acc_out.len() >= ROWS * t && live.iter().all(|&s| s < rows));
-        // SAFETY: the assertion bounds every pointer below.
-        unsafe {
-            let mut acc = [[_mm512_setzero_ps(); Z]; ROWS];
-            for &s in live {
-                let xp = tile.x.as_ptr().add(s * d + k);
-                let y: [__m512; Z] = std::array::from_fn(|z| _mm512_loadu_ps(tile.dy.as_ptr().add(s * n + o0 + 16 * z)));
-                for (i, a) in acc.iter_mut().enumerate() {
-                    let v = _mm512_set1_ps(*xp.add(i));
-                    for z in 0..Z {
-                        a[z] = _mm512_fmadd_ps(v, y[z], a[z]);
+            /// Into `live`, the rows `s < rows` whose inputs `x[s][k..k + ROWS]` are not all
+            /// zero, in order (listed without a branch: which rows are zero is
+            /// unpredictable).
+            #[target_feature(enable = $feature)]
+            #[inline]
+            fn live_rows(x: &[f32], rows: usize, d: usize, k: usize, live: &mut Vec<usize>) {
+                live.resize(rows, 0);
+                let mut count = 0;
+                for s in 0..rows {
+                    let nonzero = x[s * d + k..][..ROWS].iter().fold(false, |a, &v| a | (v != 0.0));
+                    live[count] = s;
+                    count += nonzero as usize;
+                }
+                live.truncate(count);
+            }
+
+            /// The weights' gradient `Σ_s x[s][k + i]·dy[s][o0..o0 + L·Z]` for the `ROWS`
+            /// inputs from `k`, summed over the rows `live` in order (the rows left out must
+            /// have those inputs zero: they add nothing), written row by row into
+            /// `acc[..ROWS · L·Z]`. Returns `L·Z`.
+            #[target_feature(enable = $feature)]
+            #[inline]
+            fn grad_tile<const Z: usize>(tile: &Tile, live: &[usize], k: usize, o0: usize, acc_out: &mut [f32]) -> usize {
+                let (d, n, t, rows) = (tile.d, tile.n, L * Z, tile.rows);
+                assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len() && acc_out.len() >= ROWS * t && live.iter().all(|&s| s < rows));
+                // SAFETY: the assertion bounds every pointer below.
+                unsafe {
+                    let mut acc = [[$zero(); Z]; ROWS];
+                    for &s in live {
+                        let xp = tile.x.as_ptr().add(s * d + k);
+                        let y: [$vec; Z] = std::array::from_fn(|z| $load(tile.dy.as_ptr().add(s * n + o0 + L * z)));
+                        for (i, a) in acc.iter_mut().enumerate() {
+                            let v = $set1(*xp.add(i));
+                            for z in 0..Z {
+                                a[z] = $fmadd(v, y[z], a[z]);
+                            }
+                        }
+                    }
+                    for (i, a) in acc.iter().enumerate() {
+                        for (z, &v) in a.iter().enumerate() {
+                            $store(acc_out.as_mut_ptr().add(i * t + L * z), v);
+                        }
                     }
                 }
-            }
-            for (i, a) in acc.iter().enumerate() {
-                for (z, &v) in a.iter().enumerate() {
-                    _mm512_storeu_ps(acc_out.as_mut_ptr().add(i * t + 16 * z), v);
-                }
+                t
             }
         }
-        t
-    }
+    };
 }
+
+#[cfg(target_arch = "x86_64")]
+vector_kernels!(avx512, "avx512f", super::WIDE_ROWS, 16, 3, 3, __m512, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_max_ps, _mm512_setzero_ps);
+#[cfg(target_arch = "x86_64")]
+vector_kernels!(avx2, "avx2,fma", super::BLOCK, 8, 2, 3, __m256, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_max_ps, _mm256_setzero_ps);
 
 /// One Adam step's constants (burn's `AdaptiveMomentum`).
 struct Step {
