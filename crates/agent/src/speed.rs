@@ -7,9 +7,10 @@ use cinedrone_world::CROP_CELLS;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{LearnerKind, TrainConfig};
+use crate::config::{AgentConfig, LearnerKind, TrainConfig};
 use crate::dqn::{Dqn, Target, infer_device};
-use crate::net::{Kernel, NetShape, State};
+use crate::fused::{Adam, Fused};
+use crate::net::{FastNet, Kernel, NetShape, QNet, State};
 use crate::replay::Transition;
 
 /// Parameters of the default network.
@@ -60,6 +61,30 @@ pub fn update_time(learner: LearnerKind, batch: usize, iters: usize) -> Duration
             .map(|_| {
                 let t = Instant::now();
                 std::hint::black_box(dqn.update(&data, &target));
+                t.elapsed()
+            })
+            .collect(),
+    )
+}
+
+/// [`update_time`] of the fused learner with a chosen kernel (the baseline if the CPU lacks
+/// it): what the update costs on a CPU with fewer vector features than this one.
+pub fn fused_update_time_with(batch: usize, iters: usize, kernel: Kernel) -> Duration {
+    let _flush = crate::denormals::FlushDenormals::new(true);
+    let cfg = AgentConfig::default();
+    let mut f = Fused::new(FastNet::of(&QNet::new(&NetShape::of(&cfg), 1, &infer_device())));
+    let target = f.net.clone();
+    let adam = Adam { lr: cfg.learning_rate as f32, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, epsilon: cfg.adam_epsilon };
+    let data = random_transitions(batch, 2);
+    let mut run = || f.update_with(&data, &target, cfg.gamma, cfg.huber_delta, &adam, kernel);
+    for _ in 0..10 {
+        run();
+    }
+    median(
+        (0..iters.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                std::hint::black_box(run());
                 t.elapsed()
             })
             .collect(),

@@ -115,7 +115,7 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
 }
 
 /// The DQN's speed on one thread: one minibatch update (batch 32 and 256) by each learner
-/// and one single-state forward pass: updates the median of 200 timed updates, forward
+/// (and by each vector kernel of the fused one) and one single-state forward pass: updates the median of 200 timed updates, forward
 /// passes the mean over 20,000 (one pass is too short to time alone).
 fn bench_agent() -> Result<()> {
     use cinedrone_agent::config::LearnerKind;
@@ -125,6 +125,11 @@ fn bench_agent() -> Result<()> {
     for batch in [32, 256] {
         for (learner, name) in [(LearnerKind::Fused, "fused, the default"), (LearnerKind::Burn, "burn Flex CPU backend")] {
             println!("update, batch {batch:<4} {:>10.3} ms  ({name})", speed::update_time(learner, batch, 200).as_secs_f64() * 1e3);
+        }
+        // The vector kernels a CPU with fewer features would run (the baseline's multiply-adds
+        // are libm calls: correct, far slower, not timed here).
+        for k in [Kernel::Avx2, Kernel::Avx512].into_iter().filter(|k| k.available()) {
+            println!("update, batch {batch:<4} {:>10.3} ms  (fused, {} kernel)", speed::fused_update_time_with(batch, 200, k).as_secs_f64() * 1e3, k.name());
         }
     }
     println!("forward, 1 state     {:>10.2} us  (burn)", speed::forward_time(20_000).as_secs_f64() * 1e6);
