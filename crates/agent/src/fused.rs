@@ -569,7 +569,7 @@ fn transpose(l: &Dense, wt: &mut [f32]) {
 /// bits; what they leave (narrow layers, remainders) they hand to the portable tiles.
 #[cfg(target_arch = "x86_64")]
 macro_rules! vector_kernels {
-    ($module:ident, $feature:literal, $rows:expr, $lanes:expr, $fwd_z:expr, $grad_z:expr, $vec:ty, $load:ident, $store:ident, $set1:ident, $fmadd:ident, $max:ident, $zero:ident) => {
+    ($module:ident, $feature:literal, $rows:expr, $lanes:expr, $fwd_z:expr, $grad_z:expr, $vec:ty, $load:ident, $store:ident, $set1:ident, $fmadd:ident, $max:ident, $zero:ident, $mul:ident, $add:ident, $sub:ident, $div:ident, $sqrt:ident) => {
         mod $module {
             use super::{BLOCK, Step, Tile};
             use crate::net::Dense;
@@ -674,7 +674,6 @@ macro_rules! vector_kernels {
                 if n < L {
                     return 0;
                 }
-                let mut acc = [0.0f32; ROWS * 3 * L];
                 let mut live = vec![0; rows];
                 let mut k = 0;
                 while d - k >= ROWS {
@@ -684,18 +683,13 @@ macro_rules! vector_kernels {
                     live_rows(tile.x, rows, d, k, &mut live);
                     let mut o0 = 0;
                     while n - o0 >= L {
-                        let t = if GRAD_Z >= 3 && n - o0 >= 3 * L {
-                            grad_tile::<3>(tile, &live, k, o0, &mut acc)
+                        o0 += if GRAD_Z >= 3 && n - o0 >= 3 * L {
+                            grad_tile::<3>(tile, &live, k, o0, step)
                         } else if n - o0 >= 2 * L {
-                            grad_tile::<2>(tile, &live, k, o0, &mut acc)
+                            grad_tile::<2>(tile, &live, k, o0, step)
                         } else {
-                            grad_tile::<1>(tile, &live, k, o0, &mut acc)
+                            grad_tile::<1>(tile, &live, k, o0, step)
                         };
-                        for (i, g) in acc[..ROWS * t].chunks_exact(t).enumerate() {
-                            let at = (k + i) * n + o0;
-                            step.apply(&mut tile.w[at..][..t], g, &mut tile.m[at..][..t], &mut tile.v[at..][..t]);
-                        }
-                        o0 += t;
                     }
                     while o0 < n {
                         let t = if n - o0 >= 4 { 4 } else { 1 };
@@ -731,13 +725,15 @@ macro_rules! vector_kernels {
 
             /// The weights' gradient `Σ_s x[s][k + i]·dy[s][o0..o0 + L·Z]` for the `ROWS`
             /// inputs from `k`, summed over the rows `live` in order (the rows left out must
-            /// have those inputs zero: they add nothing), written row by row into
-            /// `acc[..ROWS · L·Z]`. Returns `L·Z`.
+            /// have those inputs zero: they add nothing), then Adam's `step` on those weights
+            /// from the registers: [`Step::apply`]'s operations one for one (a multiply and
+            /// an add stay two roundings). Returns `L·Z`.
             #[target_feature(enable = $feature)]
             #[inline]
-            fn grad_tile<const Z: usize>(tile: &Tile, live: &[usize], k: usize, o0: usize, acc_out: &mut [f32]) -> usize {
+            fn grad_tile<const Z: usize>(tile: &mut Tile, live: &[usize], k: usize, o0: usize, step: &Step) -> usize {
                 let (d, n, t, rows) = (tile.d, tile.n, L * Z, tile.rows);
-                assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len() && acc_out.len() >= ROWS * t && live.iter().all(|&s| s < rows));
+                assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len() && live.iter().all(|&s| s < rows));
+                assert!(tile.w.len() >= d * n && tile.m.len() >= d * n && tile.v.len() >= d * n);
                 // SAFETY: the assertion bounds every pointer below.
                 unsafe {
                     let mut acc = [[$zero(); Z]; ROWS];
@@ -751,9 +747,18 @@ macro_rules! vector_kernels {
                             }
                         }
                     }
+                    let (b1, b2, f1, f2) = ($set1(step.b1), $set1(step.b2), $set1(step.f1), $set1(step.f2));
+                    let (scale, eps, lr) = ($set1(step.scale), $set1(step.eps), $set1(step.lr));
+                    let (wp, mp, vp) = (tile.w.as_mut_ptr(), tile.m.as_mut_ptr(), tile.v.as_mut_ptr());
                     for (i, a) in acc.iter().enumerate() {
-                        for (z, &v) in a.iter().enumerate() {
-                            $store(acc_out.as_mut_ptr().add(i * t + L * z), v);
+                        for (z, &g) in a.iter().enumerate() {
+                            let at = (k + i) * n + o0 + L * z;
+                            let m = $add($mul($load(mp.add(at)), b1), $mul(g, f1));
+                            let v = $add($mul($load(vp.add(at)), b2), $mul($mul(g, g), f2));
+                            let w = $sub($load(wp.add(at)), $mul($div($mul(m, scale), $add($sqrt(v), eps)), lr));
+                            $store(mp.add(at), m);
+                            $store(vp.add(at), v);
+                            $store(wp.add(at), w);
                         }
                     }
                 }
@@ -764,9 +769,9 @@ macro_rules! vector_kernels {
 }
 
 #[cfg(target_arch = "x86_64")]
-vector_kernels!(avx512, "avx512f", super::WIDE_ROWS, 16, 3, 3, __m512, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_max_ps, _mm512_setzero_ps);
+vector_kernels!(avx512, "avx512f", super::WIDE_ROWS, 16, 3, 3, __m512, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_max_ps, _mm512_setzero_ps, _mm512_mul_ps, _mm512_add_ps, _mm512_sub_ps, _mm512_div_ps, _mm512_sqrt_ps);
 #[cfg(target_arch = "x86_64")]
-vector_kernels!(avx2, "avx2,fma", super::BLOCK, 8, 2, 3, __m256, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_max_ps, _mm256_setzero_ps);
+vector_kernels!(avx2, "avx2,fma", super::BLOCK, 8, 2, 3, __m256, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_max_ps, _mm256_setzero_ps, _mm256_mul_ps, _mm256_add_ps, _mm256_sub_ps, _mm256_div_ps, _mm256_sqrt_ps);
 
 /// One Adam step's constants (burn's `AdaptiveMomentum`).
 struct Step {
