@@ -55,6 +55,8 @@ fn reproduce_smoke_writes_the_tables_and_caches_everything() {
     for name in ["Table I", "Table II", "Table III", "Optimality gap", "Fig. 6", "<svg", "data:image/png;base64,"] {
         assert!(html.contains(name), "index.html lacks {name}");
     }
+    // The summary rows' markdown bold is HTML, not asterisks.
+    assert!(html.contains("<strong>") && !html.contains("**"), "index.html shows markdown markers");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("## Table I") && md.contains("## Table III"));
     // The second run finds everything in the cache.

@@ -135,11 +135,40 @@ fn md_to_html(md: &str) -> String {
         let tag = if i == 0 { "th" } else { "td" };
         out.push_str("<tr>");
         for cell in line.trim_matches('|').split('|') {
-            let _ = write!(out, "<{tag}>{}</{tag}>", html_escape(cell.trim()));
+            let _ = write!(out, "<{tag}>{}</{tag}>", md_inline(cell.trim()));
         }
         out.push_str("</tr>");
     }
     out.push_str("</table>");
+    out
+}
+
+/// A markdown cell or title as HTML: escaped, with its `**bold**` and `` `code` `` spans as
+/// `<strong>` and `<code>` (the summary rows are bold; unconverted, the page showed the
+/// asterisks). A span left open is closed at the end, so the HTML stays well formed.
+fn md_inline(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut bold = false;
+    for (i, part) in html_escape(s).split("**").enumerate() {
+        if i > 0 {
+            out.push_str(if bold { "</strong>" } else { "<strong>" });
+            bold = !bold;
+        }
+        let mut code = false;
+        for (j, piece) in part.split('`').enumerate() {
+            if j > 0 {
+                out.push_str(if code { "</code>" } else { "<code>" });
+                code = !code;
+            }
+            out.push_str(piece);
+        }
+        if code {
+            out.push_str("</code>");
+        }
+    }
+    if bold {
+        out.push_str("</strong>");
+    }
     out
 }
 
@@ -189,7 +218,7 @@ pub fn report(p: &Plan, results: &Results, wall_s: f64) -> Result<(String, Strin
         html_escape(&intro)
     );
     for (title, body) in &sections {
-        let _ = write!(html, "<h2>{}</h2>{}", html_escape(title), md_to_html(body));
+        let _ = write!(html, "<h2>{}</h2>{}", md_inline(title), md_to_html(body));
     }
     let _ = write!(html, "<h2>Fig. 6: reward curves</h2><p>Mean reward per step, {} episodes a point.</p>{}", p.scale.curve_bin, curves_svg(&fig6.reward_curves)?);
     html.push_str("<h2>Maps with trajectories</h2>");
@@ -207,4 +236,19 @@ pub fn report(p: &Plan, results: &Results, wall_s: f64) -> Result<(String, Strin
     }
     html.push_str("</body></html>\n");
     Ok((md, html))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn markdown_cells_become_html_without_their_markers() {
+        let html = md_to_html("| policy | share |\n|---|---|\n| **generalist s1** | mean `90.1 %` <b> |\n| **open | x |");
+        assert!(html.contains("<td><strong>generalist s1</strong></td>"), "{html}");
+        assert!(html.contains("<td>mean <code>90.1 %</code> &lt;b&gt;</td>"), "{html}");
+        // A span left open is closed in its cell.
+        assert!(html.contains("<td><strong>open</strong></td>"), "{html}");
+        assert!(!html.contains('*') && !html.contains('`'), "{html}");
+    }
 }
