@@ -351,23 +351,43 @@ impl Dense {
 /// arithmetic (each output the bias plus `x[k]·W[k]` for the non-zero inputs in order, a
 /// multiply then an add, no fused multiply-add), so the same bits, but with up to 256
 /// outputs held in registers while the non-zero inputs' rows stream past, and the non-zero
-/// inputs listed first without a branch. (LLVM kept `Dense::forward`'s outputs in memory,
+/// inputs listed first, 16 at a time by a vector compress. (LLVM kept `Dense::forward`'s outputs in memory,
 /// loading and storing them once per four rows.)
 #[cfg(target_arch = "x86_64")]
 mod wide {
     use super::Dense;
     use std::arch::x86_64::*;
 
-    /// `out[..d_out] = x·W + b` (ReLU'd when `relu`), `live` room for `d_in` indices.
+    /// Room [`forward`] needs in `live` beyond the layer's inputs.
+    pub const LIVE_SLACK: usize = 16;
+
+    /// `out[..d_out] = x·W + b` (ReLU'd when `relu`), `live` room for `d_in + LIVE_SLACK`
+    /// indices.
     #[target_feature(enable = "avx512f")]
     #[inline]
     pub fn forward(l: &Dense, x: &[f32], out: &mut [f32], relu: bool, live: &mut [u32]) {
         let (d, n) = (l.d_in, l.d_out);
-        assert!(x.len() >= d && out.len() >= n && live.len() >= d && l.w.len() == d * n && l.b.len() == n);
+        assert!(x.len() >= d && out.len() >= n && live.len() >= d + LIVE_SLACK && l.w.len() == d * n && l.b.len() == n);
+        // The non-zero inputs' indices, 16 inputs at a time: a compare, then the indices
+        // where it holds packed to the front of a vector and stored at the list's end (the
+        // lanes after them are overwritten by the next store, or lie in the slack). A
+        // scalar loop was a fifth of the pass: each store waited on the last count.
         let mut count = 0;
-        for (k, &v) in x[..d].iter().enumerate() {
-            live[count] = k as u32;
-            count += (v != 0.0) as usize;
+        let mut k0 = 0;
+        // SAFETY: the assertion bounds the loads (masked to the inputs) and the stores
+        // (`count <= k0 < d`, so `count + 16 <= d + LIVE_SLACK`).
+        unsafe {
+            let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+            while k0 < d {
+                let lanes: u16 = if d - k0 >= 16 { u16::MAX } else { (1u16 << (d - k0)) - 1 };
+                let v = _mm512_maskz_loadu_ps(lanes, x.as_ptr().add(k0));
+                // Not-equal is true for NaN, as `v != 0.0` is.
+                let nonzero = _mm512_cmpneq_ps_mask(v, _mm512_setzero_ps()) & lanes;
+                let idx = _mm512_add_epi32(iota, _mm512_set1_epi32(k0 as i32));
+                _mm512_storeu_si512(live.as_mut_ptr().add(count).cast(), _mm512_maskz_compress_epi32(nonzero, idx));
+                count += nonzero.count_ones() as usize;
+                k0 += 16;
+            }
         }
         let live = &live[..count];
         let mut o0 = 0;
@@ -532,7 +552,10 @@ impl FastNet {
         let mut a = vec![0.0f32; self.width];
         let mut b = vec![0.0f32; self.width];
         let mut cat = vec![0.0f32; self.width];
-        let mut live = vec![0u32; if WIDE { self.width } else { 0 }];
+        #[cfg(target_arch = "x86_64")]
+        let mut live = vec![0u32; if WIDE { self.width + wide::LIVE_SLACK } else { 0 }];
+        #[cfg(not(target_arch = "x86_64"))]
+        let mut live: Vec<u32> = vec![];
         for (x, &g) in a.iter_mut().zip(&s.crop) {
             *x = g as f32 / 255.0;
         }
