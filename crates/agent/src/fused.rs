@@ -683,12 +683,15 @@ macro_rules! vector_kernels {
                     live_rows(tile.x, rows, d, k, &mut live);
                     let mut o0 = 0;
                     while n - o0 >= L {
-                        o0 += if GRAD_Z >= 3 && n - o0 >= 3 * L {
-                            grad_tile::<3>(tile, &live, k, o0, step)
-                        } else if n - o0 >= 2 * L {
-                            grad_tile::<2>(tile, &live, k, o0, step)
-                        } else {
-                            grad_tile::<1>(tile, &live, k, o0, step)
+                        // SAFETY: `live_rows` lists rows below `rows` only.
+                        o0 += unsafe {
+                            if GRAD_Z >= 3 && n - o0 >= 3 * L {
+                                grad_tile::<3>(tile, &live, k, o0, step)
+                            } else if n - o0 >= 2 * L {
+                                grad_tile::<2>(tile, &live, k, o0, step)
+                            } else {
+                                grad_tile::<1>(tile, &live, k, o0, step)
+                            }
                         };
                     }
                     while o0 < n {
@@ -728,13 +731,17 @@ macro_rules! vector_kernels {
             /// have those inputs zero: they add nothing), then Adam's `step` on those weights
             /// from the registers: [`Step::apply`]'s operations one for one (a multiply and
             /// an add stay two roundings). Returns `L·Z`.
+            ///
+            /// # Safety
+            /// Every row in `live` is below `tile.rows` (what `live_rows` lists; checking it
+            /// here would walk the list once per output tile).
             #[target_feature(enable = $feature)]
             #[inline]
-            fn grad_tile<const Z: usize>(tile: &mut Tile, live: &[usize], k: usize, o0: usize, step: &Step) -> usize {
+            unsafe fn grad_tile<const Z: usize>(tile: &mut Tile, live: &[usize], k: usize, o0: usize, step: &Step) -> usize {
                 let (d, n, t, rows) = (tile.d, tile.n, L * Z, tile.rows);
-                assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len() && live.iter().all(|&s| s < rows));
+                assert!(k + ROWS <= d && o0 + t <= n && rows * d <= tile.x.len() && rows * n <= tile.dy.len());
                 assert!(tile.w.len() >= d * n && tile.m.len() >= d * n && tile.v.len() >= d * n);
-                // SAFETY: the assertion bounds every pointer below.
+                // SAFETY: the assertions and the contract on `live` bound every pointer below.
                 unsafe {
                     let mut acc = [[$zero(); Z]; ROWS];
                     for &s in live {
