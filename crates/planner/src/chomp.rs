@@ -32,6 +32,7 @@
 //! distance ahead. The distance field is read with its measured error against the exact
 //! geometry subtracted.
 
+use std::cell::RefCell;
 use std::sync::Arc;
 
 use cinedrone_world::distance::DF_OVERSTATEMENT;
@@ -236,12 +237,46 @@ pub struct Problem<'a> {
     /// Body clearance at `start` (the value of [`Problem::body_clearance`]): the first
     /// segment's lower end in every evaluation's exact early-exit bounds.
     start_clearance: f64,
+    /// The field readings of the last evaluation (buffers kept between evaluations).
+    lookups: RefCell<Lookups>,
+}
+
+/// A line of sight from a waypoint to the forecast actor (see [`Problem::sight_line`]).
+#[derive(Clone, Copy, Debug)]
+struct Sight {
+    /// Actor centre minus waypoint, its length and direction.
+    dvec: DVec3,
+    len: f64,
+    e: DVec3,
+    /// The sampled fraction of `dvec`, 1 − gap/len, and its length, len − gap.
+    shrink: f64,
+    seg: f64,
+    /// The sampled part's midpoint.
+    mid: DVec3,
+}
+
+/// One evaluation's field readings, in the order [`Problem::evaluate`] takes them.
+#[derive(Default)]
+struct Lookups {
+    /// The field's distance at each free waypoint.
+    df_at: Vec<f64>,
+    /// Each waypoint's line of sight and the index of its midpoint in `mids`, if it has one.
+    lines: Vec<Option<(Sight, usize)>>,
+    mids: Vec<DVec3>,
+    df_mid: Vec<f64>,
+    /// Body clearance at each waypoint (from `df_at`), the early exits' upper ends.
+    ends: Vec<f64>,
+    /// The sub-steps, then the line-of-sight samples, that need the field, and its distance
+    /// and gradient there.
+    points: Vec<DVec3>,
+    d: Vec<f64>,
+    g: Vec<DVec3>,
 }
 
 impl<'a> Problem<'a> {
     /// The problem of planning `req` in `scene` with `cfg`.
     pub fn new(scene: &'a Scene<'a>, req: &'a PlanRequest<'a>, cfg: &'a ChompConfig) -> Self {
-        let mut problem = Problem { scene, req, cfg, before: req.pos - req.vel * req.dt, start: req.pos, start_clearance: 0.0 };
+        let mut problem = Problem { scene, req, cfg, before: req.pos - req.vel * req.dt, start: req.pos, start_clearance: 0.0, lookups: RefCell::default() };
         problem.start_clearance = problem.body_clearance_from(scene.df.distance(req.pos), req.pos);
         problem
     }
@@ -261,10 +296,11 @@ impl<'a> Problem<'a> {
         }
     }
 
-    /// Clearance of the drone's body at `p` and its gradient: distance to obstacles, the
-    /// ground or the map edge, whichever is nearest, minus the body radius.
-    fn body_clearance(&self, p: DVec3) -> (f64, DVec3) {
-        let (mut d, mut g) = self.scene.df.distance_and_gradient(p);
+    /// Clearance of the drone's body at `p` and its gradient, from the field's distance and
+    /// gradient there (`df`): distance to obstacles, the ground or the map edge, whichever is
+    /// nearest, minus the body radius.
+    fn body_clearance(&self, p: DVec3, df: (f64, DVec3)) -> (f64, DVec3) {
+        let (mut d, mut g) = df;
         // The field may overstate the exact clearance by up to DF_OVERSTATEMENT cells
         // (tested on every built-in world): plan against the worst case.
         d -= DF_OVERSTATEMENT * self.scene.map.cell();
@@ -306,48 +342,73 @@ impl<'a> Problem<'a> {
         if s > 0.0 { (s, delta / s) } else { (0.0, DVec3::ZERO) }
     }
 
-    /// Line-of-sight integral I from `p` to the actor centre `a` and its gradient wrt `p`;
-    /// `df_p` is the field's distance at `p`.
-    fn sight(&self, p: DVec3, df_p: f64, a: DVec3) -> (f64, DVec3) {
+    /// The line of sight from `p` to the actor centre `a`: `None` when it is shorter than the
+    /// gap (no integral), else its direction, length and the midpoint of its sampled part.
+    fn sight_line(&self, p: DVec3, a: DVec3) -> Option<Sight> {
         let gap = self.cfg.actor_gap_m;
         let dvec = a - p;
         let len = dvec.length();
         if len <= gap + 1e-9 {
-            return (0.0, DVec3::ZERO);
+            return None;
         }
-        let e = dvec / len;
         let shrink = 1.0 - gap / len;
-        // Early exits, exact: the interpolated field changes by at most √3 per metre (each
-        // voxel difference is at most one cell), so a sample that far clear of ε from a point
-        // whose distance is known costs nothing and has no gradient, and skipping it gives
-        // the same bits. The samples lie at most (1 − 1/m)/2 of the segment from its
-        // midpoint: if the midpoint is clear by that much, so is every sample.
+        Some(Sight { dvec, len, e: dvec / len, shrink, seg: len - gap, mid: p + dvec * (0.5 * shrink) })
+    }
+
+    /// The parameters τ of the samples of a line of sight that need the field, from the distances at its
+    /// start (`df_p`) and midpoint (`df_mid`). Early exits, exact: the interpolated field
+    /// changes by at most √3 per metre (each voxel difference is at most one cell), so a
+    /// sample that far clear of ε from a point whose distance is known costs nothing and has
+    /// no gradient, and skipping it gives the same bits. `None` when no sample does: the
+    /// samples lie at most (1 − 1/m)/2 of the segment from its midpoint, so if the midpoint
+    /// is clear by that much, so is every sample.
+    #[inline]
+    fn sight_samples(&self, line: &Sight, df_p: f64, df_mid: f64) -> Option<impl Iterator<Item = f64> + use<>> {
         let m = self.cfg.occ_samples as usize;
         let eps = self.cfg.epsilon_occ_m;
-        let seg = len - gap;
-        let mid = p + dvec * (0.5 * shrink);
-        let df_mid = self.scene.df.distance(mid);
+        let seg = line.seg;
         if df_mid >= eps + LIPSCHITZ * (0.5 * (1.0 - 1.0 / m as f64) * seg + BOUND_SLACK_M) {
-            return (0.0, DVec3::ZERO);
+            return None;
         }
-        let (mut csum, mut gsum) = (0.0, DVec3::ZERO);
-        for j in 0..m {
+        Some((0..m).filter_map(move |j| {
             let tau = (j as f64 + 0.5) / m as f64;
-            if df_p >= eps + LIPSCHITZ * (tau * seg + BOUND_SLACK_M) || df_mid >= eps + LIPSCHITZ * ((tau - 0.5).abs() * seg + BOUND_SLACK_M) {
-                continue;
-            }
-            let q = p + dvec * (tau * shrink);
-            let (d, gd) = self.scene.df.distance_and_gradient(q);
+            let clear = df_p >= eps + LIPSCHITZ * (tau * seg + BOUND_SLACK_M) || df_mid >= eps + LIPSCHITZ * ((tau - 0.5).abs() * seg + BOUND_SLACK_M);
+            (!clear).then_some(tau)
+        }))
+    }
+
+    /// Line-of-sight integral I along `line` and its gradient wrt its start, with the
+    /// field's distance and gradient at each sample [`Problem::sight_samples`] lists taken in
+    /// order from `looked`.
+    fn sight(&self, line: &Sight, df_p: f64, df_mid: f64, looked: &mut impl Iterator<Item = (f64, DVec3)>) -> (f64, DVec3) {
+        let Some(samples) = self.sight_samples(line, df_p, df_mid) else { return (0.0, DVec3::ZERO) };
+        let gap = self.cfg.actor_gap_m;
+        let m = self.cfg.occ_samples as usize;
+        let eps = self.cfg.epsilon_occ_m;
+        let Sight { len, e, seg, .. } = *line;
+        let (mut csum, mut gsum) = (0.0, DVec3::ZERO);
+        for tau in samples {
+            let (d, gd) = looked.next().expect("a lookup for every listed sample");
             let (c, dc) = clearance_cost(d, eps);
             csum += c;
             if dc != 0.0 {
                 // Jᵀ·v with J = (1 − τ·shrink)·I − τ·(gap/len)·e·eᵀ, the Jacobian of q wrt p.
                 let v = gd * dc;
-                gsum += v * (1.0 - tau * shrink) - e * (tau * gap / len * e.dot(v));
+                gsum += v * (1.0 - tau * line.shrink) - e * (tau * gap / len * e.dot(v));
             }
         }
         let cmean = csum / m as f64;
         (seg * cmean, -e * cmean + gsum * (seg / m as f64))
+    }
+
+    /// Whether sub-step `f` of a segment of length `len` needs the field, from the body
+    /// clearances at its ends: early exits as in [`Problem::sight_samples`] (body clearance is
+    /// as Lipschitz as the field), a sub-step clear of ε by the bound from either end costs
+    /// nothing and is skipped, with the same bits.
+    #[inline]
+    fn obs_needed(&self, d0: f64, d1: f64, f: f64, len: f64) -> bool {
+        let eps = self.cfg.epsilon_obs_m;
+        !(d0 >= eps + LIPSCHITZ * (f * len + BOUND_SLACK_M) || d1 >= eps + LIPSCHITZ * ((1.0 - f) * len + BOUND_SLACK_M))
     }
 
     /// J and, if `grad` is given, ∇J (one entry per free waypoint).
@@ -397,26 +458,77 @@ impl<'a> Problem<'a> {
         // more than beside a slow one, so the drone still flies down narrow streets.
         let beta = if cfg.braking_clearance { 1.0 / (2.0 * self.req.limits.max_accel * dt * dt) } else { 0.0 };
         let eps = cfg.epsilon_obs_m;
-        // The field's distance at every free waypoint, read once: the obstacle term's bounds
-        // and the line of sight from the same waypoint both use it.
-        let df_at: Vec<f64> = x.iter().map(|&p| self.scene.df.distance(p)).collect();
+        // Every field reading of the obstacle and occlusion terms, in three batches (the
+        // field reads batches four points at a time, with the scalar lookup's bits): the
+        // distance at every free waypoint, which the obstacle term's bounds and the line of
+        // sight from the same waypoint both use; the midpoint of every line of sight; then
+        // every sub-step and line-of-sight sample that the early exits, which need only the
+        // first two, do not skip. The costs are then summed in the order of the terms.
+        let mut look = self.lookups.borrow_mut();
+        let look = &mut *look;
+        let df = self.scene.df;
+        look.df_at.resize(n, 0.0);
+        df.distances(x, &mut look.df_at);
+        let occ = cfg.lambda_occ > 0.0;
+        look.lines.clear();
+        look.mids.clear();
+        if occ {
+            for k in 1..=n {
+                let line = self.sight_line(x[k - 1], self.req.actor[k]);
+                if let Some(l) = &line {
+                    look.mids.push(l.mid);
+                }
+                look.lines.push(line.map(|l| (l, look.mids.len() - 1)));
+            }
+        }
+        look.df_mid.resize(look.mids.len(), 0.0);
+        df.distances(&look.mids, &mut look.df_mid);
+        look.points.clear();
+        look.ends.clear();
+        let mut d0 = self.start_clearance;
+        for k in 1..=n as isize {
+            let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
+            let delta = p1 - p0;
+            let d1 = self.body_clearance_from(look.df_at[k as usize - 1], p1);
+            let len = delta.length();
+            for j in 1..=m {
+                let f = j as f64 / m as f64;
+                if self.obs_needed(d0, d1, f, len) {
+                    look.points.push(p0 + delta * f);
+                }
+            }
+            look.ends.push(d1);
+            d0 = d1;
+        }
+        let n_obs = look.points.len();
+        for (k, line) in look.lines.iter().enumerate() {
+            if let Some((line, mid)) = line
+                && let Some(samples) = self.sight_samples(line, look.df_at[k], look.df_mid[*mid])
+            {
+                let p = x[k];
+                look.points.extend(samples.map(|tau| p + line.dvec * (tau * line.shrink)));
+            }
+        }
+        look.d.resize(look.points.len(), 0.0);
+        look.g.resize(look.points.len(), DVec3::ZERO);
+        df.distances_and_gradients(&look.points, &mut look.d, &mut look.g);
+        // Obstacles.
+        let mut next = 0;
         let mut d0 = self.start_clearance;
         for k in 1..=n as isize {
             let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
             let delta = p1 - p0;
             let (s, ds) = self.speed_weight(delta);
             let (mut cmean, mut g0, mut g1) = (0.0, DVec3::ZERO, DVec3::ZERO);
-            // Early exits as in `sight`, from the body clearance at both ends of the segment
-            // (body clearance is as Lipschitz as the field): a sub-step clear of ε by the
-            // bound from either end costs nothing and is skipped, with the same bits.
-            let d1 = self.body_clearance_from(df_at[k as usize - 1], p1);
+            let d1 = look.ends[k as usize - 1];
             let len = delta.length();
             for j in 1..=m {
                 let f = j as f64 / m as f64;
-                if d0 >= eps + LIPSCHITZ * (f * len + BOUND_SLACK_M) || d1 >= eps + LIPSCHITZ * ((1.0 - f) * len + BOUND_SLACK_M) {
+                if !self.obs_needed(d0, d1, f, len) {
                     continue;
                 }
-                let (d, gd) = self.body_clearance(p0 + delta * f);
+                let (d, gd) = self.body_clearance(look.points[next], (look.d[next], look.g[next]));
+                next += 1;
                 let (c, dc) = clearance_cost(d, eps);
                 cmean += c / m as f64;
                 if dc != 0.0 {
@@ -433,7 +545,7 @@ impl<'a> Problem<'a> {
             let ahead = beta * len * len;
             if beta > 0.0 && len > 0.0 && d1 < eps + LIPSCHITZ * (ahead + BOUND_SLACK_M) {
                 let q = p1 + delta * (beta * len);
-                let (d, gd) = self.body_clearance(q);
+                let (d, gd) = self.body_clearance(q, df.distance_and_gradient(q));
                 let (c, dc) = clearance_cost(d, eps);
                 if c != 0.0 || dc != 0.0 {
                     // ∂q/∂p1 = I + J and ∂q/∂p0 = −J, J = β(‖Δ‖·I + ΔΔᵀ/‖Δ‖) (symmetric).
@@ -445,12 +557,18 @@ impl<'a> Problem<'a> {
                 }
             }
         }
+        debug_assert_eq!(next, n_obs);
         // Occlusion: line of sight from every waypoint to the forecast actor.
-        if cfg.lambda_occ > 0.0 {
+        if occ {
+            let mut looked = look.d[n_obs..].iter().zip(&look.g[n_obs..]).map(|(d, g)| (*d, *g));
             for k in 1..=n as isize {
                 let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
                 let (s, ds) = self.speed_weight(p1 - p0);
-                let (i, gi) = self.sight(p1, df_at[k as usize - 1], self.req.actor[k as usize]);
+                // A line shorter than the gap has no integral, and adds its zeros as before.
+                let (i, gi) = match &look.lines[k as usize - 1] {
+                    Some((line, mid)) => self.sight(line, look.df_at[k as usize - 1], look.df_mid[*mid], &mut looked),
+                    None => (0.0, DVec3::ZERO),
+                };
                 costs.occ += i * s;
                 add(&mut grad, k, (gi * s + ds * i) * cfg.lambda_occ);
                 add(&mut grad, k - 1, (-ds * i) * cfg.lambda_occ);

@@ -11,6 +11,8 @@
 //! free space and once for the occupied space, so the field is signed: positive outside,
 //! negative inside, zero on the surface (half a voxel from the voxel centres).
 
+mod batch;
+
 use crate::{DVec3, HeightMap, ObjectClass};
 
 /// Signed distance to the nearest obstacle, in metres, on a voxel grid over a height map.
@@ -435,6 +437,39 @@ mod tests {
         for _ in 0..20_000 {
             let p = DVec3::new(rng.random_range(-2.0..22.0), rng.random_range(-2.0..17.0), rng.random_range(-1.0..12.0));
             assert_eq!(df.distance(p).to_bits(), df.distance_and_gradient(p).0.to_bits(), "{p:?}");
+        }
+    }
+
+    /// The batched lookups against the scalar ones, bit for bit: points on, off and above
+    /// the map, on a power-of-two cell (the multiplication path) and an odd one (division),
+    /// a grid one voxel thick along x, point counts that leave a remainder, and NaN.
+    #[test]
+    fn batched_lookups_give_the_scalar_bits() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        for (rows, cols, cell) in [(30, 40, 0.5), (25, 33, 0.7), (12, 1, 1.0), (1, 9, 2.0)] {
+            let mut m = HeightMap::flat(rows, cols, cell);
+            let (w, h) = (m.width_m(), m.depth_m());
+            m.fill_rect(0.2 * w, 0.3 * h, 0.5 * w, 0.6 * h, 3.3, ObjectClass::Building);
+            m.fill_rect(0.6 * w, 0.1 * h, 0.9 * w, 0.4 * h, 1.1, ObjectClass::Tree);
+            let df = DistanceField::new(&m, 4.0);
+            for n in [0, 1, 3, 4, 7, 64, 2001] {
+                let mut ps: Vec<DVec3> = (0..n).map(|_| DVec3::new(rng.random_range(-0.2 * w..1.2 * w), rng.random_range(-0.2 * h..1.2 * h), rng.random_range(-1.0..df.top() + 3.0))).collect();
+                if n > 5 {
+                    ps[5].y = f64::NAN;
+                }
+                let mut d = vec![0.0; n];
+                let mut dg = vec![0.0; n];
+                let mut g = vec![DVec3::ZERO; n];
+                df.distances(&ps, &mut d);
+                df.distances_and_gradients(&ps, &mut dg, &mut g);
+                for (i, p) in ps.iter().enumerate() {
+                    let (sd, sg) = df.distance_and_gradient(*p);
+                    assert_eq!(d[i].to_bits(), df.distance(*p).to_bits(), "value at {p:?}");
+                    assert_eq!(dg[i].to_bits(), sd.to_bits(), "value with gradient at {p:?}");
+                    assert_eq!([g[i].x.to_bits(), g[i].y.to_bits(), g[i].z.to_bits()], [sg.x.to_bits(), sg.y.to_bits(), sg.z.to_bits()], "gradient at {p:?}");
+                }
+            }
         }
     }
 
