@@ -211,6 +211,9 @@ struct Metric {
 pub struct PlanStats {
     /// Iterations run.
     pub iterations: u32,
+    /// Evaluations of J that read the field (the initial one included): line-search trials
+    /// that [`Problem::field_free_cost`] rejects are not counted.
+    pub evaluations: u32,
     /// J of the initial (warm-start) trajectory.
     pub initial_cost: f64,
     /// J of the optimised trajectory (before the dynamic limits pass).
@@ -266,8 +269,8 @@ struct Lookups {
     df_mid: Vec<f64>,
     /// Body clearance at each waypoint (from `df_at`), the early exits' upper ends.
     ends: Vec<f64>,
-    /// The sub-steps, then the line-of-sight samples, that need the field, and its distance
-    /// and gradient there.
+    /// The obstacle term's sub-steps, then the line-of-sight samples, that need the field
+    /// (one batch each), and its distance and gradient there.
     points: Vec<DVec3>,
     d: Vec<f64>,
     g: Vec<DVec3>,
@@ -411,8 +414,63 @@ impl<'a> Problem<'a> {
         !(d0 >= eps + LIPSCHITZ * (f * len + BOUND_SLACK_M) || d1 >= eps + LIPSCHITZ * ((1.0 - f) * len + BOUND_SLACK_M))
     }
 
+    /// J_smooth and J_shot (unweighted) at `x`, adding their gradients to `grad` if given:
+    /// the terms that read no field.
+    fn quadratic(&self, x: &[DVec3], grad: &mut Option<&mut [DVec3]>) -> (f64, f64) {
+        let n = self.n();
+        let cfg = self.cfg;
+        let dt = self.req.dt;
+        let add = |grad: &mut Option<&mut [DVec3]>, k: isize, v: DVec3| {
+            if k >= 1
+                && let Some(g) = grad.as_deref_mut()
+            {
+                g[k as usize - 1] += v;
+            }
+        };
+        let (mut smooth, mut shot) = (0.0, 0.0);
+        // Smoothness.
+        let wv = cfg.w_vel / dt;
+        let wa = cfg.w_acc / (dt * dt * dt);
+        for k in 1..=n as isize {
+            let d = self.at(x, k) - self.at(x, k - 1);
+            smooth += 0.5 * wv * d.length_squared();
+            add(grad, k, d * wv);
+            add(grad, k - 1, -d * wv);
+        }
+        for k in 0..n as isize {
+            let d = self.at(x, k + 1) - self.at(x, k) * 2.0 + self.at(x, k - 1);
+            smooth += 0.5 * wa * d.length_squared();
+            add(grad, k + 1, d * wa);
+            add(grad, k, -d * (2.0 * wa));
+            add(grad, k - 1, d * wa);
+        }
+        // Shot.
+        for k in 1..=n {
+            let e = x[k - 1] - self.req.shot[k];
+            shot += 0.5 * e.length_squared();
+            add(grad, k as isize, e * cfg.lambda_shot);
+        }
+        (smooth, shot)
+    }
+
+    /// J_smooth + λ_shot·J_shot at `x`, a lower bound of J there with the bits of J's first
+    /// two terms: every term of J is non-negative and J sums them in this order, and adding
+    /// a non-negative number never makes a rounded sum smaller.
+    pub fn field_free_cost(&self, x: &[DVec3]) -> f64 {
+        let (smooth, shot) = self.quadratic(x, &mut None);
+        smooth + self.cfg.lambda_shot * shot
+    }
+
     /// J and, if `grad` is given, ∇J (one entry per free waypoint).
-    pub fn evaluate(&self, x: &[DVec3], mut grad: Option<&mut [DVec3]>) -> Costs {
+    pub fn evaluate(&self, x: &[DVec3], grad: Option<&mut [DVec3]>) -> Costs {
+        self.evaluate_below(x, grad, f64::INFINITY)
+    }
+
+    /// [`Problem::evaluate`] for a line-search trial that is only wanted if J ≤ `threshold`:
+    /// where the terms summed so far already exceed it, the evaluation stops and `total` is
+    /// that partial sum, a lower bound of J above the threshold (the costs and gradient
+    /// are then incomplete). Otherwise the same bits as `evaluate`.
+    fn evaluate_below(&self, x: &[DVec3], mut grad: Option<&mut [DVec3]>, threshold: f64) -> Costs {
         let n = self.n();
         let cfg = self.cfg;
         let dt = self.req.dt;
@@ -427,28 +485,7 @@ impl<'a> Problem<'a> {
             }
         };
         let mut costs = Costs::default();
-        // Smoothness.
-        let wv = cfg.w_vel / dt;
-        let wa = cfg.w_acc / (dt * dt * dt);
-        for k in 1..=n as isize {
-            let d = self.at(x, k) - self.at(x, k - 1);
-            costs.smooth += 0.5 * wv * d.length_squared();
-            add(&mut grad, k, d * wv);
-            add(&mut grad, k - 1, -d * wv);
-        }
-        for k in 0..n as isize {
-            let d = self.at(x, k + 1) - self.at(x, k) * 2.0 + self.at(x, k - 1);
-            costs.smooth += 0.5 * wa * d.length_squared();
-            add(&mut grad, k + 1, d * wa);
-            add(&mut grad, k, -d * (2.0 * wa));
-            add(&mut grad, k - 1, d * wa);
-        }
-        // Shot.
-        for k in 1..=n {
-            let e = x[k - 1] - self.req.shot[k];
-            costs.shot += 0.5 * e.length_squared();
-            add(&mut grad, k as isize, e * cfg.lambda_shot);
-        }
+        (costs.smooth, costs.shot) = self.quadratic(x, &mut grad);
         // Obstacles, arc-length weighted, at sub-steps of every segment.
         let m = cfg.obs_substeps as usize;
         // The braking term: a segment flown at speed v = ‖Δ‖/dt must leave room to stop
@@ -458,31 +495,15 @@ impl<'a> Problem<'a> {
         // more than beside a slow one, so the drone still flies down narrow streets.
         let beta = if cfg.braking_clearance { 1.0 / (2.0 * self.req.limits.max_accel * dt * dt) } else { 0.0 };
         let eps = cfg.epsilon_obs_m;
-        // Every field reading of the obstacle and occlusion terms, in three batches (the
-        // field reads batches four points at a time, with the scalar lookup's bits): the
-        // distance at every free waypoint, which the obstacle term's bounds and the line of
-        // sight from the same waypoint both use; the midpoint of every line of sight; then
-        // every sub-step and line-of-sight sample that the early exits, which need only the
-        // first two, do not skip. The costs are then summed in the order of the terms.
+        // The field is read in batches (four points at a time, with the scalar lookup's
+        // bits): the distance at every free waypoint, which the obstacle term's bounds and
+        // the line of sight from the same waypoint both use; then every sub-step the early
+        // exits do not skip. The costs are then summed in the order of the terms.
         let mut look = self.lookups.borrow_mut();
         let look = &mut *look;
         let df = self.scene.df;
         look.df_at.resize(n, 0.0);
         df.distances(x, &mut look.df_at);
-        let occ = cfg.lambda_occ > 0.0;
-        look.lines.clear();
-        look.mids.clear();
-        if occ {
-            for k in 1..=n {
-                let line = self.sight_line(x[k - 1], self.req.actor[k]);
-                if let Some(l) = &line {
-                    look.mids.push(l.mid);
-                }
-                look.lines.push(line.map(|l| (l, look.mids.len() - 1)));
-            }
-        }
-        look.df_mid.resize(look.mids.len(), 0.0);
-        df.distances(&look.mids, &mut look.df_mid);
         look.points.clear();
         look.ends.clear();
         let mut d0 = self.start_clearance;
@@ -499,15 +520,6 @@ impl<'a> Problem<'a> {
             }
             look.ends.push(d1);
             d0 = d1;
-        }
-        let n_obs = look.points.len();
-        for (k, line) in look.lines.iter().enumerate() {
-            if let Some((line, mid)) = line
-                && let Some(samples) = self.sight_samples(line, look.df_at[k], look.df_mid[*mid])
-            {
-                let p = x[k];
-                look.points.extend(samples.map(|tau| p + line.dvec * (tau * line.shrink)));
-            }
         }
         look.d.resize(look.points.len(), 0.0);
         look.g.resize(look.points.len(), DVec3::ZERO);
@@ -557,10 +569,41 @@ impl<'a> Problem<'a> {
                 }
             }
         }
-        debug_assert_eq!(next, n_obs);
-        // Occlusion: line of sight from every waypoint to the forecast actor.
-        if occ {
-            let mut looked = look.d[n_obs..].iter().zip(&look.g[n_obs..]).map(|(d, g)| (*d, *g));
+        debug_assert_eq!(next, look.points.len());
+        // A trial that already fails the caller's test stops here: the occlusion term is
+        // non-negative and summed last, so it cannot bring J back below the threshold.
+        let partial = costs.smooth + cfg.lambda_shot * costs.shot + cfg.lambda_obs * costs.obs;
+        if partial > threshold {
+            costs.total = partial;
+            return costs;
+        }
+        // Occlusion: line of sight from every waypoint to the forecast actor, with the field
+        // at the midpoint of every line, then at every sample the early exits do not skip.
+        if cfg.lambda_occ > 0.0 {
+            look.lines.clear();
+            look.mids.clear();
+            for k in 1..=n {
+                let line = self.sight_line(x[k - 1], self.req.actor[k]);
+                if let Some(l) = &line {
+                    look.mids.push(l.mid);
+                }
+                look.lines.push(line.map(|l| (l, look.mids.len() - 1)));
+            }
+            look.df_mid.resize(look.mids.len(), 0.0);
+            df.distances(&look.mids, &mut look.df_mid);
+            look.points.clear();
+            for (k, line) in look.lines.iter().enumerate() {
+                if let Some((line, mid)) = line
+                    && let Some(samples) = self.sight_samples(line, look.df_at[k], look.df_mid[*mid])
+                {
+                    let p = x[k];
+                    look.points.extend(samples.map(|tau| p + line.dvec * (tau * line.shrink)));
+                }
+            }
+            look.d.resize(look.points.len(), 0.0);
+            look.g.resize(look.points.len(), DVec3::ZERO);
+            df.distances_and_gradients(&look.points, &mut look.d, &mut look.g);
+            let mut looked = look.d.iter().zip(&look.g).map(|(d, g)| (*d, *g));
             for k in 1..=n as isize {
                 let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
                 let (s, ds) = self.speed_weight(p1 - p0);
@@ -648,6 +691,7 @@ impl ChompPlanner {
         let mut cost = problem.evaluate(&x, Some(&mut grad)).total;
         let initial = cost;
         let mut iterations = 0;
+        let mut evaluations = 1;
         let mut step = vec![DVec3::ZERO; n];
         let mut trial = vec![DVec3::ZERO; n];
         let mut trial_grad = vec![DVec3::ZERO; n];
@@ -677,12 +721,20 @@ impl ChompPlanner {
                     trial[i] = x[i] - step[i] * scale;
                 }
                 self.bound(scene, req, &mut trial);
-                // The trial's gradient comes with its cost: most trials are accepted.
-                let c = problem.evaluate(&trial, Some(&mut trial_grad)).total;
-                if c <= cost - 1e-4 * scale * slope {
-                    accepted = true;
-                    cost = c;
-                    break;
+                let threshold = cost - 1e-4 * scale * slope;
+                // A trial whose smoothness and shot terms alone exceed the threshold fails
+                // whatever its obstacle and occlusion terms (they are non-negative): it is
+                // rejected without reading the field, with the decision the full cost makes.
+                if problem.field_free_cost(&trial) <= threshold {
+                    // The trial's gradient comes with its cost: most trials that get this far
+                    // are accepted.
+                    let c = problem.evaluate_below(&trial, Some(&mut trial_grad), threshold).total;
+                    evaluations += 1;
+                    if c <= threshold {
+                        accepted = true;
+                        cost = c;
+                        break;
+                    }
                 }
                 scale *= 0.5;
             }
@@ -695,7 +747,7 @@ impl ChompPlanner {
                 break;
             }
         }
-        self.stats = PlanStats { iterations, initial_cost: initial, final_cost: cost };
+        self.stats = PlanStats { iterations, evaluations, initial_cost: initial, final_cost: cost };
         x
     }
 

@@ -194,3 +194,29 @@ fn accelerations_stay_within_the_limits_and_the_plan_stays_on_the_map() {
         }
     }
 }
+
+/// The line search rejects a trial on J's field-free part alone when that part exceeds the
+/// threshold, which is only the decision the full J makes if that part is a lower bound of J
+/// with the bits of J's first two terms: checked on trajectories in and around the pillar's
+/// clearance zone.
+#[test]
+fn the_field_free_cost_is_the_first_terms_of_j_and_a_lower_bound() {
+    let map = pillar_map();
+    let df = DistanceField::new(&map, 8.0);
+    let scene = Scene { map: &map, df: &df };
+    let n = 40;
+    let shot: Vec<DVec3> = (0..=n).map(|k| DVec3::new(12.0 + 0.3 * k as f64, 20.0, 3.8)).collect();
+    let actor: Vec<DVec3> = (0..=n).map(|k| DVec3::new(20.0 + 0.28 * k as f64, 20.0, 0.9)).collect();
+    let req = request(DVec3::new(11.0, 19.3, 3.3), DVec3::new(1.0, 0.5, 0.0), &shot, &actor);
+    let cfg = ChompConfig::default();
+    let problem = Problem::new(&scene, &req, &cfg);
+    for wave in 0..50 {
+        let a = 0.1 * wave as f64;
+        let x: Vec<DVec3> = (1..=n).map(|k| DVec3::new(11.0 + 0.37 * k as f64, 19.3 + a * (k as f64 * 0.4).sin(), 3.3 + 0.05 * a * k as f64)).collect();
+        let costs = problem.evaluate(&x, None);
+        let free = problem.field_free_cost(&x);
+        assert_eq!(free.to_bits(), (costs.smooth + cfg.lambda_shot * costs.shot).to_bits());
+        assert!(free <= costs.total, "{free} > {}", costs.total);
+        assert!(costs.obs >= 0.0 && costs.occ >= 0.0);
+    }
+}
