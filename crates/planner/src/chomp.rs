@@ -267,8 +267,11 @@ struct Lookups {
     lines: Vec<Option<(Sight, usize)>>,
     mids: Vec<DVec3>,
     df_mid: Vec<f64>,
-    /// Body clearance at each waypoint (from `df_at`), the early exits' upper ends.
-    ends: Vec<f64>,
+    /// Body clearance at each waypoint (from `df_at`), the early exits' upper ends, and the
+    /// length of the segment that ends there.
+    ends: Vec<(f64, f64)>,
+    /// The speed weight of each segment and its derivative ([`Problem::speed_weight`]).
+    speeds: Vec<(f64, DVec3)>,
     /// The obstacle term's sub-steps, then the line-of-sight samples, that need the field
     /// (one batch each), and its distance and gradient there.
     points: Vec<DVec3>,
@@ -506,6 +509,7 @@ impl<'a> Problem<'a> {
         df.distances(x, &mut look.df_at);
         look.points.clear();
         look.ends.clear();
+        look.speeds.clear();
         let mut d0 = self.start_clearance;
         for k in 1..=n as isize {
             let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
@@ -518,7 +522,7 @@ impl<'a> Problem<'a> {
                     look.points.push(p0 + delta * f);
                 }
             }
-            look.ends.push(d1);
+            look.ends.push((d1, len));
             d0 = d1;
         }
         look.d.resize(look.points.len(), 0.0);
@@ -531,9 +535,10 @@ impl<'a> Problem<'a> {
             let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
             let delta = p1 - p0;
             let (s, ds) = self.speed_weight(delta);
+            // The occlusion term weights its segment by the same speed.
+            look.speeds.push((s, ds));
             let (mut cmean, mut g0, mut g1) = (0.0, DVec3::ZERO, DVec3::ZERO);
-            let d1 = look.ends[k as usize - 1];
-            let len = delta.length();
+            let (d1, len) = look.ends[k as usize - 1];
             for j in 1..=m {
                 let f = j as f64 / m as f64;
                 if !self.obs_needed(d0, d1, f, len) {
@@ -605,8 +610,7 @@ impl<'a> Problem<'a> {
             df.distances_and_gradients(&look.points, &mut look.d, &mut look.g);
             let mut looked = look.d.iter().zip(&look.g).map(|(d, g)| (*d, *g));
             for k in 1..=n as isize {
-                let (p0, p1) = (self.at(x, k - 1), self.at(x, k));
-                let (s, ds) = self.speed_weight(p1 - p0);
+                let (s, ds) = look.speeds[k as usize - 1];
                 // A line shorter than the gap has no integral, and adds its zeros as before.
                 let (i, gi) = match &look.lines[k as usize - 1] {
                     Some((line, mid)) => self.sight(line, look.df_at[k as usize - 1], look.df_mid[*mid], &mut looked),
