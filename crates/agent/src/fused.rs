@@ -591,16 +591,19 @@ macro_rules! vector_kernels {
                 // The outputs from `narrow` on take the portable tiles, and the ReLU after
                 // them.
                 let mut narrow = n;
+                let mut live = Vec::with_capacity(l.d_in);
                 for s0 in (0..rows).step_by(ROWS) {
+                    live_inputs(x, s0, l.d_in, &mut live);
                     let mut o0 = 0;
                     while o0 < n {
                         let left = n - o0;
+                        // SAFETY: `live_inputs` lists inputs below `d_in` only.
                         o0 += if FWD_Z >= 3 && left >= 3 * L {
-                            tile::<3>(l, x, s0, o0, out, relu)
+                            unsafe { tile::<3>(l, x, s0, o0, out, relu, &live) }
                         } else if left >= 2 * L {
-                            tile::<2>(l, x, s0, o0, out, relu)
+                            unsafe { tile::<2>(l, x, s0, o0, out, relu, &live) }
                         } else if left >= L {
-                            tile::<1>(l, x, s0, o0, out, relu)
+                            unsafe { tile::<1>(l, x, s0, o0, out, relu, &live) }
                         } else {
                             // The narrow layers (the count and shot lanes, the Q-values).
                             narrow = narrow.min(o0);
@@ -621,14 +624,38 @@ macro_rules! vector_kernels {
                 }
             }
 
-            /// Outputs `o0..o0 + L·Z` of rows `s0..s0 + ROWS`, the products added in input
-            /// order, ReLU'd when `relu`. Returns `L·Z`.
+            /// The inputs `k` at which some row of the block from `s0` is not zero, in order
+            /// (without a branch). An input that is zero in every row of the block adds
+            /// nothing to any of its sums, which is why skipping it is exact (as in the
+            /// gradient's live rows and the acting pass): a fused multiply-add of a zero by a
+            /// finite weight returns the sum unchanged, but for the sign of a zero sum, which
+            /// the ReLU after every vector-tiled layer makes +0 either way. Crops are mostly
+            /// empty ground and many ReLU outputs are zero, so many inputs are skipped.
+            fn live_inputs(x: &[f32], s0: usize, d: usize, live: &mut Vec<usize>) {
+                live.resize(d, 0);
+                let rows = &x[s0 * d..(s0 + ROWS) * d];
+                let mut count = 0;
+                for k in 0..d {
+                    let nonzero = (0..ROWS).fold(false, |a, r| a | (rows[r * d + k] != 0.0));
+                    live[count] = k;
+                    count += nonzero as usize;
+                }
+                live.truncate(count);
+            }
+
+            /// Outputs `o0..o0 + L·Z` of rows `s0..s0 + ROWS`, the products of the inputs
+            /// `live` added in input order (the inputs left out must be zero in all those
+            /// rows), ReLU'd when `relu`. Returns `L·Z`.
+            ///
+            /// # Safety
+            /// Every input in `live` is below `l.d_in` (what `live_inputs` lists; checking
+            /// it here would walk the list once per output tile).
             #[target_feature(enable = $feature)]
             #[inline]
-            fn tile<const Z: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out: &mut [f32], relu: bool) -> usize {
+            unsafe fn tile<const Z: usize>(l: &Dense, x: &[f32], s0: usize, o0: usize, out: &mut [f32], relu: bool, live: &[usize]) -> usize {
                 let (d, n, t) = (l.d_in, l.d_out, L * Z);
                 assert!(o0 + t <= n && (s0 + ROWS) * d <= x.len() && (s0 + ROWS - 1) * n + o0 + t <= out.len() && l.w.len() == d * n && l.b.len() == n);
-                // SAFETY: the assertion bounds every pointer below.
+                // SAFETY: the assertion and the contract on `live` bound every pointer below.
                 unsafe {
                     let mut acc = [[$zero(); Z]; ROWS];
                     for z in 0..Z {
@@ -638,7 +665,7 @@ macro_rules! vector_kernels {
                         }
                     }
                     let (xp, wp) = (x.as_ptr().add(s0 * d), l.w.as_ptr().add(o0));
-                    for k in 0..d {
+                    for &k in live {
                         let w: [$vec; Z] = std::array::from_fn(|z| $load(wp.add(k * n + L * z)));
                         for (r, a) in acc.iter_mut().enumerate() {
                             let v = $set1(*xp.add(r * d + k));
