@@ -361,13 +361,13 @@ impl<'a> Problem<'a> {
         Some(Sight { dvec, len, e: dvec / len, shrink, seg: len - gap, mid: p + dvec * (0.5 * shrink) })
     }
 
-    /// The parameters τ of the samples of a line of sight that need the field, from the distances at its
-    /// start (`df_p`) and midpoint (`df_mid`). Early exits, exact: the interpolated field
-    /// changes by at most √3 per metre (each voxel difference is at most one cell), so a
-    /// sample that far clear of ε from a point whose distance is known costs nothing and has
-    /// no gradient, and skipping it gives the same bits. `None` when no sample does: the
-    /// samples lie at most (1 − 1/m)/2 of the segment from its midpoint, so if the midpoint
-    /// is clear by that much, so is every sample.
+    /// The parameters τ of the samples of a line of sight that need the field, from the
+    /// distances at its start (`df_p`) and midpoint (`df_mid`). Early exits, exact: the
+    /// interpolated field changes by at most √3 per metre (each voxel difference is at most
+    /// one cell), so a sample that far clear of ε from a point whose distance is known costs
+    /// nothing and has no gradient, and skipping it gives the same bits. `None` when no
+    /// sample does: the samples lie at most (1 − 1/m)/2 of the segment from its midpoint, so
+    /// if the midpoint is clear by that much, so is every sample.
     #[inline]
     fn sight_samples(&self, line: &Sight, df_p: f64, df_mid: f64) -> Option<impl Iterator<Item = f64> + use<>> {
         let m = self.cfg.occ_samples as usize;
