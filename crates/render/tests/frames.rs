@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use cinedrone_render::{Figure, Frame, RenderConfig, Scene, View};
 use cinedrone_sim::config::{ActorConfig, CameraConfig};
-use cinedrone_world::{DVec2, DVec3, generate};
+use cinedrone_world::{DVec2, generate};
 
 /// A named view of a built-in world, with the actor on its route.
 struct Case {

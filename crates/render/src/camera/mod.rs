@@ -26,6 +26,7 @@
 
 mod config;
 mod figure;
+mod horizon;
 mod pyramid;
 mod shading;
 mod shadows;
@@ -46,9 +47,13 @@ pub use figure::Figure;
 pub use view::View;
 
 use figure::*;
+use horizon::*;
 use pyramid::*;
 use shading::*;
 use shadows::*;
+
+/// Cells a ray with a horizon bound walks one by one before it takes to the pyramid.
+const NEAR_CELLS: usize = 8;
 
 /// A rendered frame: sRGB pixels and the actor mask.
 #[derive(Clone, Debug, PartialEq, Eq, Default)]
@@ -90,6 +95,47 @@ impl Frame {
     pub fn actor_at(&self, x: u32, y: u32) -> bool {
         self.mask[y as usize * self.width as usize + x as usize]
     }
+}
+
+/// The rays of one row of a band, as components (so loops over them vectorise), and their
+/// walks' set-up.
+#[derive(Default)]
+struct RowRays {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+    prep: Vec<Option<Prepared>>,
+}
+
+impl RowRays {
+    /// The unit directions of pixels `x0..x1` of row `y`: [`View::ray`]'s arithmetic, in the
+    /// same order, so the same bits.
+    fn directions(&mut self, view: &View, y: usize, x0: usize, x1: usize) {
+        let n = x1 - x0;
+        self.x.resize(n, 0.0);
+        self.y.resize(n, 0.0);
+        self.z.resize(n, 0.0);
+        let v = view.height as f64 * 0.5 - (y as f64 + 0.5);
+        let (f, r, up) = (view.forward * view.focal_px, view.right, view.up * v);
+        let half = view.width as f64 * 0.5;
+        for i in 0..n {
+            let u = ((x0 + i) as f64 + 0.5) - half;
+            let (dx, dy, dz) = (f.x + r.x * u + up.x, f.y + r.y * u + up.y, f.z + r.z * u + up.z);
+            let inv = 1.0 / (dx * dx + dy * dy + dz * dz).sqrt();
+            self.x[i] = dx * inv;
+            self.y[i] = dy * inv;
+            self.z[i] = dz * inv;
+        }
+    }
+}
+
+/// A ray ready for its walk ([`Scene::prepare`]).
+#[derive(Clone, Copy)]
+struct Prepared {
+    ray: Ray,
+    t0: f64,
+    t1: f64,
+    axis: Axis,
 }
 
 /// Where a ray met the terrain.
@@ -176,24 +222,84 @@ impl Scene {
 
     /// Renders into `frame`, reusing its buffers (resized to the view).
     pub fn render_into(&self, view: &View, figure: Option<&Figure>, frame: &mut Frame) {
+        self.render_with(view, figure, frame, true);
+    }
+
+    /// Renders with or without the per-frame horizon bounds (`horizon`), which give the same
+    /// bytes: without them is the reference the tests hold them to.
+    fn render_with(&self, view: &View, figure: Option<&Figure>, frame: &mut Frame, bounds: bool) {
         let (w, h) = (view.width as usize, view.height as usize);
         frame.width = view.width;
         frame.height = view.height;
         frame.rgb.resize(w * h * 3, 0);
         frame.mask.resize(w * h, false);
         let bbox = figure.map(|f| figure_bbox(view, f));
-        frame.rgb.par_chunks_mut(w * 3).zip(frame.mask.par_chunks_mut(w)).enumerate().for_each(|(y, (row, mrow))| {
-            for x in 0..w {
-                let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
-                let fig = match (figure, bbox) {
-                    (Some(f), Some((x0, y0, x1, y1))) if x >= x0 && x < x1 && y >= y0 && y < y1 => Some(f),
-                    _ => None,
-                };
-                let (rgb, actor) = self.shade_pixel(view.eye, d, fig, figure);
-                row[x * 3..x * 3 + 3].copy_from_slice(&rgb);
-                mrow[x] = actor;
+        let fig_at = |x: usize, y: usize| match (figure, bbox) {
+            (Some(f), Some((x0, y0, x1, y1))) if x >= x0 && x < x1 && y >= y0 && y < y1 => Some(f),
+            _ => None,
+        };
+        let horizon = if bounds { Horizon::new(view, self.map.cell()) } else { None };
+        let Some(hz) = horizon else {
+            frame.rgb.par_chunks_mut(w * 3).zip(frame.mask.par_chunks_mut(w)).enumerate().for_each(|(y, (row, mrow))| {
+                for x in 0..w {
+                    let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
+                    let hit = self.trace_from(view.eye, d, 0.0);
+                    let (rgb, actor) = self.shade_pixel(view.eye, d, hit, fig_at(x, y), figure);
+                    row[x * 3..x * 3 + 3].copy_from_slice(&rgb);
+                    mrow[x] = actor;
+                }
+            });
+            return;
+        };
+        // Bands of columns, each walking the boundary rays its pixels need once for all its
+        // rows. Few bands, so few boundary rays are walked twice; how many changes no byte.
+        let n = (rayon::current_num_threads() * 2).min(w.div_ceil(32)).max(1);
+        let edges: Vec<usize> = (0..=n).map(|i| i * w / n).collect();
+        let o = view.eye;
+        let parts: Vec<(Vec<u8>, Vec<bool>)> = edges
+            .par_windows(2)
+            .map(|e| {
+                let (x0, x1) = (e[0], e[1]);
+                let mut bands = Bands::new(&hz, &self.grid, self.map.cell(), hz.boundaries(view, x0, x1));
+                let bw = x1 - x0;
+                let (mut rgb, mut mask) = (vec![0u8; bw * h * 3], vec![false; bw * h]);
+                let mut rows = RowRays::default();
+                let mut keys = Keys::default();
+                let mut starts = vec![Start::Miss; bw];
+                // From the bottom row up: each boundary ray is then asked for rising slopes.
+                // A row goes in loops: the directions and the bounds' keys (independent
+                // arithmetic, vectorised), the walks' set-up, the bounds, then the walks and
+                // the shading.
+                for y in (0..h).rev() {
+                    rows.directions(view, y, x0, x1);
+                    hz.keys(&rows.x, &rows.y, &rows.z, &mut keys);
+                    rows.prep.clear();
+                    rows.prep.extend((0..bw).map(|i| self.prepare(o, DVec3::new(rows.x[i], rows.y[i], rows.z[i]))));
+                    for (i, s) in starts.iter_mut().enumerate() {
+                        *s = if rows.prep[i].is_some() { bands.start_at(keys.q[i], keys.m[i], keys.inv_dh[i]) } else { Start::Miss };
+                    }
+                    for (i, start) in starts.iter().enumerate() {
+                        let d = DVec3::new(rows.x[i], rows.y[i], rows.z[i]);
+                        let hit = match (&rows.prep[i], start) {
+                            (Some(p), Start::At(t)) => self.walk_prepared(p, o, d, *t),
+                            _ => None,
+                        };
+                        let (c, actor) = self.shade_pixel(o, d, hit, fig_at(x0 + i, y), figure);
+                        let j = y * bw + i;
+                        rgb[j * 3..j * 3 + 3].copy_from_slice(&c);
+                        mask[j] = actor;
+                    }
+                }
+                (rgb, mask)
+            })
+            .collect();
+        for (e, (rgb, mask)) in edges.windows(2).zip(&parts) {
+            let (x0, bw) = (e[0], e[1] - e[0]);
+            for y in 0..h {
+                frame.rgb[(y * w + x0) * 3..(y * w + x0 + bw) * 3].copy_from_slice(&rgb[y * bw * 3..(y + 1) * bw * 3]);
+                frame.mask[y * w + x0..y * w + x0 + bw].copy_from_slice(&mask[y * bw..(y + 1) * bw]);
             }
-        });
+        }
     }
 
     /// The sky's colour in direction `d` (a gradient from the horizon to the zenith).
@@ -222,8 +328,7 @@ impl Scene {
     /// Colour and actor flag of one ray. `fig` is the figure if this pixel may show it;
     /// `caster` the figure for shadows wherever the pixel is.
     #[inline]
-    fn shade_pixel(&self, o: DVec3, d: DVec3, fig: Option<&Figure>, caster: Option<&Figure>) -> ([u8; 3], bool) {
-        let hit = self.trace(o, d);
+    fn shade_pixel(&self, o: DVec3, d: DVec3, hit: Option<Hit>, fig: Option<&Figure>, caster: Option<&Figure>) -> ([u8; 3], bool) {
         let t_terrain = hit.map(|h| h.t).unwrap_or(f64::INFINITY);
         if let Some(f) = fig
             && let Some((t, n)) = f.intersect(o, d)
@@ -336,7 +441,21 @@ impl Scene {
     /// below a coarse cell's maximum, down to the cells themselves. Written out here rather
     /// than on `raycast::traverse` because it is the renderer's inner loop: no clipping per
     /// level, and the wall a ray enters through is known from the axis it last stepped along.
+    #[cfg(test)]
     fn trace(&self, o: DVec3, d: DVec3) -> Option<Hit> {
+        self.trace_from(o, d, 0.0)
+    }
+
+    /// [`Scene::trace`] for a ray known to be clear of the terrain before parameter `start`.
+    fn trace_from(&self, o: DVec3, d: DVec3, start: f64) -> Option<Hit> {
+        self.walk_prepared(&self.prepare(o, d)?, o, d, start)
+    }
+
+    /// The part of a ray's trace before its walk (its span over the map and its steps in
+    /// grid units), or `None` if the ray misses the map's box. Kept apart so a row's rays are
+    /// prepared in one loop of independent arithmetic before any of them is walked.
+    #[inline]
+    fn prepare(&self, o: DVec3, d: DVec3) -> Option<Prepared> {
         let g = &self.grid;
         // Where the ray can first and last meet the surface: between the top of the tallest
         // obstacle and the ground plane z = 0 (heights are never negative).
@@ -377,10 +496,49 @@ impl Scene {
         if t0 >= t1 {
             return None;
         }
-        let ray = Ray { oz: o.z, dz: d.z, ox, oy, dx, dy, sx: if dx > 0.0 { 1 } else { -1 }, sy: if dy > 0.0 { 1 } else { -1 }, idx: if dx != 0.0 { 1.0 / dx } else { f64::INFINITY }, idy: if dy != 0.0 { 1.0 / dy } else { f64::INFINITY } };
+        let ray = Ray {
+            oz: o.z,
+            dz: d.z,
+            ox,
+            oy,
+            dx,
+            dy,
+            sx: if dx > 0.0 { 1 } else { -1 },
+            sy: if dy > 0.0 { 1 } else { -1 },
+            idx: if dx != 0.0 { 1.0 / dx } else { f64::INFINITY },
+            idy: if dy != 0.0 { 1.0 / dy } else { f64::INFINITY },
+            offx: (dx > 0.0) as i64,
+            offy: (dy > 0.0) as i64,
+        };
+        Some(Prepared { ray, t0, t1, axis })
+    }
+
+    /// The walk of a prepared ray, clear of the terrain before parameter `start`.
+    #[inline]
+    fn walk_prepared(&self, prep: &Prepared, o: DVec3, d: DVec3, start: f64) -> Option<Hit> {
+        let g = &self.grid;
+        let Prepared { ray, mut t0, t1, mut axis } = *prep;
+        if start > t0 {
+            // The ray is clear before `start`, so its hit (if any) lies in a later cell, which
+            // the walk enters through a side it knows.
+            t0 = start;
+            axis = Axis::None;
+            if t0 >= t1 {
+                return None;
+            }
+        }
         let top = &g.levels[LEVELS_ABOVE];
         let (w, h) = (top.cols as i64, top.rows as i64);
-        let (t, cx, cy, wall) = g.walk::<LEVELS_ABOVE>(&ray, t0, t1, axis, (0, w - 1, 0, h - 1))?;
+        let (t, cx, cy, wall) = if start > 0.0 {
+            // A bound close before the hit: a few cells usually reach it, the pyramid the rest.
+            match g.walk_near(&ray, t0, t1, axis, NEAR_CELLS) {
+                Near::Hit(hit) => hit,
+                Near::Clear => return None,
+                Near::Resume(t, axis) => g.walk::<LEVELS_ABOVE>(&ray, t, t1, axis, (0, w - 1, 0, h - 1))?,
+            }
+        } else {
+            g.walk::<LEVELS_ABOVE>(&ray, t0, t1, axis, (0, w - 1, 0, h - 1))?
+        };
         let n = wall.map(|ax| match ax {
             Axis::X => DVec2::new(-ray.sx as f64, 0.0),
             Axis::Y => DVec2::new(0.0, -ray.sy as f64),

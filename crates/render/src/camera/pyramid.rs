@@ -11,6 +11,7 @@ pub(super) fn fmin(a: f64, b: f64) -> f64 {
 
 /// A ray in grid units (x, y in cells from the south-west corner, z in metres), with what
 /// the walk needs at every level.
+#[derive(Clone, Copy)]
 pub(super) struct Ray {
     pub(super) oz: f64,
     pub(super) dz: f64,
@@ -22,6 +23,10 @@ pub(super) struct Ray {
     pub(super) sy: i64,
     pub(super) idx: f64,
     pub(super) idy: f64,
+    /// 1 where the ray runs toward +x (the next x boundary is the cell's upper one), else 0.
+    pub(super) offx: i64,
+    /// The same along y.
+    pub(super) offy: i64,
 }
 
 /// The grid axis a ray last crossed a cell boundary along.
@@ -151,9 +156,51 @@ impl Grid {
     }
 }
 
+/// What a capped walk over the cells found.
+pub(super) enum Near {
+    /// The hit, as [`Grid::walk`] returns it.
+    Hit((f64, i64, i64, Option<Axis>)),
+    /// The ray leaves the range (or passes `t_b`) without a hit.
+    Clear,
+    /// No hit in the cells walked: go on from this parameter, entering through this side.
+    Resume(f64, Axis),
+}
+
+impl Grid {
+    /// Walks at most `cap` cells (level 0) from `t_a`: for a ray whose walk starts at a
+    /// bound close before its hit, cheaper than descending the pyramid. Finds what
+    /// [`Grid::walk`] finds, since every boundary's parameter comes from its index.
+    #[inline(always)]
+    pub(super) fn walk_near(&self, ray: &Ray, t_a: f64, t_b: f64, axis: Axis, cap: usize) -> Near {
+        let level = &self.levels[0];
+        let (x_hi, y_hi) = (level.cols as i64 - 1, level.rows as i64 - 1);
+        let mut s = DdaState::new(ray, 1.0, t_a, axis, (0, x_hi, 0, y_hi));
+        let cols = level.cols as i64;
+        for _ in 0..cap {
+            let tc1 = fmin(fmin(s.tmx, s.tmy), t_b);
+            let top = level.max[(s.cy * cols + s.cx) as usize] as f64;
+            if ray.oz + ray.dz * s.t < top {
+                return Near::Hit((s.t, s.cx, s.cy, Some(s.axis)));
+            }
+            if ray.oz + ray.dz * tc1 < top {
+                return Near::Hit((fmax(s.t, (top - ray.oz) / ray.dz), s.cx, s.cy, None));
+            }
+            if tc1 >= t_b || !s.step(ray, 0, x_hi, 0, y_hi) {
+                return Near::Clear;
+            }
+        }
+        Near::Resume(s.t, s.axis)
+    }
+}
+
 /// Where an Amanatides–Woo walk over one level stands: the current cell, the parameter at
 /// which the ray entered it and through which side, and the parameters of the next
 /// boundaries along x and y.
+///
+/// The parameter of a boundary is computed from its index every time, `(X − o)·(1/d)`, not
+/// accumulated step by step: so the same boundary has the same parameter at every level and
+/// wherever the walk started, and a walk started part-way along a ray (at a per-frame bound,
+/// `horizon`) finds bit for bit what the walk from the ray's start finds.
 pub(super) struct DdaState {
     pub(super) cx: i64,
     pub(super) cy: i64,
@@ -161,8 +208,7 @@ pub(super) struct DdaState {
     pub(super) axis: Axis,
     pub(super) tmx: f64,
     pub(super) tmy: f64,
-    pub(super) tdx: f64,
-    pub(super) tdy: f64,
+    size: f64,
 }
 
 impl DdaState {
@@ -173,23 +219,24 @@ impl DdaState {
         let inv = 1.0 / size;
         let cx = (((ray.ox + ray.dx * t) * inv) as i64).clamp(x_lo, x_hi);
         let cy = (((ray.oy + ray.dy * t) * inv) as i64).clamp(y_lo, y_hi);
-        let next = |c: i64, s: i64, o: f64, id: f64| if id.is_finite() { ((c + (s > 0) as i64) as f64 * size - o) * id } else { f64::INFINITY };
-        DdaState { cx, cy, t, axis, tmx: next(cx, ray.sx, ray.ox, ray.idx), tmy: next(cy, ray.sy, ray.oy, ray.idy), tdx: size * ray.idx.abs(), tdy: size * ray.idy.abs() }
+        let next = |c: i64, off: i64, o: f64, id: f64| if id.is_finite() { ((c + off) as f64 * size - o) * id } else { f64::INFINITY };
+        DdaState { cx, cy, t, axis, tmx: next(cx, ray.offx, ray.ox, ray.idx), tmy: next(cy, ray.offy, ray.oy, ray.idy), size }
     }
 
-    /// Steps into the next cell; `false` when that leaves the range.
+    /// Steps into the next cell; `false` when that leaves the range. (A step is only taken
+    /// along an axis whose boundary parameter is finite, so its `1/d` is finite too.)
     #[inline(always)]
     pub(super) fn step(&mut self, ray: &Ray, x_lo: i64, x_hi: i64, y_lo: i64, y_hi: i64) -> bool {
         if self.tmx < self.tmy {
             self.cx += ray.sx;
             self.t = self.tmx;
-            self.tmx += self.tdx;
+            self.tmx = ((self.cx + ray.offx) as f64 * self.size - ray.ox) * ray.idx;
             self.axis = Axis::X;
             self.cx >= x_lo && self.cx <= x_hi
         } else {
             self.cy += ray.sy;
             self.t = self.tmy;
-            self.tmy += self.tdy;
+            self.tmy = ((self.cy + ray.offy) as f64 * self.size - ray.oy) * ray.idy;
             self.axis = Axis::Y;
             self.cy >= y_lo && self.cy <= y_hi
         }
