@@ -37,12 +37,12 @@ pub(super) struct Horizon {
     /// Eye position (m).
     eye: DVec3,
     /// Unit horizontal heading and the unit horizontal right of it.
-    pub(super) f: DVec2,
-    pub(super) r: DVec2,
+    f: DVec2,
+    r: DVec2,
     /// `a` of the first wedge boundary and the wedge width in `a`.
-    pub(super) a0: f64,
-    pub(super) da: f64,
-    pub(super) inv_da: f64,
+    a0: f64,
+    da: f64,
+    inv_da: f64,
     /// Number of wedges.
     wedges: usize,
     /// How far (m, horizontally) a boundary ray is walked: the wedges are narrower than a
@@ -137,7 +137,7 @@ impl Horizon {
 }
 
 /// One boundary ray of the wedges, walked lazily over the cells.
-pub(super) struct Boundary {
+struct Boundary {
     // The 2D walk in grid units (x, y in cells from the south-west corner), parameter s in
     // metres of horizontal distance from the eye.
     cx: i64,
@@ -163,7 +163,7 @@ pub(super) struct Boundary {
     /// Running maximum slope of the cells walked.
     run: f64,
     /// Records `(running maximum slope, clear distance in m)`, both increasing.
-    pub(super) recs: Vec<(f64, f64)>,
+    recs: Vec<(f64, f64)>,
     /// The record the last query ended at: neighbouring pixels ask for nearby slopes, so the
     /// next search starts here.
     hint: usize,
@@ -175,7 +175,7 @@ pub(super) struct Bands<'a> {
     grid: &'a Grid,
     cell: f64,
     first: usize,
-    pub(super) rays: Vec<Option<Boundary>>,
+    rays: Vec<Option<Boundary>>,
 }
 
 impl<'a> Bands<'a> {
@@ -231,7 +231,7 @@ impl<'a> Bands<'a> {
 }
 
 impl Boundary {
-    pub(super) fn new(hz: &Horizon, grid: &Grid, cell: f64, k: usize) -> Boundary {
+    fn new(hz: &Horizon, grid: &Grid, cell: f64, k: usize) -> Boundary {
         let a = hz.a0 + k as f64 * hz.da;
         let u = (hz.f + hz.r * a).normalize();
         let (ex, ey) = (hz.eye.x * grid.inv_cell, hz.eye.y * grid.inv_cell);
@@ -280,7 +280,7 @@ impl Boundary {
     }
 
     /// Walks on until the running maximum slope reaches `m` or the walk ends.
-    pub(super) fn walk(&mut self, grid: &Grid, cell: f64, z: f64, m: f64) {
+    fn walk(&mut self, grid: &Grid, cell: f64, z: f64, m: f64) {
         let heights = &grid.levels[0].max;
         let cols = grid.cols as i64;
         let diag = DIAGONAL * cell;

@@ -5,9 +5,14 @@
 //! depth-tested against the terrain. The same pass yields the actor mask: the pixels where
 //! the actor is visible, whose share of the image is the rendered presence ratio.
 //!
-//! Speed comes from three choices, each exact for the 2.5D grid:
+//! Speed comes from these choices, each exact for the 2.5D grid:
+//! - a ray's walk starts at a per-frame lower bound on where it can first meet the terrain
+//!   (`horizon`: narrow wedges of directions, each bounded by two rays walked once per frame
+//!   band), a cell or two before its hit, and walks the cells from there;
 //! - rays walk a pyramid of maximum heights (groups of 16 × 16 and 4 × 4 cells) and
 //!   descend a level only where the ray dips below a group's maximum;
+//! - a row's directions and set-up are computed in loops of independent arithmetic (which
+//!   the compiler vectorises) before any of its rays is walked;
 //! - shadows are looked up, not traced: a per-cell *shadow height* (the height below which a
 //!   point of that cell's column lies in the terrain's shadow) is computed once per scene for
 //!   the sun direction, so the per-pixel shadow test is one load;
@@ -20,8 +25,9 @@
 //! expects it; top faces of gentle slopes (hills, roofs: steps up to 1.5 cells high) shaded
 //! by the slope's normal, and their risers too, so hills look smooth rather than terraced.
 //!
-//! **Invariant:** a frame is a pure function of the scene, the view and the figure; rows are
-//! rendered in parallel but each pixel is computed alone, so the bytes are the same whatever
+//! **Invariant:** a frame is a pure function of the scene, the view and the figure; bands of
+//! columns are rendered in parallel but each pixel's bytes depend on nothing a band shares
+//! (the bounds are the same whichever band walks them), so the bytes are the same whatever
 //! the thread count.
 
 mod config;
@@ -320,7 +326,9 @@ impl Scene {
         // per channel: this runs for every pixel.
         let one = |v: f32| {
             let v = if v > 0.0 { if v < 1.0 { v } else { 1.0 } } else { 0.0 };
-            self.to_srgb[(v * (SRGB_LUT - 1) as f32 + 0.5) as usize]
+            // Through i32: the value lies in [0.5, 4095.5], where both casts truncate alike,
+            // and a float-to-usize cast costs a saturating sequence per channel.
+            self.to_srgb[(v * (SRGB_LUT - 1) as f32 + 0.5) as i32 as usize]
         };
         [one(c[0]), one(c[1]), one(c[2])]
     }
@@ -476,15 +484,19 @@ impl Scene {
         // Grid units: x and y in cells, y counted from the south edge.
         let (ox, oy) = (o.x * g.inv_cell, o.y * g.inv_cell);
         let (dx, dy) = (d.x * g.inv_cell, d.y * g.inv_cell);
+        let idx = if dx != 0.0 { 1.0 / dx } else { f64::INFINITY };
+        let idy = if dy != 0.0 { 1.0 / dy } else { f64::INFINITY };
         // Clip to the map rectangle; remember the side a ray from outside enters through.
+        // (Products with the reciprocals rather than quotients: two divisions instead of
+        // six, and the span is only ever a rounding error wider or narrower.)
         let mut axis = Axis::None;
-        for (oa, da, max, ax) in [(ox, dx, g.cols as f64, Axis::X), (oy, dy, g.rows as f64, Axis::Y)] {
+        for (oa, da, ida, max, ax) in [(ox, dx, idx, g.cols as f64, Axis::X), (oy, dy, idy, g.rows as f64, Axis::Y)] {
             if da == 0.0 {
                 if oa < 0.0 || oa >= max {
                     return None;
                 }
             } else {
-                let (ta, tb) = ((0.0 - oa) / da, (max - oa) / da);
+                let (ta, tb) = ((0.0 - oa) * ida, (max - oa) * ida);
                 let (tn, tf) = if ta < tb { (ta, tb) } else { (tb, ta) };
                 if tn > t0 {
                     t0 = tn;
@@ -496,20 +508,7 @@ impl Scene {
         if t0 >= t1 {
             return None;
         }
-        let ray = Ray {
-            oz: o.z,
-            dz: d.z,
-            ox,
-            oy,
-            dx,
-            dy,
-            sx: if dx > 0.0 { 1 } else { -1 },
-            sy: if dy > 0.0 { 1 } else { -1 },
-            idx: if dx != 0.0 { 1.0 / dx } else { f64::INFINITY },
-            idy: if dy != 0.0 { 1.0 / dy } else { f64::INFINITY },
-            offx: (dx > 0.0) as i64,
-            offy: (dy > 0.0) as i64,
-        };
+        let ray = Ray { oz: o.z, dz: d.z, ox, oy, dx, dy, sx: if dx > 0.0 { 1 } else { -1 }, sy: if dy > 0.0 { 1 } else { -1 }, idx, idy, offx: (dx > 0.0) as i64, offy: (dy > 0.0) as i64 };
         Some(Prepared { ray, t0, t1, axis })
     }
 

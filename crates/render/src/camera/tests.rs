@@ -242,7 +242,7 @@ fn horizon_bounds_change_no_byte() {
     // Random cameras over the built-in worlds (some above the tallest building, some low
     // among the blocks, looking every way, a few at a block's wall), rendered with the
     // per-frame bounds and with every ray walked from the eye: the same bytes.
-    let mut state = 0x0dd_ba11_5eed_u64;
+    let mut state = 0x0ddb_a115_eed0_u64;
     let mut rnd = || {
         state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         (state >> 11) as f64 / (1u64 << 53) as f64
@@ -275,245 +275,49 @@ fn horizon_bounds_change_no_byte() {
 }
 
 #[test]
-fn zz_stats() {
-    let w = cinedrone_world::generate::builtin("neighborhood").unwrap();
-    let scene = Scene::new(w.map.clone(), &RenderConfig::default()).unwrap();
-    let cam = CameraConfig::default();
-    let r = &w.routes["train"];
-    let (p, q) = (r.point_at(60.0), r.point_at(61.0));
-    let heading = (q - p).normalize();
-    let feet = p.extend(0.0);
-    let drone = feet + (-heading * 8.0).extend(0.9 + 8.0 * 20f64.to_radians().tan());
-    let view = View::gimbal(drone, feet, &ActorConfig::default(), &cam);
-    let hz = Horizon::new(&view, w.map.cell()).unwrap();
-    let mut b = Bands::new(&hz, &scene.grid, w.map.cell(), hz.boundaries(&view, 0, 640));
-    let (mut miss, mut none, mut n, mut gap, mut hits) = (0, 0, 0, 0.0, 0);
-    let mut hist = [0usize; 8];
-    for y in 0..360 {
-        for x in 0..640 {
-            let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
-            n += 1;
-            match b.start(d) {
-                Start::Miss => miss += 1,
-                Start::At(t) => {
-                    if t == 0.0 {
-                        none += 1;
-                    }
-                    if let Some(h) = scene.trace(view.eye, d) {
-                        hits += 1;
-                        let g = (h.t - t) * (d.x * d.x + d.y * d.y).sqrt();
-                        gap += g;
-                        if g < -0.01 && hist[7] < 1000 {
-                            hist[7] += 1000;
-                            eprintln!("neg x {x} y {y} hit t {} start {t} wall {:?} cell {} {} fromstart {:?}", h.t, h.wall, h.r, h.c, scene.trace_from(view.eye, d, t).map(|h| h.t));
-                        }
-                        let k = match g {
-                            g if g < 1.0 => 0,
-                            g if g < 2.0 => 1,
-                            g if g < 4.0 => 2,
-                            g if g < 8.0 => 3,
-                            g if g < 16.0 => 4,
-                            g if g < 32.0 => 5,
-                            g if g < 64.0 => 6,
-                            _ => 7,
-                        };
-                        hist[k] += 1;
-                    }
-                }
-            }
-        }
-    }
-    let recs: usize = b.rays.iter().flatten().map(|r| r.recs.len()).sum();
-    eprintln!("n {n} miss {miss} none {none} hits {hits} mean gap {:.2} m hist {hist:?} recs {recs}", gap / hits as f64);
-}
-
-#[test]
-fn zz_debug() {
-    let w = cinedrone_world::generate::builtin("neighborhood").unwrap();
-    let scene = Scene::new(w.map.clone(), &RenderConfig::default()).unwrap();
-    let cam = CameraConfig::default();
-    let r = &w.routes["train"];
-    let (p, q) = (r.point_at(60.0), r.point_at(61.0));
-    let heading = (q - p).normalize();
-    let feet = p.extend(0.0);
-    let drone = feet + (-heading * 8.0).extend(0.9 + 8.0 * 20f64.to_radians().tan());
-    let view = View::gimbal(drone, feet, &ActorConfig::default(), &cam);
-    let hz = Horizon::new(&view, w.map.cell()).unwrap();
-    let d = view.ray(0.5, 0.5);
-    let along = d.x * hz.f.x + d.y * hz.f.y;
-    let a = (d.x * hz.r.x + d.y * hz.r.y) / along;
-    let q = (a - hz.a0) * hz.inv_da;
-    let dh = (d.x * d.x + d.y * d.y).sqrt();
-    eprintln!("eye {} d {d} a {a} q {q} m {} a0 {} da {}", view.eye, d.z / dh, hz.a0, hz.da);
-    let h = scene.trace(view.eye, d).unwrap();
-    eprintln!("hit t {} p {} cell r{} c{} s_h {}", h.t, h.p, h.r, h.c, h.t * dh);
-    for k in [q as usize, q as usize + 1] {
-        let mut b = Boundary::new(&hz, &scene.grid, 1.0, k);
-        b.walk(&scene.grid, 1.0, view.eye.z, f64::INFINITY);
-        eprintln!("k {k} recs {:?}", &b.recs[..b.recs.len().min(12)]);
-    }
-}
-
-#[test]
-fn zz_time() {
-    for (world, route) in [("blockworld-train", "path"), ("neighborhood", "train"), ("bigmap", "long")] {
+fn a_horizon_bound_never_passes_the_hit() {
+    // Every ray's bound against its hit walked from the eye: the walk may start at the bound
+    // (the hit is not before it), a ray the bounds call a miss hits nothing, and most rays of
+    // a view get a bound that skips part of the way.
+    let mut state = 0x5eed_0fb0_u64;
+    let mut rnd = || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let cam = CameraConfig { width: 320, height: 180, ..CameraConfig::default() };
+    let (mut rays, mut skipped) = (0usize, 0usize);
+    for world in ["blockworld-train", "neighborhood", "bigmap"] {
         let w = cinedrone_world::generate::builtin(world).unwrap();
         let scene = Scene::new(w.map.clone(), &RenderConfig::default()).unwrap();
-        let cam = CameraConfig::default();
-        let r = &w.routes[route];
-        let (p, q) = (r.point_at(60.0), r.point_at(61.0));
-        let heading = (q - p).normalize();
-        let feet = p.extend(0.0);
-        let drone = feet + (-heading * 8.0).extend(0.9 + 8.0 * 20f64.to_radians().tan());
-        let view = View::gimbal(drone, feet, &ActorConfig::default(), &cam);
-        let fig = Figure::actor(feet, &ActorConfig::default());
-        let mut f = Frame::default();
-        let mut best = [f64::INFINITY; 6];
-        let mut acc = 0.0;
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let map = &w.map;
         for _ in 0..12 {
-            let t = std::time::Instant::now();
-            pool.install(|| scene.render_with(&view, Some(&fig), &mut f, false));
-            best[0] = best[0].min(t.elapsed().as_secs_f64());
-            let t = std::time::Instant::now();
-            pool.install(|| scene.render_with(&view, Some(&fig), &mut f, true));
-            best[1] = best[1].min(t.elapsed().as_secs_f64());
-            let t = std::time::Instant::now();
-            for y in 0..360 {
-                for x in 0..640 {
-                    acc += view.ray(x as f64 + 0.5, y as f64 + 0.5).x
-                }
-            }
-            best[2] = best[2].min(t.elapsed().as_secs_f64());
-            let hz = Horizon::new(&view, w.map.cell()).unwrap();
-            let mut b = Bands::new(&hz, &scene.grid, w.map.cell(), hz.boundaries(&view, 0, 640));
-            let t = std::time::Instant::now();
-            for y in (0..360).rev() {
-                for x in 0..640 {
-                    if let Start::At(t) = b.start(view.ray(x as f64 + 0.5, y as f64 + 0.5)) {
-                        acc += t
+            let p = DVec2::new(rnd() * map.width_m(), rnd() * map.depth_m());
+            let eye = p.extend(map.height_at(p) + 0.5 + rnd() * 25.0);
+            let az = rnd() * std::f64::consts::TAU;
+            let el = -0.1 - rnd() * 0.6;
+            let view = View::look_at(eye, eye + DVec3::new(az.cos() * el.cos(), az.sin() * el.cos(), el.sin()), &cam);
+            let Some(hz) = Horizon::new(&view, map.cell()) else { continue };
+            let mut bands = Bands::new(&hz, &scene.grid, map.cell(), hz.boundaries(&view, 0, cam.width as usize));
+            for y in (0..cam.height).rev().step_by(3) {
+                for x in (0..cam.width).step_by(3) {
+                    let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
+                    let hit = scene.trace(eye, d);
+                    rays += 1;
+                    match bands.start(d) {
+                        Start::Miss => {
+                            assert!(hit.is_none(), "{world}: eye {eye}, pixel ({x}, {y}): a miss that hits at {:?}", hit.map(|h| h.t));
+                            skipped += 1;
+                        }
+                        Start::At(t) => {
+                            if let Some(h) = hit {
+                                assert!(h.t >= t, "{world}: eye {eye}, pixel ({x}, {y}): hit at {} before the bound {t}", h.t);
+                            }
+                            skipped += (t > 0.0) as usize;
+                        }
                     }
                 }
             }
-            best[3] = best[3].min(t.elapsed().as_secs_f64());
-            let t = std::time::Instant::now();
-            for y in 0..360 {
-                for x in 0..640 {
-                    let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
-                    acc += scene.trace(view.eye, d).map_or(0.0, |h| h.t)
-                }
-            }
-            best[4] = best[4].min(t.elapsed().as_secs_f64());
-            let t = std::time::Instant::now();
-            for y in (0..360).rev() {
-                for x in 0..640 {
-                    let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
-                    if let Start::At(t0) = b.start(d) {
-                        acc += scene.trace_from(view.eye, d, t0).map_or(0.0, |h| h.t)
-                    }
-                }
-            }
-            best[5] = best[5].min(t.elapsed().as_secs_f64());
-        }
-        eprintln!("{world}: render full {:.2} bounded {:.2}; rays {:.2}, starts (cold) {:.2}, traces full {:.2}, traces bounded (warm starts) {:.2} ms {acc}", best[0] * 1e3, best[1] * 1e3, best[2] * 1e3, best[3] * 1e3, best[4] * 1e3, best[5] * 1e3);
-    }
-}
-
-#[test]
-fn zz_starts() {
-    let w = cinedrone_world::generate::builtin("neighborhood").unwrap();
-    let scene = Scene::new(w.map.clone(), &RenderConfig::default()).unwrap();
-    let cam = CameraConfig::default();
-    let r = &w.routes["train"];
-    let (p, q) = (r.point_at(60.0), r.point_at(61.0));
-    let heading = (q - p).normalize();
-    let feet = p.extend(0.0);
-    let drone = feet + (-heading * 8.0).extend(0.9 + 8.0 * 20f64.to_radians().tan());
-    let view = View::gimbal(drone, feet, &ActorConfig::default(), &cam);
-    let hz = Horizon::new(&view, w.map.cell()).unwrap();
-    let mut acc = 0.0;
-    let mut best = [f64::INFINITY; 2];
-    for _ in 0..30 {
-        let t = std::time::Instant::now();
-        let mut b = Bands::new(&hz, &scene.grid, w.map.cell(), hz.boundaries(&view, 0, 640));
-        for y in (0..360).rev() {
-            for x in 0..640 {
-                if let Start::At(t) = b.start(view.ray(x as f64 + 0.5, y as f64 + 0.5)) {
-                    acc += t
-                }
-            }
-        }
-        best[0] = best[0].min(t.elapsed().as_secs_f64());
-        let t = std::time::Instant::now();
-        for y in (0..360).rev() {
-            for x in 0..640 {
-                if let Start::At(t) = b.start(view.ray(x as f64 + 0.5, y as f64 + 0.5)) {
-                    acc += t
-                }
-            }
-        }
-        best[1] = best[1].min(t.elapsed().as_secs_f64());
-    }
-    let mut arith = f64::INFINITY;
-    let mut dirs = vec![DVec3::ZERO; 640];
-    let mut bb = Bands::new(&hz, &scene.grid, w.map.cell(), hz.boundaries(&view, 0, 640));
-    let mut batched = f64::INFINITY;
-    for _ in 0..30 {
-        let t = std::time::Instant::now();
-        for y in (0..360).rev() {
-            for x in 0..640 {
-                let d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
-                let dh2 = d.x * d.x + d.y * d.y;
-                let along = d.x * hz.f.x + d.y * hz.f.y;
-                let a = (d.x * hz.r.x + d.y * hz.r.y) / along;
-                let q = (a - hz.a0) * hz.inv_da;
-                let dh = dh2.sqrt();
-                let m = d.z / dh;
-                acc += q + m + 3.0 / dh;
-            }
-        }
-        arith = arith.min(t.elapsed().as_secs_f64());
-        let t = std::time::Instant::now();
-        for y in (0..360).rev() {
-            for (x, d) in dirs.iter_mut().enumerate() {
-                *d = view.ray(x as f64 + 0.5, y as f64 + 0.5);
-            }
-            for d in &dirs {
-                if let Start::At(t) = bb.start(*d) {
-                    acc += t
-                }
-            }
-        }
-        batched = batched.min(t.elapsed().as_secs_f64());
-    }
-    eprintln!("starts cold {:.2} warm {:.2} ms, arithmetic only {:.2} ms, batched rays {:.2} ms {acc}", best[0] * 1e3, best[1] * 1e3, arith * 1e3, batched * 1e3);
-}
-
-#[test]
-fn zz_bounded_only() {
-    let w = cinedrone_world::generate::builtin("neighborhood").unwrap();
-    let scene = Scene::new(w.map.clone(), &RenderConfig::default()).unwrap();
-    let cam = CameraConfig::default();
-    let r = &w.routes["train"];
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let mut f = Frame::default();
-    let mut best = [f64::INFINITY; 2];
-    for k in 0..40 {
-        let s = 40.0 + k as f64 * 3.0;
-        let (p, q) = (r.point_at(s), r.point_at(s + 1.0));
-        let heading = (q - p).normalize();
-        let feet = p.extend(0.0);
-        let drone = feet + (-heading * 8.0).extend(0.9 + 8.0 * 20f64.to_radians().tan());
-        let view = View::gimbal(drone, feet, &ActorConfig::default(), &cam);
-        let fig = Figure::actor(feet, &ActorConfig::default());
-        for (i, b) in [(0, false), (1, true)] {
-            if std::env::var("ONLY").map_or(false, |v| v != b.to_string()) {
-                continue;
-            }
-            let t = std::time::Instant::now();
-            pool.install(|| scene.render_with(&view, Some(&fig), &mut f, b));
-            best[i] = best[i].min(t.elapsed().as_secs_f64());
         }
     }
-    eprintln!("best frame: full {:.2} ms, bounded {:.2} ms", best[0] * 1e3, best[1] * 1e3);
+    assert!(skipped * 10 > rays * 9, "{skipped} of {rays} rays skip part of the way");
 }
