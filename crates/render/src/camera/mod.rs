@@ -272,6 +272,7 @@ impl Scene {
                 let mut rows = RowRays::default();
                 let mut keys = Keys::default();
                 let mut starts = vec![Start::Miss; bw];
+                let mut hits: Vec<Option<Hit>> = Vec::with_capacity(bw);
                 // From the bottom row up: each boundary ray is then asked for rising slopes.
                 // A row goes in loops: the directions and the bounds' keys (independent
                 // arithmetic, vectorised), the walks' set-up, the bounds, then the walks and
@@ -284,13 +285,16 @@ impl Scene {
                     for (i, s) in starts.iter_mut().enumerate() {
                         *s = if rows.prep[i].is_some() { bands.start_at(keys.q[i], keys.m[i], keys.inv_dh[i]) } else { Start::Miss };
                     }
-                    for (i, start) in starts.iter().enumerate() {
+                    // The walks, then the shading apart: a walk's mispredicted branches then
+                    // do not stall the shading's arithmetic.
+                    hits.clear();
+                    hits.extend(starts.iter().enumerate().map(|(i, start)| match (&rows.prep[i], start) {
+                        (Some(p), Start::At(t)) => self.walk_prepared(p, o, DVec3::new(rows.x[i], rows.y[i], rows.z[i]), *t),
+                        _ => None,
+                    }));
+                    for (i, hit) in hits.iter().enumerate() {
                         let d = DVec3::new(rows.x[i], rows.y[i], rows.z[i]);
-                        let hit = match (&rows.prep[i], start) {
-                            (Some(p), Start::At(t)) => self.walk_prepared(p, o, d, *t),
-                            _ => None,
-                        };
-                        let (c, actor) = self.shade_pixel(o, d, hit, fig_at(x0 + i, y), figure);
+                        let (c, actor) = self.shade_pixel(o, d, *hit, fig_at(x0 + i, y), figure);
                         let j = y * bw + i;
                         rgb[j * 3..j * 3 + 3].copy_from_slice(&c);
                         mask[j] = actor;
