@@ -69,12 +69,14 @@ impl Figure {
 
     /// Whether the figure blocks the sun from point `p`.
     #[inline]
-    pub(super) fn shades(&self, p: DVec3, sun: DVec3, tan_el: f64) -> bool {
+    /// `cot_el` is 1 / the tangent of the sun's elevation: the reach test below only spares
+    /// the exact test, so it multiplies (a hair generously) rather than divides.
+    pub(super) fn shades(&self, p: DVec3, sun: DVec3, cot_el: f64) -> bool {
         let top = self.feet.z + self.height;
         if p.z >= top {
             return false;
         }
-        let reach = self.radius + (top - p.z) / tan_el;
+        let reach = self.radius + (top - p.z) * cot_el * (1.0 + 1e-12);
         let (dx, dy) = (p.x - self.feet.x, p.y - self.feet.y);
         if dx * dx + dy * dy > reach * reach {
             return false;

@@ -28,9 +28,9 @@ const DIAGONAL: f64 = std::f64::consts::SQRT_2;
 /// Records of a boundary ray closer together than this (in cells), or than [`MERGE_SHARE`]
 /// of their distance, are merged into one, the nearer one's clear distance with the farther
 /// one's slope: fewer records to search, at the price of walks starting that much earlier.
-const MERGE_CELLS: f64 = 1.0;
+const MERGE_CELLS: f64 = 0.5;
 /// See [`MERGE_CELLS`].
-const MERGE_SHARE: f64 = 0.02;
+const MERGE_SHARE: f64 = 0.01;
 
 /// The wedges of one frame: the camera's horizontal heading and the split of `a`.
 pub(super) struct Horizon {
@@ -160,13 +160,21 @@ struct Boundary {
     /// Whether `s_end` is where the ray leaves the map (beyond it: no cells).
     leaves_map: bool,
     done: bool,
+}
+
+/// What a search needs of a boundary ray, kept apart from its walk's state so that a band's
+/// searches read a small array.
+#[derive(Clone, Copy)]
+struct Hot {
     /// Running maximum slope of the cells walked.
     run: f64,
-    /// Records `(running maximum slope, clear distance in m)`, both increasing.
-    recs: Vec<(f64, f64)>,
+    /// What a slope above `run` gets once the walk is done: infinite if the ray left the
+    /// map, else the clear distance up to the wedge's reach.
+    tail: f64,
     /// The record the last query ended at: neighbouring pixels ask for nearby slopes, so the
     /// next search starts here.
     hint: usize,
+    done: bool,
 }
 
 /// The boundary rays of one band of columns, walked as its pixels need them.
@@ -175,12 +183,18 @@ pub(super) struct Bands<'a> {
     grid: &'a Grid,
     cell: f64,
     first: usize,
+    hot: Vec<Hot>,
+    /// Per boundary ray, records `(running maximum slope, clear distance in m)`, both
+    /// increasing.
+    recs: Vec<Vec<(f64, f64)>>,
     rays: Vec<Option<Boundary>>,
 }
 
 impl<'a> Bands<'a> {
     pub(super) fn new(hz: &'a Horizon, grid: &'a Grid, cell: f64, (first, last): (usize, usize)) -> Bands<'a> {
-        Bands { hz, grid, cell, first, rays: (first..=last).map(|_| None).collect() }
+        let n = last + 1 - first;
+        let hot = Hot { run: f64::NEG_INFINITY, tail: 0.0, hint: 0, done: false };
+        Bands { hz, grid, cell, first, hot: vec![hot; n], recs: vec![Vec::new(); n], rays: (0..n).map(|_| None).collect() }
     }
 
     /// Where the walk of the unit ray `d` from the eye may start.
@@ -216,17 +230,44 @@ impl<'a> Bands<'a> {
 
     /// How far (m, horizontally) boundary ray `k` is clear of every cell whose box reaches
     /// slope `m`: infinite if it leaves the map before meeting one.
+    #[inline]
     fn clear(&mut self, k: usize, m: f64) -> f64 {
+        let j = k - self.first;
+        if !(self.hot[j].run >= m) {
+            if !self.hot[j].done {
+                self.extend(j, m);
+            }
+            if !(self.hot[j].run >= m) {
+                return self.hot[j].tail;
+            }
+        }
+        // The first record whose slope is at least `m` (one exists): a linear scan from the
+        // last query's record, since the pixels come in rows from the bottom up, each asking
+        // for a slope a little above the last.
+        let (recs, hot) = (&self.recs[j], &mut self.hot[j]);
+        let mut i = hot.hint.min(recs.len() - 1);
+        while recs[i].0 < m {
+            i += 1;
+        }
+        while i > 0 && recs[i - 1].0 >= m {
+            i -= 1;
+        }
+        hot.hint = i;
+        recs[i].1
+    }
+
+    /// Walks boundary ray `first + j` on (starting it if new) until its running maximum
+    /// reaches `m` or its walk ends.
+    #[cold]
+    fn extend(&mut self, j: usize, m: f64) {
         let (hz, grid, cell) = (self.hz, self.grid, self.cell);
-        let b = self.rays[k - self.first].get_or_insert_with(|| Boundary::new(hz, grid, cell, k));
-        if b.run < m && !b.done {
-            b.walk(grid, cell, hz.eye.z, m);
+        let b = self.rays[j].get_or_insert_with(|| Boundary::new(hz, grid, cell, self.first + j));
+        let hot = &mut self.hot[j];
+        if !b.done {
+            b.walk(grid, cell, hz.eye.z, m, &mut hot.run, &mut self.recs[j]);
         }
-        if b.run >= m {
-            let i = b.first_at_least(m);
-            return b.recs[i].1;
-        }
-        if b.leaves_map { f64::INFINITY } else { (b.s_end - 2.0 * cell).max(0.0) }
+        hot.done = b.done;
+        hot.tail = if b.leaves_map { f64::INFINITY } else { (b.s_end - 2.0 * cell).max(0.0) };
     }
 }
 
@@ -251,7 +292,7 @@ impl Boundary {
         let (sx, sy) = (if u.x > 0.0 { 1 } else { -1 }, if u.y > 0.0 { 1 } else { -1 });
         let (offx, offy) = ((u.x > 0.0) as i64, (u.y > 0.0) as i64);
         let (isx, isy) = (if u.x != 0.0 { cell / u.x } else { f64::INFINITY }, if u.y != 0.0 { cell / u.y } else { f64::INFINITY });
-        let mut b = Boundary { cx: 0, cy: 0, sx, sy, offx, offy, ex, ey, isx, isy, smx: f64::INFINITY, smy: f64::INFINITY, s_in: s0, s_end: s1, leaves_map, done: !inside || s0 >= s1, run: f64::NEG_INFINITY, recs: Vec::new(), hint: 0 };
+        let mut b = Boundary { cx: 0, cy: 0, sx, sy, offx, offy, ex, ey, isx, isy, smx: f64::INFINITY, smy: f64::INFINITY, s_in: s0, s_end: s1, leaves_map, done: !inside || s0 >= s1 };
         if !b.done {
             let (px, py) = (ex + u.x * s0 / cell, ey + u.y * s0 / cell);
             b.cx = (px as i64).clamp(0, grid.cols as i64 - 1);
@@ -262,41 +303,37 @@ impl Boundary {
         b
     }
 
-    /// The first record whose slope is at least `m` (one exists): a linear scan from the
-    /// last query's record, since the pixels come in rows from the bottom up, each asking
-    /// for a slope a little above the last.
-    #[inline]
-    fn first_at_least(&mut self, m: f64) -> usize {
-        let recs = &self.recs;
-        let mut i = self.hint.min(recs.len() - 1);
-        while recs[i].0 < m {
-            i += 1;
-        }
-        while i > 0 && recs[i - 1].0 >= m {
-            i -= 1;
-        }
-        self.hint = i;
-        i
-    }
-
     /// Walks on until the running maximum slope reaches `m` or the walk ends.
-    fn walk(&mut self, grid: &Grid, cell: f64, z: f64, m: f64) {
+    fn walk(&mut self, grid: &Grid, cell: f64, z: f64, m: f64, run: &mut f64, recs: &mut Vec<(f64, f64)>) {
         let heights = &grid.levels[0].max;
         let cols = grid.cols as i64;
         let diag = DIAGONAL * cell;
-        while self.run < m {
+        while *run < m {
             let s_out = fmin(fmin(self.smx, self.smy), self.s_end);
             let rise = heights[(self.cy * cols + self.cx) as usize] as f64 - z;
             // The steepest slope of the cell's box seen from the eye: its top at its nearest
             // point if the top is above the eye, else at its farthest.
             let near = self.s_in - diag;
             let steep = if rise >= 0.0 { if near > 0.0 { rise / near } else { f64::INFINITY } } else { rise / (s_out + diag) };
-            if steep > self.run {
-                self.run = steep;
-                let clear = near.max(0.0);
-                match self.recs.last_mut() {
-                    Some(last) if clear - last.1 < fmax(MERGE_CELLS * cell, MERGE_SHARE * last.1) => last.0 = steep,
-                    _ => self.recs.push((steep, clear)),
+            if steep > *run {
+                // The cheap estimate says the cell may raise the maximum: measure the box's
+                // nearest and farthest points exactly (a hair nearer and farther, for the
+                // rounding), which tightens the bound by up to a diagonal.
+                let (x0, y0) = (self.cx as f64, self.cy as f64);
+                let (nx, ny) = (fmax(fmax(x0 - self.ex, self.ex - (x0 + 1.0)), 0.0), fmax(fmax(y0 - self.ey, self.ey - (y0 + 1.0)), 0.0));
+                let near = (nx * nx + ny * ny).sqrt() * cell * (1.0 - 1e-9);
+                let steep = if rise >= 0.0 {
+                    if near > 0.0 { rise / near } else { f64::INFINITY }
+                } else {
+                    let (fx, fy) = (fmax((self.ex - x0).abs(), (x0 + 1.0 - self.ex).abs()), fmax((self.ey - y0).abs(), (y0 + 1.0 - self.ey).abs()));
+                    rise / ((fx * fx + fy * fy).sqrt() * cell * (1.0 + 1e-9))
+                };
+                if steep > *run {
+                    *run = steep;
+                    match recs.last_mut() {
+                        Some(last) if near - last.1 < fmax(MERGE_CELLS * cell, MERGE_SHARE * last.1) => last.0 = steep,
+                        _ => recs.push((steep, near)),
+                    }
                 }
             }
             if s_out >= self.s_end {

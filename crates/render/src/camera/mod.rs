@@ -164,7 +164,8 @@ pub struct Scene {
     map: Arc<HeightMap>,
     cfg: RenderConfig,
     sun: DVec3,
-    tan_el: f64,
+    /// 1 / the tangent of the sun's elevation.
+    cot_el: f64,
     hmax: f64,
     /// Heights and the pyramid of their maxima, laid out for the ray walk.
     grid: Grid,
@@ -206,7 +207,7 @@ impl Scene {
         // where a viewer expects it and the edge of the data is still visible.
         let outside_albedo = lin3([128, 138, 112]);
         let to_srgb = (0..SRGB_LUT).map(|i| linear_to_srgb(i as f64 / (SRGB_LUT - 1) as f64)).collect();
-        Ok(Scene { map: map_arc.clone(), cfg: cfg.clone(), sun, tan_el, hmax, grid, shadow, top_light, top_albedo, wall_albedo, outside_albedo, zenith: lin3([78, 132, 204]), horizon: lin3([196, 216, 234]), to_srgb })
+        Ok(Scene { map: map_arc.clone(), cfg: cfg.clone(), sun, cot_el: 1.0 / tan_el, hmax, grid, shadow, top_light, top_albedo, wall_albedo, outside_albedo, zenith: lin3([78, 132, 204]), horizon: lin3([196, 216, 234]), to_srgb })
     }
 
     /// The height map.
@@ -423,7 +424,7 @@ impl Scene {
                 if top - floor <= 1.5 * map.cell() { (None, front) } else { (Some((wn, floor)), front) }
             }
         };
-        let lit_by_sun = |p: DVec3, cell: Option<(usize, usize)>| !self.cfg.shadows || !(cell.is_some_and(|cell| self.in_terrain_shadow(p, Some(cell))) || caster.is_some_and(|f| f.shades(p, self.sun, self.tan_el)));
+        let lit_by_sun = |p: DVec3, cell: Option<(usize, usize)>| !self.cfg.shadows || !(cell.is_some_and(|cell| self.in_terrain_shadow(p, Some(cell))) || caster.is_some_and(|f| f.shades(p, self.sun, self.cot_el)));
         match wall {
             None => {
                 let [sun, sky] = self.top_light[i];
