@@ -233,11 +233,11 @@ impl<'a> Bands<'a> {
     #[inline]
     fn clear(&mut self, k: usize, m: f64) -> f64 {
         let j = k - self.first;
-        if !(self.hot[j].run >= m) {
+        if self.hot[j].run < m {
             if !self.hot[j].done {
                 self.extend(j, m);
             }
-            if !(self.hot[j].run >= m) {
+            if self.hot[j].run < m {
                 return self.hot[j].tail;
             }
         }
