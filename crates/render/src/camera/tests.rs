@@ -237,16 +237,20 @@ fn episode_presence_agreement() {
     }
 }
 
+/// A seeded stream of uniform numbers in [0, 1) (a linear congruential generator).
+fn uniform(mut state: u64) -> impl FnMut() -> f64 {
+    move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 #[test]
 fn horizon_bounds_change_no_byte() {
     // Random cameras over the built-in worlds (some above the tallest building, some low
     // among the blocks, looking every way, a few at a block's wall), rendered with the
     // per-frame bounds and with every ray walked from the eye: the same bytes.
-    let mut state = 0x0ddb_a115_eed0_u64;
-    let mut rnd = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rnd = uniform(0x0ddb_a115_eed0_u64);
     let cam = CameraConfig { width: 160, height: 90, ..CameraConfig::default() };
     let (mut bounded, mut frames) = (0, 0);
     for world in ["blockworld-train", "neighborhood", "bigmap"] {
@@ -279,11 +283,7 @@ fn a_horizon_bound_never_passes_the_hit() {
     // Every ray's bound against its hit walked from the eye: the walk may start at the bound
     // (the hit is not before it), a ray the bounds call a miss hits nothing, and most rays of
     // a view get a bound that skips part of the way.
-    let mut state = 0x5eed_0fb0_u64;
-    let mut rnd = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rnd = uniform(0x5eed_0fb0_u64);
     let cam = CameraConfig { width: 320, height: 180, ..CameraConfig::default() };
     let (mut rays, mut skipped) = (0usize, 0usize);
     for world in ["blockworld-train", "neighborhood", "bigmap"] {
