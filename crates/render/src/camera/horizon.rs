@@ -15,10 +15,12 @@
 //! (`DdaState` computes every boundary from its index); a pixel whose slope no cell of the
 //! wedge reaches, across the whole map, misses the terrain without a walk.
 //!
-//! Every estimate is on the safe side: a cell's box is taken nearer than it is by the cell's
-//! diagonal (its nearest point is at most a diagonal before where the boundary ray enters
-//! it), records close together are merged into the nearer one, and a pixel within a hair of
-//! a wedge's edge (or looking more than sideways, or straight down) gets no bound.
+//! Every estimate is on the safe side: a cell's box is first taken nearer and farther than it
+//! is by the cell's diagonal (its nearest point is at most a diagonal before where the
+//! boundary ray enters it), and only a cell that may raise the maximum by that estimate is
+//! measured exactly (its box's nearest and farthest points, a hair widened for rounding);
+//! records close together are merged into the nearer one; and a pixel within a hair of a
+//! wedge's edge (or looking more than sideways, or straight down) gets no bound.
 
 use super::*;
 
