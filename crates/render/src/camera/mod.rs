@@ -259,8 +259,11 @@ impl Scene {
             return;
         };
         // Bands of columns, each walking the boundary rays its pixels need once for all its
-        // rows. Few bands, so few boundary rays are walked twice; how many changes no byte.
-        let n = (rayon::current_num_threads() * 2).min(w.div_ceil(32)).max(1);
+        // rows. Four per thread: fewer leave a thread idle while another finishes a costly
+        // band (measured: 4 per thread renders 7 % faster on two threads than 2, and one
+        // thread is as fast with 4 as with 1), more walk boundary rays twice for nothing.
+        // How many changes no byte.
+        let n = (rayon::current_num_threads() * 4).min(w.div_ceil(32)).max(1);
         let edges: Vec<usize> = (0..=n).map(|i| i * w / n).collect();
         let o = view.eye;
         let parts: Vec<(Vec<u8>, Vec<bool>)> = edges
