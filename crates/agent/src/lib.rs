@@ -12,6 +12,8 @@
 //! - [`replay`], [`checkpoint`], [`weights`]: experience replay, resumable checkpoints and
 //!   SafeTensors weight files;
 //! - [`policy`]: [`DqnPolicy`], the trained greedy policy for `cinedrone eval`;
+//! - [`lookahead`]: [`LookaheadPolicy`], a trained network that first flies each shot
+//!   through guesses of the next seconds (`--policy lookahead:DIR`);
 //! - [`reward_source`]: where step rewards come from (hand-crafted, synthetic raters, or
 //!   people through `cinedrone rate`);
 //! - [`assist`]: a fitted reward model as the reward (`--reward model:RM`), and the loop that
@@ -33,6 +35,7 @@ pub mod dqn;
 pub mod error;
 pub mod fused;
 pub mod log;
+pub mod lookahead;
 pub mod mix;
 pub mod net;
 pub mod plot;
@@ -47,6 +50,7 @@ pub use config::{AgentConfig, TrainConfig};
 pub use dqn::Dqn;
 pub use error::AgentError;
 pub use log::EpisodeLog;
+pub use lookahead::LookaheadPolicy;
 pub use net::{NetShape, QNet, State};
 pub use policy::DqnPolicy;
 pub use reward_source::{Rated, RewardSource};

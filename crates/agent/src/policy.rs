@@ -23,6 +23,8 @@ pub struct DqnPolicy {
     fast: Arc<FastNet>,
     device: Device,
     name: String,
+    /// The discount γ the network was trained with (its Q-values are returns at that γ).
+    gamma: f32,
 }
 
 /// The weight file a `--policy` argument means: `DIR/model.safetensors` for a directory,
@@ -71,7 +73,7 @@ pub fn shape_from_file(bytes: &[u8], path: &Path) -> Result<NetShape, AgentError
 impl DqnPolicy {
     /// Wraps a network (moved to the inference device).
     pub fn from_net(net: &QNet, name: &str) -> DqnPolicy {
-        DqnPolicy { net: net.valid(), fast: Arc::new(FastNet::of(net)), device: infer_device(), name: name.to_string() }
+        DqnPolicy { net: net.valid(), fast: Arc::new(FastNet::of(net)), device: infer_device(), name: name.to_string(), gamma: crate::AgentConfig::default().gamma }
     }
 
     /// Loads a trained policy from a training directory or a weight file.
@@ -83,7 +85,9 @@ impl DqnPolicy {
         // A config.toml beside the weights gives the sizes when it is a training run's (it
         // has an `[agent]` table); any other file of that name, say a simulator config in the
         // working directory, is no statement about this network.
-        let expected = if is_training_config(&config) { NetShape::of(&TrainConfig::from_file(&config)?.agent) } else { found.clone() };
+        let trained = if is_training_config(&config) { Some(TrainConfig::from_file(&config)?.agent) } else { None };
+        let expected = trained.as_ref().map_or_else(|| found.clone(), NetShape::of);
+        let gamma = trained.map_or(crate::AgentConfig::default().gamma, |a| a.gamma);
         if found != expected {
             return Err(AgentError::weights(&path, format!("does not fit the network of {}: layer sizes {found:?}, expected {expected:?}", config.display())));
         }
@@ -95,7 +99,12 @@ impl DqnPolicy {
         let device = infer_device();
         let mut net = QNet::new(&expected, 0, &device);
         weights::load_bytes(&mut net, bytes, &path)?;
-        Ok(DqnPolicy { fast: Arc::new(FastNet::of(&net)), net, device, name: arg.display().to_string() })
+        Ok(DqnPolicy { fast: Arc::new(FastNet::of(&net)), net, device, name: arg.display().to_string(), gamma })
+    }
+
+    /// The discount γ of its training run (the default's when the weights came without one).
+    pub fn gamma(&self) -> f32 {
+        self.gamma
     }
 
     /// The network.

@@ -222,6 +222,10 @@ fn policy_identity(policy: &str) -> Result<String> {
     if cinedrone_sim::builtin_policy(policy).is_some() {
         return Ok(policy.to_string());
     }
+    // `lookahead[-K]:MODEL`: the search's name and the model's identity.
+    if let Some((head, model)) = policy.split_once(':').filter(|(h, _)| *h == "lookahead" || h.starts_with("lookahead-")) {
+        return Ok(if model == "greedy" { policy.to_string() } else { format!("{head} {}", policy_identity(model)?) });
+    }
     let p = Path::new(policy);
     let model = if p.is_dir() { p.join(cinedrone_agent::config::files::MODEL) } else { p.to_path_buf() };
     let bytes = std::fs::read(&model).with_context(|| format!("--policy {policy}: cannot read {}", model.display()))?;

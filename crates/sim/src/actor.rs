@@ -199,6 +199,28 @@ impl Actor {
         self.moved_to(new_pos, cfg, t, dt);
     }
 
+    /// A guess at how the actor walks on, from what an observer of it knows: where it
+    /// stands, how it has moved over the last forecast window, and the walkable map; not its
+    /// route or its goal. The guess is a roaming walker (shortest paths to random reachable
+    /// places, as [`Actor::roaming`]) whose first path leaves in the direction the actor is
+    /// walking (within 60°; any direction when it stands still or no such path is found in
+    /// 64 draws). Drawn with `rng`, so several guesses sample where the actor may go.
+    pub fn guess(&self, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, mut rng: ChaCha8Rng) -> Actor {
+        let label = map.cell_of(self.pos).and_then(|(r, c)| walk.label(r, c)).or_else(|| walk.largest()).unwrap_or(0);
+        let v = self.forecast_velocity();
+        let along_v = |route: &Route| {
+            if v.length() < 0.3 {
+                return true;
+            }
+            let ahead = route.point_at(cfg.lookahead_m) - self.pos;
+            ahead.length() > 1e-9 && ahead.normalize().dot(v.normalize()) > 0.5
+        };
+        let path = roam_path_where(map, walk, self.pos, label, &mut rng, cfg, 64, along_v).unwrap_or_else(|| next_roam_path(map, walk, self.pos, label, &mut rng, cfg));
+        let length = path.length();
+        let mode = Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m.min(length), along: 0.0, stuck: 0, rng, label };
+        Actor { pos: self.pos, vel: self.vel, heading: self.heading, mode, history: self.history.clone() }
+    }
+
     /// An actor known only from outside observations (a real flight's tracker): it stands at
     /// `pos` with `heading` at time `t` and moves only by [`Actor::observed_at`].
     pub fn observed(pos: DVec2, heading: f64, t: f64) -> Actor {
@@ -298,8 +320,15 @@ fn project(path: &Route, p: DVec2, lo: f64, hi: f64) -> f64 {
 
 /// A path from `pos` to a random reachable goal within `roam_max_goal_m`.
 fn next_roam_path(map: &HeightMap, walk: &Walkable, pos: DVec2, label: u32, rng: &mut ChaCha8Rng, cfg: &ActorConfig) -> Route {
+    roam_path_where(map, walk, pos, label, rng, cfg, 200, |_| true).unwrap_or(Route { points: vec![pos, pos] })
+}
+
+/// The first of up to `tries` random goals (drawn as [`next_roam_path`] draws them) whose
+/// shortest path `accept` takes; `None` when none was.
+#[allow(clippy::too_many_arguments)]
+fn roam_path_where(map: &HeightMap, walk: &Walkable, pos: DVec2, label: u32, rng: &mut ChaCha8Rng, cfg: &ActorConfig, tries: usize, accept: impl Fn(&Route) -> bool) -> Option<Route> {
     let start = map.cell_of(pos).unwrap_or((0, 0));
-    for _ in 0..200 {
+    for _ in 0..tries {
         let off = DVec2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * cfg.roam_max_goal_m;
         if off.length() < cfg.roam_max_goal_m * 0.25 {
             continue;
@@ -311,12 +340,15 @@ fn next_roam_path(map: &HeightMap, walk: &Walkable, pos: DVec2, label: u32, rng:
         if let Some(mut pts) = shortest_path(map, start, goal, cfg.walkable_max_height) {
             pts[0] = pos;
             if pts.len() >= 2 {
-                return Route { points: pts };
+                let route = Route { points: pts };
+                if accept(&route) {
+                    return Some(route);
+                }
             }
         }
     }
-    // A tiny island with no goal far enough: stand still.
-    Route { points: vec![pos, pos] }
+    // A tiny island with no goal far enough (the caller stands still), or nothing accepted.
+    None
 }
 
 #[cfg(test)]

@@ -449,6 +449,15 @@ impl Env {
         FrameRecord { t, actor: body.feet.extend(body.base), heading, drone, metrics, clearance_m }
     }
 
+    /// This environment with the actor's future replaced by a guess drawn from `seed`
+    /// ([`Actor::guess`]): what a director that knows the map and has watched the actor, but
+    /// not where it is going, can simulate.
+    pub fn with_actor_guess(&self, seed: u64) -> Env {
+        let mut env = self.clone();
+        env.st.actor = self.st.actor.guess(&self.geo.world.map, &self.geo.walk, &self.cfg.actor, ChaCha8Rng::seed_from_u64(seed));
+        env
+    }
+
     /// The actor's state.
     pub fn actor(&self) -> &Actor {
         &self.st.actor

@@ -36,7 +36,7 @@ pub fn run_episode(env: &mut Env, policy: &mut dyn Policy, seed: u64, policy_see
     policy.search(env);
     let mut steps = vec![];
     loop {
-        let a = policy.act(&obs);
+        let a = policy.act_with_forecast(&obs, &crate::policy::Forecast::of(env));
         let out = env.step(a);
         let done = out.done();
         obs = out.obs;

@@ -18,5 +18,5 @@ pub use config::{Config, ConfigError};
 pub use env::{Env, FrameRecord, MOTION_LATERAL, MOTION_LEN, Observation, OwnedPlanRequest, StepInfo, StepOutcome};
 pub use eval::{EvalRecord, evaluate, run_episode};
 pub use geometry::Geometry;
-pub use policy::{BUILTIN_POLICIES, Policy, builtin_policy};
+pub use policy::{BUILTIN_POLICIES, Forecast, Policy, builtin_policy};
 pub use shot::{NotAShot, Shot};

@@ -33,6 +33,36 @@ pub trait Policy: Send {
     fn search(&mut self, _env: &Env) {}
     /// The shot for the next decision step, from the observation alone.
     fn act(&mut self, obs: &Observation) -> Shot;
+    /// The shot for the next decision step when the director may also simulate guesses of
+    /// the next seconds ([`Forecast`]). A policy that does not plan ignores the forecast;
+    /// `run_episode` calls this, everything without a simulator (training, a flight) calls
+    /// [`Policy::act`].
+    fn act_with_forecast(&mut self, obs: &Observation, _forecast: &Forecast<'_>) -> Shot {
+        self.act(obs)
+    }
+}
+
+/// What a director may simulate at a decision: the environment as it stands, with the actor's
+/// future replaced by a guess ([`Env::with_actor_guess`]). The map, the drone, its planner and
+/// the shot so far are known in flight too; the actor's route and goals are not, and nothing
+/// here reaches them. A guess is an environment of its own, to step and clone at will.
+pub struct Forecast<'a> {
+    env: &'a Env,
+}
+
+impl<'a> Forecast<'a> {
+    /// The forecast of `env`'s next decision.
+    pub fn of(env: &'a Env) -> Forecast<'a> {
+        Forecast { env }
+    }
+    /// One guess of how the next seconds go, drawn from `seed`.
+    pub fn guess(&self, seed: u64) -> Env {
+        self.env.with_actor_guess(seed)
+    }
+    /// The index of the decision about to be taken (0 for the first).
+    pub fn step_index(&self) -> u32 {
+        self.env.step_index()
+    }
 }
 
 /// Uniformly random shots.
