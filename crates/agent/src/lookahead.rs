@@ -41,9 +41,10 @@ impl LookaheadPolicy {
         LookaheadPolicy { net, guesses: guesses.max(1), seed: 0, name: name.to_string() }
     }
 
-    /// The value of the state after a step: γ·max Q, or 0 without a network or at the end.
-    fn value_after(&self, obs: &Observation, done: bool) -> f64 {
-        match (&self.net, done) {
+    /// The value of the state after a step: γ·max Q, or 0 without a network or after a
+    /// collision.
+    fn value_after(&self, obs: &Observation, terminated: bool) -> f64 {
+        match (&self.net, terminated) {
             (Some(net), false) => {
                 let q = net.q_values(obs);
                 f64::from(net.gamma()) * f64::from(q.iter().copied().fold(f32::NEG_INFINITY, f32::max))
@@ -78,7 +79,9 @@ impl Policy for LookaheadPolicy {
             for g in &guesses {
                 let mut env = g.clone();
                 let out = env.step(shot);
-                total += out.reward + self.value_after(&out.obs, out.done());
+                // Only a collision ends the future; a step cut off by the episode's length
+                // is valued as any other (Gymnasium's truncation, and a flight has no end).
+                total += out.reward + self.value_after(&out.obs, out.terminated);
             }
             if total > best.0 {
                 best = (total, shot);

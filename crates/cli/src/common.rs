@@ -120,7 +120,7 @@ pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sy
             let policy = cinedrone_agent::DqnPolicy::load(Path::new(name)).with_context(|| format!("loading policy '{name}'"))?;
             return Ok(Box::new(move || Box::new(policy.clone()) as Box<dyn Policy>));
         }
-        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file)", BUILTIN_POLICIES.join(", "));
+        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file, or lookahead[-K]:MODEL)", BUILTIN_POLICIES.join(", "));
     }
     let name = name.to_string();
     Ok(Box::new(move || builtin_policy(&name).expect("checked above")))

@@ -15,8 +15,10 @@ use crate::common::{SceneArgs, load_world, make_env, policy_factory, progress};
 pub struct EvalArgs {
     #[command(flatten)]
     scene: SceneArgs,
-    /// Policy, or several separated by commas: random, back, front, left, right, oracle, or a
-    /// trained model (a `cinedrone train` output DIR or DIR/model.safetensors).
+    /// Policy, or several separated by commas: random, back, front, left, right, oracle, a
+    /// trained model (a `cinedrone train` output DIR or DIR/model.safetensors), or
+    /// lookahead[-K]:DIR, the model searching K guesses of the next step first (K = 4; DIR
+    /// `greedy` for the search without a model).
     #[arg(long, default_value = "random")]
     policy: String,
     /// Episodes per policy.

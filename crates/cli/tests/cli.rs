@@ -156,6 +156,25 @@ fn unknown_names_list_the_valid_ones() {
     fails_with(&cinedrone(&["eval", "--world", "bigmap", "--planner", "teleport"]), &["unknown planner 'teleport'", "direct"]);
 }
 
+#[test]
+fn a_lookahead_director_is_deterministic_beats_random_and_never_crashes() {
+    // `lookahead-2:greedy`: every shot flown through two guesses of the actor's next seconds,
+    // the best guessed reward taken (no network). On a roaming actor between houses.
+    let args = ["eval", "--world", "neighborhood", "--route", "roam", "--policy", "lookahead-2:greedy,random", "--episodes", "4", "--seed", "11", "--planner", "direct", "--json"];
+    let a = cinedrone(&args);
+    let v = json(&a);
+    assert_eq!(a.stdout, cinedrone(&args).stdout, "the same seed gives the same guesses and shots");
+    let recs = v["records"].as_array().unwrap();
+    check_record(&recs[0], "neighborhood", "roam", "lookahead-2:greedy", 4);
+    let r = |i: usize| recs[i]["mean_reward_per_step"].as_f64().unwrap();
+    assert!(r(0) > r(1), "lookahead {} random {}", r(0), r(1));
+    assert_eq!(recs[0]["collision_rate"], 0.0);
+    // Bad forms name the policy and the reason.
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead-0:greedy"]), &["lookahead-0:greedy", "from 1 to 64"]);
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead-x:greedy"]), &["'x'", "whole number"]);
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead:/no/such/run"]), &["lookahead:/no/such/run"]);
+}
+
 /// Exports a small built-in world and returns the world file path.
 fn exported(dir: &Path) -> std::path::PathBuf {
     let p = dir.join("bw.world.toml");

@@ -152,6 +152,25 @@ fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
 }
 
 #[test]
+fn a_lookahead_director_flies_guesses_from_the_flight_state() {
+    // `lookahead-2:greedy` simulates each shot through two guesses of the actor's next
+    // seconds before each decision; in a flight the guesses start from the measured drone and
+    // the actor as the feed shows it.
+    let dir = tempfile::tempdir().unwrap();
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
+    let f = fly_policy(port, &log, "lookahead-2:greedy", &["--duration", "31"]).wait_output(Duration::from_secs(60));
+    assert!(f.status.success(), "fly: {}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
+    assert!(s.wait_output(Duration::from_secs(30)).status.success());
+    let flown = read_json(&rec);
+    assert_eq!(flown["collision_rate"], 0.0);
+    assert_eq!(flown["decisions"], 5);
+    let shares: f64 = flown["shot_shares"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).sum();
+    assert!((shares - 1.0).abs() < 1e-9, "{}", flown["shot_shares"]);
+}
+
+#[test]
 fn killing_fly_mid_flight_makes_the_vehicle_hold_within_a_second() {
     let dir = tempfile::tempdir().unwrap();
     let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));

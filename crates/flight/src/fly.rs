@@ -22,7 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use cinedrone_sim::drone::{Drone, collides};
-use cinedrone_sim::{Env, Policy, Shot};
+use cinedrone_sim::{Env, Forecast, Policy, Shot};
 use cinedrone_world::{DVec2, DVec3, GeoRef};
 use mavlink::dialects::common::*;
 use serde::{Deserialize, Serialize};
@@ -764,7 +764,9 @@ impl Fly<'_> {
             if t >= next_decision - 1e-6 {
                 let clock = Instant::now();
                 let obs = self.env.observe();
-                let shot = self.policy.act(&obs);
+                // A director that searches guessed futures (`lookahead:`) flies them from the
+                // flight's own state: the map, the measured drone and the actor as observed.
+                let shot = self.policy.act_with_forecast(&obs, &Forecast::of(&self.env));
                 row_decision = Some(clock.elapsed().as_secs_f64() * 1e6);
                 self.decisions.push(row_decision.expect("set"));
                 self.env.decide(shot);

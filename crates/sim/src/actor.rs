@@ -388,6 +388,51 @@ mod tests {
         assert!(path.iter().any(|p| p.y < 5.0), "must pass south of the wall");
     }
 
+    /// A guess is made of what an observer sees: two actors at the same place with the same
+    /// observed past guess the same future for a seed, whatever route or goals they really
+    /// have; the guess walks on walkable ground and leaves the way the actor was walking.
+    #[test]
+    fn a_guess_depends_only_on_what_was_observed() {
+        let mut map = HeightMap::flat(80, 80, 1.0);
+        map.fill_rect(30.0, 30.0, 50.0, 50.0, 8.0, ObjectClass::Building);
+        let walk = Walkable::new(&map, 0.3);
+        let cfg = ActorConfig::default();
+        let route = Arc::new(Route { points: vec![DVec2::new(5.0, 10.0), DVec2::new(70.0, 10.0), DVec2::new(70.0, 70.0)] });
+        let mut a = Actor::on_route(route, 0.0, &cfg);
+        for i in 1..=50 {
+            a.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
+        }
+        // The same observed actor with a different hidden future: roaming to its own goals.
+        let mut b = a.clone();
+        let label = walk.label(7, 7).unwrap();
+        b.mode = Actor::roaming(&map, &walk, a.pos, label, ChaCha8Rng::seed_from_u64(99), &cfg).mode;
+        let v = a.forecast_velocity();
+        assert!(v.length() > 1.0, "the actor walks east: {v:?}");
+        let mut leaves_along = 0;
+        for seed in 0..8 {
+            let (mut ga, mut gb) = (a.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed)), b.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed)));
+            let start = ga.pos;
+            for i in 51..=250 {
+                let t = i as f64 * 0.1;
+                ga.step(&map, &walk, &cfg, t, 0.1);
+                gb.step(&map, &walk, &cfg, t, 0.1);
+                assert_eq!(ga.pos, gb.pos, "seed {seed}, tick {i}: the guess saw the hidden route");
+                assert!(map.walkable_at(ga.pos, 0.3));
+                if i == 60 {
+                    leaves_along += ((ga.pos - start).dot(v) > 0.0) as usize;
+                }
+            }
+        }
+        assert_eq!(leaves_along, 8, "every guess first walks on the way the actor went");
+        // Different seeds guess different futures.
+        let end = |seed| {
+            let mut g = a.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed));
+            (51..=400).for_each(|i| g.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1));
+            g.pos
+        };
+        assert!((1..8).any(|s| (end(s) - end(0)).length() > 5.0));
+    }
+
     #[test]
     fn roaming_stays_on_walkable_ground() {
         let mut map = HeightMap::flat(60, 60, 1.0);
