@@ -41,13 +41,14 @@ fn reproduce_smoke_writes_the_tables_and_caches_everything() {
         assert!(t3.contains(&p), "{p} not in {t3:?}");
     }
     // The generalisation table: the held-out suite's 14 generated cells (and Autzen's when its
-    // LiDAR file is there), the generalist among the policies, the oracle's share 100 %.
+    // LiDAR file is there), the generalist and its lookahead director among the policies, the
+    // oracle's share 100 %.
     let g = &results["generalisation"];
     let rows = g["rows"].as_array().unwrap();
     assert!(rows.len() >= 14, "{g}");
     let policies: Vec<&str> = g["policies"].as_array().unwrap().iter().map(|p| p.as_str().unwrap()).collect();
-    assert!(policies.contains(&"generalist s1") && policies.ends_with(&["random", "back", "oracle"]), "{policies:?}");
-    assert_eq!(g["summaries"].as_array().unwrap().len(), 3);
+    assert!(policies.contains(&"generalist s1") && policies.contains(&"lookahead generalist s1") && policies.ends_with(&["random", "back", "oracle"]), "{policies:?}");
+    assert_eq!(g["summaries"].as_array().unwrap().len(), 4);
     assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("## Generalisation: the held-out suite"));
     assert!(results["meta"]["code_version"].as_str().unwrap().starts_with(env!("CARGO_PKG_VERSION")));
     assert!(!results["meta"]["commands"].as_array().unwrap().is_empty());

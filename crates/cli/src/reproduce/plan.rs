@@ -221,10 +221,12 @@ impl Plan {
             p.eval(&autzen.display().to_string(), "roam", "chomp", &general, scale.eval)?;
         }
 
-        // The held-out suite (issue 25): the generalist, the paper's block-world policy and the
-        // neighborhood roam policy against the oracle, on worlds none of them trained on.
+        // The held-out suite (issue 25): the generalist, the generalist searching guessed
+        // futures before each decision (the lookahead director), the paper's block-world
+        // policy and the neighborhood roam policy against the oracle, on worlds none of them
+        // trained on.
         let suite_seeds: Vec<String> = (0..scale.suite_seeds as u64).map(|k| (a.eval_seed + k).to_string()).collect();
-        p.suite_policies = vec![p.generalist.policy(), p.block[0].policy(), p.hood["roam"].policy()];
+        p.suite_policies = vec![p.generalist.policy(), format!("lookahead:{}", p.generalist.policy()), p.block[0].policy(), p.hood["roam"].policy()];
         let mut args = vec![s("suite"), s("--suite"), s("heldout"), s("--policy"), p.suite_policies.join(","), s("--episodes"), scale.suite_eval.to_string(), s("--seeds"), suite_seeds.join(",")];
         let mut inputs = vec![];
         if let Some(az) = &p.autzen {
