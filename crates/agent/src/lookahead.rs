@@ -22,23 +22,63 @@ use cinedrone_sim::{Forecast, Observation, Policy, Shot};
 
 use crate::policy::DqnPolicy;
 
-/// Guesses per decision when the policy name does not say (`lookahead:DIR`).
-pub const DEFAULT_GUESSES: usize = 4;
+/// How a lookahead director searches: the `lookahead[-K][-qP]` head of a policy name.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Search {
+    /// Guesses of the next step per decision, 1–64 (default 4).
+    pub guesses: usize,
+    /// Weight in [0, 1] of the network's own Q(s, a) in a shot's score, the rest on the
+    /// guessed backup (default 0: the backup alone).
+    pub q_weight: f64,
+}
+
+impl Default for Search {
+    fn default() -> Self {
+        Search { guesses: 4, q_weight: 0.0 }
+    }
+}
+
+/// Splits a policy name `lookahead[-K][-qP]:MODEL` into its search and its model (`greedy`
+/// for none): `None` when the name is no lookahead, an error naming the part when it is one
+/// with a bad number.
+pub fn parse_name(name: &str) -> Option<Result<(Search, &str), String>> {
+    let (head, model) = name.split_once(':')?;
+    let rest = head.strip_prefix("lookahead")?;
+    if !(rest.is_empty() || rest.starts_with('-')) {
+        return None;
+    }
+    let mut search = Search::default();
+    for part in rest.split('-').skip(1) {
+        if let Some(p) = part.strip_prefix('q') {
+            match p.parse::<u32>() {
+                Ok(p) if p <= 100 => search.q_weight = f64::from(p) / 100.0,
+                _ => return Some(Err(format!("policy '{name}': the network's weight 'q{p}' must be a whole percentage from q0 to q100"))),
+            }
+        } else {
+            match part.parse::<usize>() {
+                Ok(k) if (1..=64).contains(&k) => search.guesses = k,
+                _ => return Some(Err(format!("policy '{name}': the number of guesses '{part}' must be a whole number from 1 to 64"))),
+            }
+        }
+    }
+    Some(Ok((search, model)))
+}
 
 /// A Q-network (or none) with a one-step search over guessed futures.
 #[derive(Clone, Debug)]
 pub struct LookaheadPolicy {
     net: Option<DqnPolicy>,
-    guesses: usize,
+    search: Search,
     seed: u64,
     name: String,
 }
 
 impl LookaheadPolicy {
-    /// The director over `net` (none: greedy on the guessed rewards alone) with `guesses`
-    /// guesses per decision (at least 1), named `name` in records.
-    pub fn new(net: Option<DqnPolicy>, guesses: usize, name: &str) -> LookaheadPolicy {
-        LookaheadPolicy { net, guesses: guesses.max(1), seed: 0, name: name.to_string() }
+    /// The director over `net` (none: greedy on the guessed rewards alone) searching as
+    /// `search` says, named `name` in records.
+    pub fn new(net: Option<DqnPolicy>, search: Search, name: &str) -> LookaheadPolicy {
+        let search = Search { guesses: search.guesses.max(1), q_weight: search.q_weight.clamp(0.0, 1.0) };
+        LookaheadPolicy { net, search, seed: 0, name: name.to_string() }
     }
 
     /// The value of the state after a step: γ·max Q, or 0 without a network or after a
@@ -68,9 +108,10 @@ impl Policy for LookaheadPolicy {
             None => Shot::Back,
         }
     }
-    fn act_with_forecast(&mut self, _obs: &Observation, forecast: &Forecast<'_>) -> Shot {
+    fn act_with_forecast(&mut self, obs: &Observation, forecast: &Forecast<'_>) -> Shot {
         let decision = mix_seed(self.seed ^ mix_seed(u64::from(forecast.step_index()) + 1));
-        let guesses: Vec<_> = (0..self.guesses as u64).map(|j| forecast.guess(mix_seed(decision ^ j))).collect();
+        let guesses: Vec<_> = (0..self.search.guesses as u64).map(|j| forecast.guess(mix_seed(decision ^ j))).collect();
+        let q_now = self.net.as_ref().filter(|_| self.search.q_weight > 0.0).map(|net| net.q_values(obs));
         let mut best = (f64::NEG_INFINITY, Shot::Back);
         // In action order, a later shot wins only when strictly better: ties go to the lowest
         // action index, as the greedy network's do.
@@ -83,10 +124,38 @@ impl Policy for LookaheadPolicy {
                 // is valued as any other (Gymnasium's truncation, and a flight has no end).
                 total += out.reward + self.value_after(&out.obs, out.terminated);
             }
-            if total > best.0 {
-                best = (total, shot);
+            let mut score = total / guesses.len() as f64;
+            if let Some(q) = q_now {
+                // The network's estimate was learnt on the real actors' futures; the backup's
+                // on guessed ones. A blend trusts each where the other is off.
+                score = (1.0 - self.search.q_weight) * score + self.search.q_weight * f64::from(q[shot.index()]);
+            }
+            if score > best.0 {
+                best = (score, shot);
             }
         }
         best.1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_into_a_search_and_a_model() {
+        fn ok(n: &str) -> (Search, &str) {
+            parse_name(n).unwrap().unwrap()
+        }
+        assert_eq!(ok("lookahead:runs/g"), (Search::default(), "runs/g"));
+        assert_eq!(ok("lookahead-8:runs/g"), (Search { guesses: 8, q_weight: 0.0 }, "runs/g"));
+        assert_eq!(ok("lookahead-2-q50:greedy"), (Search { guesses: 2, q_weight: 0.5 }, "greedy"));
+        assert_eq!(ok("lookahead-q25:a:b"), (Search { guesses: 4, q_weight: 0.25 }, "a:b"));
+        for bad in ["lookahead-0:x", "lookahead-65:x", "lookahead-x:x", "lookahead-q101:x", "lookahead--:x"] {
+            assert!(parse_name(bad).unwrap().is_err(), "{bad}");
+        }
+        for not in ["runs/g", "lookaheadx:runs", "oracle:panel-a", "back"] {
+            assert!(parse_name(not).is_none(), "{not}");
+        }
     }
 }

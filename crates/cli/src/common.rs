@@ -104,15 +104,12 @@ pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sy
             Box::new(cinedrone_sim::policy::ScoredOracle::new(&name, score)) as Box<dyn Policy>
         }));
     }
-    // `lookahead:DIR`, `lookahead-K:DIR`: a trained model that first flies each shot through
-    // K guesses of the next decision (4 by default); `lookahead:greedy` without a model.
-    if let Some((head, model)) = name.split_once(':').filter(|(h, _)| *h == "lookahead" || h.starts_with("lookahead-")) {
-        let guesses = match head.strip_prefix("lookahead-") {
-            None => cinedrone_agent::lookahead::DEFAULT_GUESSES,
-            Some(k) => k.parse::<usize>().ok().filter(|k| (1..=64).contains(k)).with_context(|| format!("policy '{name}': the number of guesses '{k}' must be a whole number from 1 to 64"))?,
-        };
+    // `lookahead[-K][-qP]:DIR`: a trained model that first flies each shot through K guesses
+    // of the next decision (4 by default); `lookahead:greedy` without a model.
+    if let Some(parsed) = cinedrone_agent::lookahead::parse_name(name) {
+        let (search, model) = parsed.map_err(anyhow::Error::msg)?;
         let net = if model == "greedy" { None } else { Some(cinedrone_agent::DqnPolicy::load(Path::new(model)).with_context(|| format!("loading policy '{name}'"))?) };
-        let policy = cinedrone_agent::LookaheadPolicy::new(net, guesses, name);
+        let policy = cinedrone_agent::LookaheadPolicy::new(net, search, name);
         return Ok(Box::new(move || Box::new(policy.clone()) as Box<dyn Policy>));
     }
     if builtin_policy(name).is_none() {
@@ -120,7 +117,7 @@ pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sy
             let policy = cinedrone_agent::DqnPolicy::load(Path::new(name)).with_context(|| format!("loading policy '{name}'"))?;
             return Ok(Box::new(move || Box::new(policy.clone()) as Box<dyn Policy>));
         }
-        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file, or lookahead[-K]:MODEL)", BUILTIN_POLICIES.join(", "));
+        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file, or lookahead[-K][-qP]:MODEL)", BUILTIN_POLICIES.join(", "));
     }
     let name = name.to_string();
     Ok(Box::new(move || builtin_policy(&name).expect("checked above")))

@@ -222,9 +222,10 @@ fn policy_identity(policy: &str) -> Result<String> {
     if cinedrone_sim::builtin_policy(policy).is_some() {
         return Ok(policy.to_string());
     }
-    // `lookahead[-K]:MODEL`: the search's name and the model's identity.
-    if let Some((head, model)) = policy.split_once(':').filter(|(h, _)| *h == "lookahead" || h.starts_with("lookahead-")) {
-        return Ok(if model == "greedy" { policy.to_string() } else { format!("{head} {}", policy_identity(model)?) });
+    // `lookahead[-K][-qP]:MODEL`: the search's settings and the model's identity.
+    if let Some(parsed) = cinedrone_agent::lookahead::parse_name(policy) {
+        let (search, model) = parsed.map_err(anyhow::Error::msg)?;
+        return Ok(if model == "greedy" { format!("lookahead {search:?} greedy") } else { format!("lookahead {search:?} {}", policy_identity(model)?) });
     }
     let p = Path::new(policy);
     let model = if p.is_dir() { p.join(cinedrone_agent::config::files::MODEL) } else { p.to_path_buf() };

@@ -343,10 +343,11 @@ pub fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Results> {
         worlds.push((az.display().to_string(), "roam".into()));
     }
     let trainings = || p.block.iter().chain(p.bigmap.values()).chain(p.hood.values()).chain(std::iter::once(&p.generalist));
-    let trained_name = |policy: &str| -> String { trainings().find(|t| t.policy() == policy).map_or_else(|| policy.to_string(), |t| if t.world == "generalist" { format!("generalist s{}", t.seed) } else { format!("trained {}/{} s{}", t.world, t.route, t.seed) }) };
-    // `lookahead[-K]:MODEL` reads as "lookahead[-K] <the model's name>".
+    let trained_name =
+        |policy: &str| -> String { trainings().find(|t| t.policy() == policy).map_or_else(|| policy.to_string(), |t| if t.world == "generalist" { format!("generalist s{}", t.seed) } else { format!("trained {}/{} s{}", t.world, t.route, t.seed) }) };
+    // `lookahead[-K][-qP]:MODEL` reads as "lookahead[-K][-qP] <the model's name>".
     let named = |policy: &str| -> String {
-        match policy.split_once(':').filter(|(h, _)| *h == "lookahead" || h.starts_with("lookahead-")) {
+        match policy.split_once(':').filter(|_| cinedrone_agent::lookahead::parse_name(policy).is_some()) {
             Some((head, model)) => format!("{head} {}", trained_name(model)),
             None => trained_name(policy),
         }
