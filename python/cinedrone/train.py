@@ -70,7 +70,8 @@ def train(world: Optional[str], route: Optional[str], out: PathLike, *, episodes
 def evaluate(world: str, route: Optional[str], policy: Union[str, PathLike, Callable[[Any], int]], *, episodes: int = 20, seed: int = 0, config: Any = None, name: Optional[str] = None, flatten: bool = False) -> dict:
     """The evaluation record of ``cinedrone eval`` as a dict, printing nothing. ``policy`` is
     a built-in name (random, back, front, left, right, oracle), a trained run directory or
-    model file, or a Python callable ``f(observation) -> action``, scored on the same
+    model file, ``lookahead[-K]:RUN`` (the run's network searching K guessed futures before
+    each decision), or a Python callable ``f(observation) -> action``, scored on the same
     episodes. With ``flatten=True`` the callable gets the observation as learners do, the
     flat float32 vector of ``gymnasium.spaces.flatten`` (the space's keys in sorted order:
     count, map, motion, shot one-hot; 590 values) instead of the dict."""

@@ -14,6 +14,9 @@ def test_train_then_evaluate(tmp_path):
     rec = cinedrone.evaluate("blockworld-train", "path", run, episodes=2, seed=4242)
     assert rec["episodes"] == 2 and rec["seed"] == 4242 and rec["world"] == "blockworld-train"
     assert -1.0 <= rec["mean_reward_per_step"] <= 10.0
+    # The trained network as a lookahead director: it flies each shot through a guess first.
+    look = cinedrone.evaluate("blockworld-train", "path", "lookahead-1:" + run, episodes=2, seed=4242, config={"planner": {"kind": "direct"}})
+    assert look["policy"] == "lookahead-1:" + run and look["episodes"] == 2 and look["collision_rate"] == 0.0
 
 
 def test_the_generalist_preset_trains_across_worlds(tmp_path):

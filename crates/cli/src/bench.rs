@@ -17,7 +17,8 @@ use crate::common::{load_world, make_env, progress};
 pub struct BenchArgs {
     /// What to measure: sim (real-time factor), planner (CHOMP plans per second, real-time
     /// factor against direct), render (camera frames per second), or agent (DQN update and
-    /// forward pass), or rate (the rating server under concurrent raters).
+    /// forward pass), or rate (the rating server under concurrent raters), oracle (branch and
+    /// bound against exhaustive search), or lookahead (a lookahead director's decision time).
     what: String,
     /// `bench rate`: concurrent raters.
     #[arg(long, default_value_t = 50)]
@@ -44,7 +45,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
         #[cfg(not(feature = "web"))]
         "rate" => bail!("`bench rate` is not in this build (it needs the 'web' feature); run it with the cinedrone binary"),
         "oracle" => bench_oracle(&a),
-        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent, rate, oracle)"),
+        "lookahead" => bench_lookahead(&a),
+        other => bail!("unknown benchmark '{other}' (benchmarks: sim, planner, render, agent, rate, oracle, lookahead)"),
     }
 }
 
@@ -111,6 +113,37 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
         println!("{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}", w, r, sim, wall, sim / wall);
     }
     println!("{:<18} {:<8} {:>12.0} {:>10.3} {:>14.0}", "all", "", sim_total, wall_total, sim_total / wall_total);
+    Ok(())
+}
+
+/// What a lookahead director's search costs on one thread: wall time per decision of
+/// `lookahead-K:greedy` (the network's forward pass adds microseconds) for K = 1, 2, 4, 8,
+/// against a decision of a policy that does not search, on the same episodes. A flight makes
+/// one decision every 6 s.
+fn bench_lookahead(a: &BenchArgs) -> Result<()> {
+    use cinedrone_agent::lookahead::{LookaheadPolicy, Search};
+    let kind = PlannerKind::parse(&a.planner).map_err(anyhow::Error::msg)?;
+    let n = a.episodes.max(1);
+    let (w, r) = ("neighborhood", "roam");
+    let mut cfg = Config::default();
+    cfg.planner.kind = kind;
+    let mut env = make_env(load_world(w)?, cfg, Some(r))?;
+    println!("lookahead: wall time per decision, {w} / {r}, planner {}, one thread, {n} episodes each (seed 7)", kind.name());
+    println!("{:<22} {:>10} {:>14} {:>12}", "policy", "decisions", "ms / decision", "x no search");
+    let mut time = |policy: &mut dyn cinedrone_sim::Policy| {
+        let (mut decisions, t) = (0usize, Instant::now());
+        for i in 0..n {
+            decisions += run_episode(&mut env, policy, episode_seed(7, i), i).len();
+        }
+        (decisions, t.elapsed().as_secs_f64() / decisions.max(1) as f64)
+    };
+    let (d0, base) = time(&mut RandomPolicy::default());
+    println!("{:<22} {:>10} {:>14.2} {:>12.1}", "random (no search)", d0, base * 1e3, 1.0);
+    for k in [1, 2, 4, 8] {
+        let name = format!("lookahead-{k}:greedy");
+        let (d, per) = time(&mut LookaheadPolicy::new(None, Search { guesses: k, q_weight: 0.0 }, &name));
+        println!("{:<22} {:>10} {:>14.2} {:>12.1}", name, d, per * 1e3, per / base);
+    }
     Ok(())
 }
 
