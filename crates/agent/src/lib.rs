@@ -24,8 +24,9 @@
 //! - [`plot`]: the reward curve;
 //! - [`denormals`]: flush-to-zero while training, so Adam's tiny moments cost nothing.
 //!
-//! Everything runs on one thread (the fused learner, or burn's Flex CPU backend) and is
-//! deterministic for a seed and learner.
+//! Training runs on one thread (the fused learner, or burn's Flex CPU backend) and is
+//! deterministic for a seed and learner. The lookahead director's search flies its guesses on
+//! every core, and its choice does not depend on how many there are.
 
 pub mod assist;
 pub mod checkpoint;

@@ -18,7 +18,8 @@
 //! over the guesses' rewards.
 
 use cinedrone_sim::eval::mix_seed;
-use cinedrone_sim::{Forecast, Observation, Policy, Shot};
+use cinedrone_sim::{Env, Forecast, Observation, Policy, Shot};
+use rayon::prelude::*;
 
 use crate::policy::DqnPolicy;
 
@@ -112,18 +113,25 @@ impl Policy for LookaheadPolicy {
         let decision = mix_seed(self.seed ^ mix_seed(u64::from(forecast.step_index()) + 1));
         let guesses: Vec<_> = (0..self.search.guesses as u64).map(|j| forecast.guess(mix_seed(decision ^ j))).collect();
         let q_now = self.net.as_ref().filter(|_| self.search.q_weight > 0.0).map(|net| net.q_values(obs));
-        let mut best = (f64::NEG_INFINITY, Shot::Back);
-        // In action order, a later shot wins only when strictly better: ties go to the lowest
-        // action index, as the greedy network's do.
-        for shot in Shot::ALL {
-            let mut total = 0.0;
-            for g in &guesses {
+        // Every (shot, guess) pair is flown on its own thread where there is one (a flight's
+        // decision waits for the search); the backups are summed in a fixed order, so the
+        // choice does not depend on the thread count.
+        let pairs: Vec<(Shot, &Env)> = Shot::ALL.iter().flat_map(|&shot| guesses.iter().map(move |g| (shot, g))).collect();
+        let backups: Vec<f64> = pairs
+            .par_iter()
+            .map(|&(shot, g)| {
                 let mut env = g.clone();
                 let out = env.step(shot);
                 // Only a collision ends the future; a step cut off by the episode's length
                 // is valued as any other (Gymnasium's truncation, and a flight has no end).
-                total += out.reward + self.value_after(&out.obs, out.terminated);
-            }
+                out.reward + self.value_after(&out.obs, out.terminated)
+            })
+            .collect();
+        let mut best = (f64::NEG_INFINITY, Shot::Back);
+        // In action order, a later shot wins only when strictly better: ties go to the lowest
+        // action index, as the greedy network's do.
+        for (shot, per_guess) in Shot::ALL.iter().copied().zip(backups.chunks(guesses.len())) {
+            let total: f64 = per_guess.iter().sum();
             let mut score = total / guesses.len() as f64;
             if let Some(q) = q_now {
                 // The network's estimate was learnt on the real actors' futures; the backup's

@@ -116,10 +116,10 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// What a lookahead director's search costs on one thread: wall time per decision of
-/// `lookahead-K:greedy` (the network's forward pass adds microseconds) for K = 1, 2, 4, 8,
-/// against a decision of a policy that does not search, on the same episodes. A flight makes
-/// one decision every 6 s.
+/// What a lookahead director's search costs: wall time per decision of `lookahead-K:greedy`
+/// (the network's forward pass adds microseconds) for K = 1, 2, 4, 8, its 4·K flown steps
+/// spread over every core, against a decision of a policy that does not search (the step
+/// itself, one thread), on the same episodes. A flight makes one decision every 6 s.
 fn bench_lookahead(a: &BenchArgs) -> Result<()> {
     use cinedrone_agent::lookahead::{LookaheadPolicy, Search};
     let kind = PlannerKind::parse(&a.planner).map_err(anyhow::Error::msg)?;
@@ -128,7 +128,7 @@ fn bench_lookahead(a: &BenchArgs) -> Result<()> {
     let mut cfg = Config::default();
     cfg.planner.kind = kind;
     let mut env = make_env(load_world(w)?, cfg, Some(r))?;
-    println!("lookahead: wall time per decision, {w} / {r}, planner {}, one thread, {n} episodes each (seed 7)", kind.name());
+    println!("lookahead: wall time per decision, {w} / {r}, planner {}, the search on {} threads, {n} episodes each (seed 7)", kind.name(), rayon::current_num_threads());
     println!("{:<22} {:>10} {:>14} {:>12}", "policy", "decisions", "ms / decision", "x no search");
     let mut time = |policy: &mut dyn cinedrone_sim::Policy| {
         let (mut decisions, t) = (0usize, Instant::now());
