@@ -128,19 +128,12 @@ fn a_flown_episode_scores_like_eval_of_the_same_episode() {
     assert_eq!(std::fs::read_dir(&frames).unwrap().count(), 4);
 }
 
-#[test]
-fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
-    // A small network built with `motion_state`: in a flight its motion inputs come from the
-    // vehicle's telemetry and the actor feed, not from the simulator.
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = dir.path().join("net.toml");
-    std::fs::write(&cfg, "[agent]\nmotion_state = true\nmap_hidden = [32]\njoint_hidden = [32]\n").unwrap();
-    let run = dir.path().join("run");
-    let t = Command::new(BIN).args(["train", "--world", "blockworld-test1", "--route", "path", "--episodes", "3", "--seed", "3", "--config", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()]).output().unwrap();
-    assert!(t.status.success(), "train: {}", text(&t.stderr));
-    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+/// Flies `policy` for 31 s against `sitl` at 4× and checks the flight the vehicle recorded: it
+/// ended by its duration, five decisions, no collision, shot shares summing to 1.
+fn flies_five_decisions(dir: &Path, policy: &str) {
+    let (port, rec, log) = (free_port(), dir.join("rec.json"), dir.join("log"));
     let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
-    let f = fly_policy(port, &log, run.to_str().unwrap(), &["--duration", "31"]).wait_output(Duration::from_secs(60));
+    let f = fly_policy(port, &log, policy, &["--duration", "31"]).wait_output(Duration::from_secs(60));
     assert!(f.status.success(), "fly: {}", text(&f.stderr));
     assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
     assert!(s.wait_output(Duration::from_secs(30)).status.success());
@@ -152,22 +145,25 @@ fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
 }
 
 #[test]
+fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
+    // A small network built with `motion_state`: in a flight its motion inputs come from the
+    // vehicle's telemetry and the actor feed, not from the simulator.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("net.toml");
+    std::fs::write(&cfg, "[agent]\nmotion_state = true\nmap_hidden = [32]\njoint_hidden = [32]\n").unwrap();
+    let run = dir.path().join("run");
+    let t = Command::new(BIN).args(["train", "--world", "blockworld-test1", "--route", "path", "--episodes", "3", "--seed", "3", "--config", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()]).output().unwrap();
+    assert!(t.status.success(), "train: {}", text(&t.stderr));
+    flies_five_decisions(dir.path(), run.to_str().unwrap());
+}
+
+#[test]
 fn a_lookahead_director_flies_guesses_from_the_flight_state() {
     // `lookahead-2:greedy` simulates each shot through two guesses of the actor's next
     // seconds before each decision; in a flight the guesses start from the measured drone and
     // the actor as the feed shows it.
     let dir = tempfile::tempdir().unwrap();
-    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
-    let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
-    let f = fly_policy(port, &log, "lookahead-2:greedy", &["--duration", "31"]).wait_output(Duration::from_secs(60));
-    assert!(f.status.success(), "fly: {}", text(&f.stderr));
-    assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
-    assert!(s.wait_output(Duration::from_secs(30)).status.success());
-    let flown = read_json(&rec);
-    assert_eq!(flown["collision_rate"], 0.0);
-    assert_eq!(flown["decisions"], 5);
-    let shares: f64 = flown["shot_shares"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).sum();
-    assert!((shares - 1.0).abs() < 1e-9, "{}", flown["shot_shares"]);
+    flies_five_decisions(dir.path(), "lookahead-2:greedy");
 }
 
 #[test]
