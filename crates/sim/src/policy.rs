@@ -9,7 +9,9 @@
 //! The seam is the observation: every policy picks its shot from the [`Observation`] alone
 //! (what a learned policy, a Python callable or a person sees). The oracle is the one policy
 //! that is not a function of observations; it is a search over the simulator, run once per
-//! episode in [`Policy::search`], and then plays back what it found.
+//! episode in [`Policy::search`], and then plays back what it found. A director that searches
+//! before each decision (the agent's lookahead) gets a [`Forecast`] as well: guesses of the
+//! next seconds built from what was observed, never the episode's own future.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
