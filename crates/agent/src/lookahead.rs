@@ -1,21 +1,23 @@
-//! The lookahead director: a trained Q-network that, before each decision, flies every shot
-//! through a few guesses of the next 6 s in the simulator and picks the shot with the best
-//! one-step backup, r + γ·max Q(next state), averaged over the guesses.
+//! The lookahead director: a trained Q-network that, before each decision, flies every
+//! sequence of the next two shots through a guess of the next 12 s in the simulator and picks
+//! the first shot of the best two-step backup, r₁ + γ·(r₂ + γ·max Q(state after both)).
 //!
 //! Why: on roaming routes most of what the oracle gains over the DQN comes from knowing the
 //! next few seconds (a one-step greedy search with the true future reaches 89 % of the oracle
-//! on `neighborhood@903` roam, where the DQN reaches 79 %). The director cannot know the
-//! future, but it knows the map and has watched the actor: [`Forecast::guess`] replaces the
-//! actor's route and goals by a walker that leaves in the direction the actor walks and goes
+//! on `neighborhood@903` roam, a two-step one 98 %, where the DQN reaches 77 %). The director
+//! cannot know the future, but it knows the map and has watched the actor:
+//! [`Forecast::guess`] replaces the actor's route and goals by a walker that walks straight on
+//! the way the actor walks while the ground allows (about the next two decisions), then goes
 //! on along shortest paths. Every guess is flown with the real planner and scored with the
 //! real reward, so the simulated frames say what each shot would film if the actor went that
-//! way; the network's value of the state after the step says what the shot sets up for
+//! way; the network's value of the state after the search says what the shots set up for
 //! later (the repetition count, where the drone ends up).
 //!
-//! The guesses of a decision are drawn from the episode's policy seed and the decision's
-//! index, and are shared by the four shots (common random numbers, so the shots are compared
-//! on the same futures). Without a network the director is the plain one-step greedy search
-//! over the guesses' rewards.
+//! `lookahead-K-dD` sets the number of guesses and the depth. The guesses of a decision are
+//! drawn from the episode's policy seed and the decision's index, and are shared by all shot
+//! sequences (common random numbers, so the shots are compared on the same futures); their
+//! backups are averaged. Without a network the director is the plain greedy search over the
+//! guesses' rewards.
 
 use cinedrone_sim::eval::mix_seed;
 use cinedrone_sim::{Env, Forecast, Observation, Policy, Shot};
@@ -23,23 +25,27 @@ use rayon::prelude::*;
 
 use crate::policy::DqnPolicy;
 
-/// How a lookahead director searches: the `lookahead[-K][-qP]` head of a policy name.
+/// How a lookahead director searches: the `lookahead[-K][-dD][-qP]` head of a policy name.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Search {
-    /// Guesses of the next step per decision, 1–64 (default 4).
+    /// Guesses of the actor per decision, 1–64 (default 1: a guess walks straight on for the
+    /// next two steps, so more guesses differ only after them).
     pub guesses: usize,
     /// Weight in [0, 1] of the network's own Q(s, a) in a shot's score, the rest on the
     /// guessed backup (default 0: the backup alone).
     pub q_weight: f64,
+    /// Steps searched ahead, 1–3 (default 2): every sequence of that many shots is flown
+    /// on each guess, the network's value after the last.
+    pub depth: usize,
 }
 
 impl Default for Search {
     fn default() -> Self {
-        Search { guesses: 4, q_weight: 0.0 }
+        Search { guesses: 1, q_weight: 0.0, depth: 2 }
     }
 }
 
-/// Splits a policy name `lookahead[-K][-qP]:MODEL` into its search and its model (`greedy`
+/// Splits a policy name `lookahead[-K][-dD][-qP]:MODEL` into its search and its model (`greedy`
 /// for none): `None` when the name is no lookahead, an error naming the part when it is one
 /// with a bad number.
 pub fn parse_name(name: &str) -> Option<Result<(Search, &str), String>> {
@@ -50,7 +56,12 @@ pub fn parse_name(name: &str) -> Option<Result<(Search, &str), String>> {
     }
     let mut search = Search::default();
     for part in rest.split('-').skip(1) {
-        if let Some(p) = part.strip_prefix('q') {
+        if let Some(d) = part.strip_prefix('d') {
+            match d.parse::<usize>() {
+                Ok(d) if (1..=3).contains(&d) => search.depth = d,
+                _ => return Some(Err(format!("policy '{name}': the depth 'd{d}' must be d1, d2 or d3"))),
+            }
+        } else if let Some(p) = part.strip_prefix('q') {
             match p.parse::<u32>() {
                 Ok(p) if p <= 100 => search.q_weight = f64::from(p) / 100.0,
                 _ => return Some(Err(format!("policy '{name}': the network's weight 'q{p}' must be a whole percentage from q0 to q100"))),
@@ -65,7 +76,7 @@ pub fn parse_name(name: &str) -> Option<Result<(Search, &str), String>> {
     Some(Ok((search, model)))
 }
 
-/// A Q-network (or none) with a one-step search over guessed futures.
+/// A Q-network (or none) with a short search over guessed futures.
 #[derive(Clone, Debug)]
 pub struct LookaheadPolicy {
     net: Option<DqnPolicy>,
@@ -78,7 +89,7 @@ impl LookaheadPolicy {
     /// The director over `net` (none: greedy on the guessed rewards alone) searching as
     /// `search` says, named `name` in records.
     pub fn new(net: Option<DqnPolicy>, search: Search, name: &str) -> LookaheadPolicy {
-        let search = Search { guesses: search.guesses.max(1), q_weight: search.q_weight.clamp(0.0, 1.0) };
+        let search = Search { guesses: search.guesses.max(1), q_weight: search.q_weight.clamp(0.0, 1.0), depth: search.depth.clamp(1, 3) };
         LookaheadPolicy { net, search, seed: 0, name: name.to_string() }
     }
 
@@ -92,6 +103,21 @@ impl LookaheadPolicy {
             }
             _ => 0.0,
         }
+    }
+
+    /// The value of flying `shot` from `env`: its reward, and γ times the best value of the
+    /// `depth − 1` steps after it, or the network's γ·max Q after the last. Only a collision
+    /// ends the future; after a step cut off by the episode's length the search stops there
+    /// and takes the network's value (a flight has no end, and an episode's reward ends there).
+    fn backup(&self, env: &Env, shot: Shot, depth: usize) -> f64 {
+        let mut env = env.clone();
+        let out = env.step(shot);
+        if depth <= 1 || out.done() {
+            return out.reward + self.value_after(&out.obs, out.terminated);
+        }
+        let gamma = self.net.as_ref().map_or(1.0, |n| f64::from(n.gamma()));
+        let rest = Shot::ALL.iter().map(|&next| self.backup(&env, next, depth - 1)).fold(f64::NEG_INFINITY, f64::max);
+        out.reward + gamma * rest
     }
 }
 
@@ -119,13 +145,7 @@ impl Policy for LookaheadPolicy {
         let pairs: Vec<(Shot, &Env)> = Shot::ALL.iter().flat_map(|&shot| guesses.iter().map(move |g| (shot, g))).collect();
         let backups: Vec<f64> = pairs
             .par_iter()
-            .map(|&(shot, g)| {
-                let mut env = g.clone();
-                let out = env.step(shot);
-                // Only a collision ends the future; a step cut off by the episode's length
-                // is valued as any other (Gymnasium's truncation, and a flight has no end).
-                out.reward + self.value_after(&out.obs, out.terminated)
-            })
+            .map(|&(shot, g)| self.backup(g, shot, self.search.depth))
             .collect();
         let mut best = (f64::NEG_INFINITY, Shot::Back);
         // In action order, a later shot wins only when strictly better: ties go to the lowest
@@ -156,10 +176,11 @@ mod tests {
             parse_name(n).unwrap().unwrap()
         }
         assert_eq!(ok("lookahead:runs/g"), (Search::default(), "runs/g"));
-        assert_eq!(ok("lookahead-8:runs/g"), (Search { guesses: 8, q_weight: 0.0 }, "runs/g"));
-        assert_eq!(ok("lookahead-2-q50:greedy"), (Search { guesses: 2, q_weight: 0.5 }, "greedy"));
-        assert_eq!(ok("lookahead-q25:a:b"), (Search { guesses: 4, q_weight: 0.25 }, "a:b"));
-        for bad in ["lookahead-0:x", "lookahead-65:x", "lookahead-x:x", "lookahead-q101:x", "lookahead--:x"] {
+        assert_eq!(ok("lookahead-8:runs/g"), (Search { guesses: 8, ..Search::default() }, "runs/g"));
+        assert_eq!(ok("lookahead-2-q50:greedy"), (Search { guesses: 2, q_weight: 0.5, ..Search::default() }, "greedy"));
+        assert_eq!(ok("lookahead-q25:a:b"), (Search { q_weight: 0.25, ..Search::default() }, "a:b"));
+        assert_eq!(ok("lookahead-4-d1:runs/g"), (Search { guesses: 4, depth: 1, ..Search::default() }, "runs/g"));
+        for bad in ["lookahead-d0:x", "lookahead-d4:x", "lookahead-0:x", "lookahead-65:x", "lookahead-x:x", "lookahead-q101:x", "lookahead--:x"] {
             assert!(parse_name(bad).unwrap().is_err(), "{bad}");
         }
         for not in ["runs/g", "lookaheadx:runs", "oracle:panel-a", "back"] {

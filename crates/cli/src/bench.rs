@@ -116,9 +116,9 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// What a lookahead director's search costs: wall time per decision of `lookahead-K:greedy`
-/// (the network's forward pass adds microseconds) for K = 1, 2, 4, 8, its 4·K flown steps
-/// spread over every core, against a decision of a policy that does not search (the step
+/// What a lookahead director's search costs: wall time per decision of
+/// `lookahead-K-dD:greedy` (the network's forward pass adds microseconds) for K guesses and
+/// depth D (the default is K = 1, D = 2), its K·(4 + … + 4^D) flown steps spread over every core, against a decision of a policy that does not search (the step
 /// itself, one thread), on the same episodes. A flight makes one decision every 6 s.
 fn bench_lookahead(a: &BenchArgs) -> Result<()> {
     use cinedrone_agent::lookahead::{LookaheadPolicy, Search};
@@ -139,9 +139,9 @@ fn bench_lookahead(a: &BenchArgs) -> Result<()> {
     };
     let (d0, base) = time(&mut RandomPolicy::default());
     println!("{:<22} {:>10} {:>14.2} {:>12.1}", "random (no search)", d0, base * 1e3, 1.0);
-    for k in [1, 2, 4, 8] {
-        let name = format!("lookahead-{k}:greedy");
-        let (d, per) = time(&mut LookaheadPolicy::new(None, Search { guesses: k, q_weight: 0.0 }, &name));
+    for (k, depth) in [(1, 1), (1, 2), (4, 1), (2, 2), (4, 2), (1, 3)] {
+        let name = format!("lookahead-{k}-d{depth}:greedy");
+        let (d, per) = time(&mut LookaheadPolicy::new(None, Search { guesses: k, depth, ..Search::default() }, &name));
         println!("{:<22} {:>10} {:>14.2} {:>12.1}", name, d, per * 1e3, per / base);
     }
     Ok(())

@@ -104,8 +104,9 @@ pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sy
             Box::new(cinedrone_sim::policy::ScoredOracle::new(&name, score)) as Box<dyn Policy>
         }));
     }
-    // `lookahead[-K][-qP]:DIR`: a trained model that first flies each shot through K guesses
-    // of the next decision (4 by default); `lookahead:greedy` without a model.
+    // `lookahead[-K][-dD][-qP]:DIR`: a trained model that first flies every sequence of the
+    // next D shots (2 by default) through K guesses of the actor (1 by default);
+    // `lookahead:greedy` without a model.
     if let Some(parsed) = cinedrone_agent::lookahead::parse_name(name) {
         let (search, model) = parsed.map_err(anyhow::Error::msg)?;
         let net = if model == "greedy" { None } else { Some(cinedrone_agent::DqnPolicy::load(Path::new(model)).with_context(|| format!("loading policy '{name}'"))?) };
@@ -117,7 +118,7 @@ pub fn policy_factory(name: &str) -> Result<Box<dyn Fn() -> Box<dyn Policy> + Sy
             let policy = cinedrone_agent::DqnPolicy::load(Path::new(name)).with_context(|| format!("loading policy '{name}'"))?;
             return Ok(Box::new(move || Box::new(policy.clone()) as Box<dyn Policy>));
         }
-        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file, or lookahead[-K][-qP]:MODEL)", BUILTIN_POLICIES.join(", "));
+        bail!("unknown policy '{name}' (policies: {}, or a trained model: a `cinedrone train` output directory or a .safetensors file, or lookahead[-K][-dD][-qP]:MODEL)", BUILTIN_POLICIES.join(", "));
     }
     let name = name.to_string();
     Ok(Box::new(move || builtin_policy(&name).expect("checked above")))

@@ -17,8 +17,8 @@ pub struct EvalArgs {
     scene: SceneArgs,
     /// Policy, or several separated by commas: random, back, front, left, right, oracle, a
     /// trained model (a `cinedrone train` output DIR or DIR/model.safetensors), or
-    /// lookahead[-K]:DIR, the model searching K guesses of the next step first (K = 4; DIR
-    /// `greedy` for the search without a model).
+    /// lookahead[-K][-dD]:DIR, the model searching the next D steps over K guesses of the
+    /// actor first (K = 1, D = 2; DIR `greedy` for the search without a model).
     #[arg(long, default_value = "random")]
     policy: String,
     /// Episodes per policy.

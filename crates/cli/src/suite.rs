@@ -222,7 +222,7 @@ fn policy_identity(policy: &str) -> Result<String> {
     if cinedrone_sim::builtin_policy(policy).is_some() {
         return Ok(policy.to_string());
     }
-    // `lookahead[-K][-qP]:MODEL`: the search's settings and the model's identity.
+    // `lookahead[-K][-dD][-qP]:MODEL`: the search's settings and the model's identity.
     if let Some(parsed) = cinedrone_agent::lookahead::parse_name(policy) {
         let (search, model) = parsed.map_err(anyhow::Error::msg)?;
         return Ok(if model == "greedy" { format!("lookahead {search:?} greedy") } else { format!("lookahead {search:?} {}", policy_identity(model)?) });

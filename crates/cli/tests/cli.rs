@@ -158,8 +158,9 @@ fn unknown_names_list_the_valid_ones() {
 
 #[test]
 fn a_lookahead_director_is_deterministic_beats_random_and_never_crashes() {
-    // `lookahead-2:greedy`: every shot flown through two guesses of the actor's next seconds,
-    // the best guessed reward taken (no network). On a roaming actor between houses.
+    // `lookahead-2:greedy`: every sequence of the next two shots flown through two guesses of
+    // the actor's next seconds, the best guessed reward taken (no network). On a roaming
+    // actor between houses.
     let args = ["eval", "--world", "neighborhood", "--route", "roam", "--policy", "lookahead-2:greedy,random", "--episodes", "4", "--seed", "11", "--planner", "direct", "--json"];
     let a = cinedrone(&args);
     let v = json(&a);
@@ -172,6 +173,7 @@ fn a_lookahead_director_is_deterministic_beats_random_and_never_crashes() {
     // Bad forms name the policy and the reason.
     fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead-0:greedy"]), &["lookahead-0:greedy", "from 1 to 64"]);
     fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead-x:greedy"]), &["'x'", "whole number"]);
+    fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead-d4:greedy"]), &["lookahead-d4:greedy", "'d4'", "d1, d2 or d3"]);
     fails_with(&cinedrone(&["eval", "--world", "bigmap", "--policy", "lookahead:/no/such/run"]), &["lookahead:/no/such/run"]);
 }
 

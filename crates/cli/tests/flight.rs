@@ -159,8 +159,8 @@ fn a_director_that_reads_motion_flies_from_telemetry_and_the_feed() {
 
 #[test]
 fn a_lookahead_director_flies_guesses_from_the_flight_state() {
-    // `lookahead-2:greedy` simulates each shot through two guesses of the actor's next
-    // seconds before each decision; in a flight the guesses start from the measured drone and
+    // `lookahead-2:greedy` simulates every sequence of the next two shots through two
+    // guesses of the actor's next seconds before each decision; in a flight the guesses start from the measured drone and
     // the actor as the feed shows it.
     let dir = tempfile::tempdir().unwrap();
     flies_five_decisions(dir.path(), "lookahead-2:greedy");

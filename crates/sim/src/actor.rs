@@ -201,21 +201,38 @@ impl Actor {
 
     /// A guess at how the actor walks on, from what an observer of it knows: where it
     /// stands, how it has moved over the last forecast window, and the walkable map; not its
-    /// route or its goal. The guess is a roaming walker (shortest paths to random reachable
-    /// places, as [`Actor::roaming`]) whose first path leaves in the direction the actor is
-    /// walking (within 60°; any direction when it stands still or no such path is found in
-    /// 64 draws). Drawn with `rng`, so several guesses sample where the actor may go.
+    /// route or its goal. An actor that walks is guessed to walk straight on, at its pace,
+    /// while the ground ahead is walkable, up to [`GUESS_STRAIGHT_M`] (about the next two
+    /// decisions), and then to roam as [`Actor::roaming`] does (shortest paths to random
+    /// reachable places), its first path leaving the same way (within 60°; any way when no
+    /// such path is found in 64 draws). One that stands still roams from where it stands.
+    /// Drawn with `rng`, so several guesses sample where the actor may go after the straight.
     pub fn guess(&self, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, mut rng: ChaCha8Rng) -> Actor {
         let label = map.cell_of(self.pos).and_then(|(r, c)| walk.label(r, c)).or_else(|| walk.largest()).unwrap_or(0);
         let v = self.forecast_velocity();
-        let along_v = |route: &Route| {
-            if v.length() < 0.3 {
+        // A walker carries on the way it goes: on `neighborhood@903` that guess is 0.9–1.8 m
+        // off the actor's true position 6 s later, where a walker that left at once on a
+        // shortest path (the first guess, turning at the grid's diagonals) was 3.7–6.2 m off
+        // (docs/results.md, "Fourth round").
+        let dir = if v.length() >= 0.3 { v.normalize() } else { DVec2::ZERO };
+        let end = if dir == DVec2::ZERO { self.pos } else { straight_on(map, self.pos, dir, GUESS_STRAIGHT_M, cfg) };
+        let along = |route: &Route| {
+            if dir == DVec2::ZERO {
                 return true;
             }
-            let ahead = route.point_at(cfg.lookahead_m) - self.pos;
-            ahead.length() > 1e-9 && ahead.normalize().dot(v.normalize()) > 0.5
+            let ahead = route.point_at(cfg.lookahead_m) - end;
+            ahead.length() > 1e-9 && ahead.normalize().dot(dir) > 0.5
         };
-        let path = roam_path_where(map, walk, self.pos, label, &mut rng, cfg, 64, along_v).unwrap_or_else(|| next_roam_path(map, walk, self.pos, label, &mut rng, cfg));
+        let rest = roam_path_where(map, walk, end, label, &mut rng, cfg, 64, along).unwrap_or_else(|| next_roam_path(map, walk, end, label, &mut rng, cfg));
+        let mut points = vec![self.pos];
+        if (end - self.pos).length() > 1e-6 {
+            points.push(end);
+        }
+        points.extend(rest.points.iter().skip(1).copied());
+        if points.len() < 2 {
+            points.push(self.pos);
+        }
+        let path = Route { points };
         let length = path.length();
         let mode = Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m.min(length), along: 0.0, stuck: 0, rng, label };
         Actor { pos: self.pos, vel: self.vel, heading: self.heading, mode, history: self.history.clone() }
@@ -281,6 +298,27 @@ impl Actor {
         let v = self.forecast_velocity();
         if v.length() > 0.3 { v.y.atan2(v.x) } else { self.heading }
     }
+}
+
+/// How far (m) a guess of a walking actor walks straight on before it roams (default 17: 12 s
+/// at 1.4 m/s, two decisions of 6 s; chosen on the validation suite).
+pub const GUESS_STRAIGHT_M: f64 = 17.0;
+
+/// The farthest point up to `max` metres from `from` along the unit `dir` with walkable
+/// ground all the way (tested every quarter cell).
+fn straight_on(map: &HeightMap, from: DVec2, dir: DVec2, max: f64, cfg: &ActorConfig) -> DVec2 {
+    let step = 0.25 * map.cell();
+    let mut end = from;
+    let mut t = step;
+    while t <= max {
+        let p = from + dir * t;
+        if !map.walkable_at(p, cfg.walkable_max_height) {
+            break;
+        }
+        end = p;
+        t += step;
+    }
+    end
 }
 
 /// How long a roaming actor may be unable to move before it walks a fresh path, in s.
@@ -431,6 +469,43 @@ mod tests {
             g.pos
         };
         assert!((1..8).any(|s| (end(s) - end(0)).length() > 5.0));
+    }
+
+    #[test]
+    fn a_walking_actor_is_guessed_to_walk_straight_on_and_round_what_blocks_it() {
+        let mut map = HeightMap::flat(80, 80, 1.0);
+        map.fill_rect(40.0, 20.0, 50.0, 60.0, 8.0, ObjectClass::Building);
+        let walk = Walkable::new(&map, 0.3);
+        let cfg = ActorConfig::default();
+        let route = Arc::new(Route { points: vec![DVec2::new(5.0, 10.0), DVec2::new(75.0, 10.0)] });
+        let mut a = Actor::on_route(route.clone(), 0.0, &cfg);
+        let mut toward_wall = Actor::on_route(Arc::new(Route { points: vec![DVec2::new(5.0, 40.0), DVec2::new(75.0, 40.0)] }), 0.0, &cfg);
+        for i in 1..=100 {
+            a.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
+            toward_wall.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
+        }
+        for seed in 0..8 {
+            // On the open street the guess walks where the actor walks for the next 10 s.
+            let (mut truth, mut g) = (a.clone(), a.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed)));
+            let mut w = toward_wall.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed));
+            let mut at_wall = None;
+            for i in 101..=400 {
+                let t = i as f64 * 0.1;
+                truth.step(&map, &walk, &cfg, t, 0.1);
+                g.step(&map, &walk, &cfg, t, 0.1);
+                w.step(&map, &walk, &cfg, t, 0.1);
+                if i <= 200 {
+                    assert!((g.pos - truth.pos).length() < 0.3, "seed {seed}, tick {i}: {:?} against {:?}", g.pos, truth.pos);
+                }
+                assert!(map.walkable_at(w.pos, 0.3), "seed {seed}, tick {i}: the guess walked into the wall");
+                if i == 250 {
+                    at_wall = Some(w.pos);
+                }
+            }
+            // Toward the wall it stops short of it and goes on elsewhere, never stuck there.
+            let (stop, end) = (at_wall.unwrap(), w.pos);
+            assert!(stop.x < 40.0 && (end - stop).length() > 5.0, "seed {seed}: stopped at {stop:?}, ended at {end:?}");
+        }
     }
 
     #[test]

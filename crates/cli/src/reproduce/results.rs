@@ -345,7 +345,7 @@ pub fn assemble(p: &Plan, a: &ReproduceArgs) -> Result<Results> {
     let trainings = || p.block.iter().chain(p.bigmap.values()).chain(p.hood.values()).chain(std::iter::once(&p.generalist));
     let trained_name =
         |policy: &str| -> String { trainings().find(|t| t.policy() == policy).map_or_else(|| policy.to_string(), |t| if t.world == "generalist" { format!("generalist s{}", t.seed) } else { format!("trained {}/{} s{}", t.world, t.route, t.seed) }) };
-    // `lookahead[-K][-qP]:MODEL` reads as "lookahead[-K][-qP] <the model's name>".
+    // `lookahead[-K][-dD][-qP]:MODEL` reads as "lookahead[-K][-dD][-qP] <the model's name>".
     let named = |policy: &str| -> String {
         match policy.split_once(':').filter(|_| cinedrone_agent::lookahead::parse_name(policy).is_some()) {
             Some((head, model)) => format!("{head} {}", trained_name(model)),
