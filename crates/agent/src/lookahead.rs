@@ -143,10 +143,7 @@ impl Policy for LookaheadPolicy {
         // decision waits for the search); the backups are summed in a fixed order, so the
         // choice does not depend on the thread count.
         let pairs: Vec<(Shot, &Env)> = Shot::ALL.iter().flat_map(|&shot| guesses.iter().map(move |g| (shot, g))).collect();
-        let backups: Vec<f64> = pairs
-            .par_iter()
-            .map(|&(shot, g)| self.backup(g, shot, self.search.depth))
-            .collect();
+        let backups: Vec<f64> = pairs.par_iter().map(|&(shot, g)| self.backup(g, shot, self.search.depth)).collect();
         let mut best = (f64::NEG_INFINITY, Shot::Back);
         // In action order, a later shot wins only when strictly better: ties go to the lowest
         // action index, as the greedy network's do.
