@@ -184,6 +184,12 @@ impl Plan {
             p.autzen_note = "docs/autzen/autzen.world.toml (no LiDAR file found to import)".into();
         } else {
             p.autzen_note = "left out: no Autzen LiDAR file (--autzen) and no docs/autzen world".into();
+            // The default paths are relative to where the command runs, so a run started
+            // elsewhere would drop Autzen's cells with only the report saying so.
+            eprintln!(
+                "warning: Autzen is left out of this run: no ../shared/data/autzen/autzen_trim.las or shared/data/autzen/autzen_trim.las from {}, and no docs/autzen world; run from the repository root or pass --autzen FILE",
+                std::env::current_dir().map(|d| d.display().to_string()).unwrap_or_else(|_| "here".into())
+            );
         }
 
         // Evaluations. Table I, each planner.
