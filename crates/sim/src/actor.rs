@@ -212,7 +212,7 @@ impl Actor {
         let v = self.forecast_velocity();
         // A walker carries on the way it goes: on `neighborhood@903` that guess is 0.9–1.8 m
         // off the actor's true position 6 s later, where a walker that left at once on a
-        // shortest path (the first guess, turning at the grid's diagonals) was 3.7–6.2 m off
+        // shortest path (the first guess, turning at the grid's diagonals) was 3.4–6.1 m off
         // (docs/results.md, "Fourth round").
         let dir = if v.length() >= 0.3 { v.normalize() } else { DVec2::ZERO };
         let end = if dir == DVec2::ZERO { self.pos } else { straight_on(map, self.pos, dir, GUESS_STRAIGHT_M, cfg) };
