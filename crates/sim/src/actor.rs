@@ -228,10 +228,8 @@ impl Actor {
         if (end - self.pos).length() > 1e-6 {
             points.push(end);
         }
+        // `rest` has two points at least (a goal's path, or the fallback's [end, end]).
         points.extend(rest.points.iter().skip(1).copied());
-        if points.len() < 2 {
-            points.push(self.pos);
-        }
         let path = Route { points };
         let length = path.length();
         let mode = Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m.min(length), along: 0.0, stuck: 0, rng, label };
