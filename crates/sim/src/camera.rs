@@ -8,8 +8,9 @@
 //! sample points on the camera-facing half of the body.
 
 use cinedrone_reward::FrameMetrics;
-use cinedrone_world::raycast::{all_clear, line_of_sight};
+use cinedrone_world::raycast::{all_clear_box, lines_of_sight_up};
 use cinedrone_world::{DVec2, DVec3, HeightMap};
+use smallvec::SmallVec;
 
 use crate::config::{ActorConfig, CameraConfig};
 
@@ -30,23 +31,30 @@ impl Body {
 }
 
 /// Points on the camera-facing half of the actor's body used for visibility tests: a grid of
-/// `samples_across × samples_up`, spread over the silhouette's width and the body's height.
+/// `samples_across × samples_up`, spread over the silhouette's width and the body's height,
+/// row by row from the feet up.
 pub fn visibility_samples(cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> Vec<DVec3> {
-    let mut out = Vec::with_capacity((camera.samples_across * camera.samples_up) as usize);
+    let (across, up) = sample_grid(cam, body, actor, camera);
+    up.iter().flat_map(|z| across.iter().map(move |xy| xy.extend(*z))).collect()
+}
+
+/// The grid of [`visibility_samples`] as its two axes: the points across the silhouette
+/// (x, y) and the heights up the body. Inline up to the default grid's size, since the
+/// shot-target search asks for it at every candidate.
+fn sample_grid(cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> (SmallVec<[DVec2; 8]>, SmallVec<[f64; 16]>) {
     let to_cam = cam.truncate() - body.feet;
     let toward = if to_cam.length() > 1e-9 { to_cam.normalize() } else { DVec2::X };
     let side = DVec2::new(-toward.y, toward.x);
     let (na, nu) = (camera.samples_across, camera.samples_up);
-    for j in 0..nu {
-        let z = body.base + (j as f64 + 0.5) / nu as f64 * actor.height;
-        for i in 0..na {
+    let across = (0..na)
+        .map(|i| {
             // Across in (-1, 1); the surface point facing the camera at that offset.
             let u = (2.0 * (i as f64 + 0.5) / na as f64) - 1.0;
-            let xy = body.feet + side * (u * actor.radius) + toward * (actor.radius * (1.0 - u * u).max(0.0).sqrt());
-            out.push(xy.extend(z));
-        }
-    }
-    out
+            body.feet + side * (u * actor.radius) + toward * (actor.radius * (1.0 - u * u).max(0.0).sqrt())
+        })
+        .collect();
+    let up = (0..nu).map(|j| body.base + (j as f64 + 0.5) / nu as f64 * actor.height).collect();
+    (across, up)
 }
 
 /// Projected silhouette area of the actor as a fraction of the image, before occlusion.
@@ -74,23 +82,37 @@ pub fn occlusion(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, 
 /// once that many samples are hidden the count stops, and the fraction so far (at least
 /// `bound`, and above 0) is returned. The shot-target search compares candidates this way.
 pub fn occlusion_below(map: &HeightMap, cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig, bound: f64) -> f64 {
-    let samples = visibility_samples(cam, body, actor, camera);
-    // Most bundles clear everything, which one pass over the cells under them proves; the
-    // answer is the same 0 the walks would give.
-    if all_clear(map, cam, &samples) {
+    let (across, up) = sample_grid(cam, body, actor, camera);
+    if across.is_empty() || up.is_empty() {
+        // No samples: nothing is hidden (as `all_clear` says of no targets).
         return 0.0;
     }
-    let n = samples.len();
+    // Most bundles clear everything, which one pass over the cells under them proves; the
+    // answer is the same 0 the walks would give. The proof needs only the samples' bounding
+    // box, the grid's (the same `min` and `max` as over the samples one by one).
+    let (mut lo, mut hi) = (across[0], across[0]);
+    for xy in &across[1..] {
+        (lo, hi) = (lo.min(*xy), hi.max(*xy));
+    }
+    let (zlo, zhi) = up[1..].iter().fold((up[0], up[0]), |(l, h), z| (l.min(*z), h.max(*z)));
+    if all_clear_box(map, cam, lo.extend(zlo), hi.extend(zhi)) {
+        return 0.0;
+    }
+    let n = across.len() * up.len();
     // The fewest hidden samples whose fraction reaches `bound` (at least one, so a stopped
     // count never reads as nothing hidden); fractions k/n of distinct k never round equal.
     let cap = if bound.is_finite() { ((bound * n as f64).ceil().max(1.0) as usize).min(n) } else { usize::MAX };
+    // The samples at one point across share their walk over the cells: one walk a column
+    // answers for all its heights (`lines_of_sight_up`, each the sample's line_of_sight).
     let mut hidden = 0;
-    for p in &samples {
-        if !line_of_sight(map, cam, *p) {
-            hidden += 1;
-            if hidden >= cap {
-                break;
-            }
+    let mut free: SmallVec<[bool; 16]> = smallvec::smallvec![true; up.len()];
+    for xy in &across {
+        lines_of_sight_up(map, cam, *xy, &up, &mut free);
+        hidden += free.iter().filter(|f| !**f).count();
+        if hidden >= cap {
+            // The count a walk per sample stops at.
+            hidden = cap;
+            break;
         }
     }
     hidden as f64 / n as f64

@@ -157,6 +157,51 @@ pub fn line_of_sight(map: &HeightMap, a: DVec3, b: DVec3) -> bool {
     }
 }
 
+/// [`line_of_sight`] from `a` to each of the points above one horizontal position `b`, at
+/// the heights `zs`: `free[j]` is `line_of_sight(map, a, b.extend(zs[j]))`, bit for bit.
+///
+/// The segments share their horizontal projection, so they cross the same cells at the same
+/// parameters: one walk reads each cell once for all of them, and each segment makes the
+/// comparisons its own walk would. The walk stops once every segment is blocked. The
+/// occlusion metric's samples stand in columns (the same point across, several heights), so
+/// this replaces a walk per sample by a walk per column.
+pub fn lines_of_sight_up(map: &HeightMap, a: DVec3, b: DVec2, zs: &[f64], free: &mut [bool]) {
+    assert_eq!(zs.len(), free.len(), "one answer per height");
+    free.iter_mut().for_each(|f| *f = false);
+    let Some(mut walk) = Walk::new(map, a.truncate(), b - a.truncate()) else { return };
+    if !walk.on_map() {
+        return;
+    }
+    free.iter_mut().for_each(|f| *f = true);
+    let mut open = zs.len();
+    let (rows, cols) = (map.rows() as i64, map.cols() as i64);
+    let (heights, classes) = (map.heights(), map.classes());
+    loop {
+        let t_next = walk.t_next();
+        let i = ((rows - 1 - walk.cy) * cols + walk.cx) as usize;
+        if classes[i] == ObjectClass::OffMap {
+            free.iter_mut().for_each(|f| *f = false);
+            return;
+        }
+        let h = heights[i] as f64;
+        for (f, z) in free.iter_mut().zip(zs) {
+            let dz = z - a.z;
+            let zmin = a.z + dz * if dz > 0.0 { walk.t } else { t_next };
+            if *f && zmin < h {
+                *f = false;
+                open -= 1;
+            }
+        }
+        if open == 0 || t_next >= walk.t_hi {
+            return;
+        }
+        if !walk.step(cols, rows) {
+            free.iter_mut().for_each(|f| *f = false);
+            return;
+        }
+    }
+}
+
 /// Sufficient test that every segment from `a` to one of `targets` is a free line of sight:
 /// `true` proves [`line_of_sight`] true for each of them; `false` says nothing. One pass over
 /// the cells under the whole bundle replaces a walk per segment, so a bundle that clears
@@ -171,17 +216,24 @@ pub fn line_of_sight(map: &HeightMap, a: DVec3, b: DVec3) -> bool {
 /// off-map or higher than the band's lowest point (less a slack for rounding), no segment is
 /// blocked there.
 pub fn all_clear(map: &HeightMap, a: DVec3, targets: &[DVec3]) -> bool {
-    /// Bands of t: enough that the low end near the targets does not hold the high end near
-    /// `a` down, few enough that the boxes' one-cell margins do not overlap much.
-    const BANDS: usize = 4;
-    /// Slack in m for the rounding of the walk's heights and parameters.
-    const SLACK_M: f64 = 1e-6;
     let Some(first) = targets.first() else { return true };
     let (mut lo, mut hi) = (*first, *first);
     for p in &targets[1..] {
         lo = lo.min(*p);
         hi = hi.max(*p);
     }
+    all_clear_box(map, a, lo, hi)
+}
+
+/// [`all_clear`] for every target in the box `[lo, hi]`: the proof there reads only the
+/// targets' bounding box, so `all_clear(map, a, targets)` is this with their bounding box
+/// (component-wise `min` and `max`), and a caller that knows the box need not list them.
+pub fn all_clear_box(map: &HeightMap, a: DVec3, lo: DVec3, hi: DVec3) -> bool {
+    /// Bands of t: enough that the low end near the targets does not hold the high end near
+    /// `a` down, few enough that the boxes' one-cell margins do not overlap much.
+    const BANDS: usize = 4;
+    /// Slack in m for the rounding of the walk's heights and parameters.
+    const SLACK_M: f64 = 1e-6;
     if !(lo.is_finite() && hi.is_finite() && a.is_finite()) {
         return false;
     }
@@ -314,6 +366,28 @@ mod tests {
         }
         // Both answers occur often.
         assert!(agree > 2_000 && agree < 18_000, "{agree} clear");
+    }
+
+    #[test]
+    fn a_column_of_lines_of_sight_gives_each_line_of_sight() {
+        let mut rand = uniform(11);
+        let mut blocked = 0;
+        for trial in 0..40 {
+            let m = city(40, 50, 12, 3.0 + trial as f64 * 0.1, 6.0, &mut rand);
+            for _ in 0..200 {
+                // Points on, off and above the map; heights below, between and above the blocks.
+                let a = DVec3::new(rand() * 34.0 - 4.0, rand() * 28.0 - 4.0, rand() * 12.0 - 1.0);
+                let b = DVec2::new(rand() * 34.0 - 4.0, rand() * 28.0 - 4.0);
+                let zs: Vec<f64> = (0..1 + (rand() * 9.0) as usize).map(|_| rand() * 12.0 - 1.0).collect();
+                let mut free = vec![true; zs.len()];
+                lines_of_sight_up(&m, a, b, &zs, &mut free);
+                for (z, f) in zs.iter().zip(&free) {
+                    assert_eq!(*f, line_of_sight(&m, a, b.extend(*z)), "{a:?} → {b:?} at {z}");
+                    blocked += !*f as usize;
+                }
+            }
+        }
+        assert!(blocked > 1000, "the random segments must block often: {blocked}");
     }
 
     #[test]
