@@ -2,6 +2,8 @@
 //! M = A + λ_shot·I is pentadiagonal, so it is factored once in O(n·b²) and every covariant
 //! step is two triangular sweeps — never a dense inverse.
 
+use cinedrone_world::DVec3;
+
 /// Lower band of a symmetric matrix: `band[i][j]` is entry (i, i − j) for j in 0..=bw.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BandedSpd {
@@ -80,7 +82,9 @@ pub struct BandedCholesky {
 impl BandedCholesky {
     /// Solves (L·Lᵀ) x = b in place.
     // The band's index arithmetic reads as the textbook forward and back substitution;
-    // iterator chains over `b` would hide it.
+    // iterator chains over `b` would hide it. The planner solves three sides at once
+    // (`solve3`); this one is its reference in the tests.
+    #[cfg(test)]
     #[allow(clippy::needless_range_loop)]
     pub fn solve(&self, b: &mut [f64]) {
         let (n, bw) = (self.l.n, self.l.bw);
@@ -96,6 +100,29 @@ impl BandedCholesky {
             let mut s = b[i];
             for k in i + 1..=(i + bw).min(n - 1) {
                 s -= at(k, i) * b[k];
+            }
+            b[i] = s / at(i, i);
+        }
+    }
+
+    /// [`BandedCholesky::solve`] for three right-hand sides at once, the x, y and z of `b`:
+    /// each component takes the operations `solve` takes on it, so the bits are those of three
+    /// solves, in one sweep over the factor instead of three.
+    #[allow(clippy::needless_range_loop)]
+    pub fn solve3(&self, b: &mut [DVec3]) {
+        let (n, bw) = (self.l.n, self.l.bw);
+        let at = |i: usize, j: usize| self.l.band[i * (bw + 1) + (i - j)];
+        for i in 0..n {
+            let mut s = b[i];
+            for k in i.saturating_sub(bw)..i {
+                s -= b[k] * at(i, k);
+            }
+            b[i] = s / at(i, i);
+        }
+        for i in (0..n).rev() {
+            let mut s = b[i];
+            for k in i + 1..=(i + bw).min(n - 1) {
+                s -= b[k] * at(k, i);
             }
             b[i] = s / at(i, i);
         }
@@ -122,7 +149,18 @@ mod tests {
         let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).sin()).collect();
         let mut b = vec![0.0; n];
         m.mul(&x, &mut b);
-        m.cholesky().unwrap().solve(&mut b);
+        let chol = m.cholesky().unwrap();
+        // Three right-hand sides at once give the bits of three solves.
+        let mut b3: Vec<DVec3> = b.iter().enumerate().map(|(i, v)| DVec3::new(*v, -2.5 * v + i as f64, (i as f64).cos() / 3.0)).collect();
+        let mut axes: Vec<Vec<f64>> = (0..3).map(|a| b3.iter().map(|v| v[a]).collect()).collect();
+        chol.solve3(&mut b3);
+        for (a, col) in axes.iter_mut().enumerate() {
+            chol.solve(col);
+            for i in 0..n {
+                assert_eq!(b3[i][a].to_bits(), col[i].to_bits(), "axis {a}, row {i}");
+            }
+        }
+        chol.solve(&mut b);
         for i in 0..n {
             assert!((b[i] - x[i]).abs() < 1e-10);
         }

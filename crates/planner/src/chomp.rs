@@ -691,7 +691,6 @@ impl ChompPlanner {
         };
         self.bound(scene, req, &mut x);
         let mut grad = vec![DVec3::ZERO; n];
-        let mut col = vec![0.0; n];
         let mut cost = problem.evaluate(&x, Some(&mut grad)).total;
         let initial = cost;
         let mut iterations = 0;
@@ -701,15 +700,11 @@ impl ChompPlanner {
         let mut trial_grad = vec![DVec3::ZERO; n];
         for _ in 0..cfg.max_iterations {
             iterations += 1;
-            // The covariant direction M⁻¹∇J, one axis at a time (M is the same for x, y, z).
-            for axis in 0..3 {
-                for i in 0..n {
-                    col[i] = grad[i][axis];
-                }
-                metric.chol.solve(&mut col);
-                for i in 0..n {
-                    step[i][axis] = col[i] / cfg.eta;
-                }
+            // The covariant direction M⁻¹∇J (M is the same for x, y and z, solved together).
+            step.copy_from_slice(&grad);
+            metric.chol.solve3(&mut step);
+            for v in step.iter_mut() {
+                *v /= cfg.eta;
             }
             // Trust region: the obstacle terms are not quadratic, and a full step into a
             // steep one can throw waypoints far away, so no waypoint moves more than
