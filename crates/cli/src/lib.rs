@@ -49,7 +49,8 @@ pub enum Cmd {
     /// Evaluate policies on a world and route and print the evaluation record.
     Eval(eval::EvalArgs),
     /// Score policies against the exact oracle on a fixed suite of worlds no policy trains on:
-    /// `validation` (for choosing knobs) or `heldout` (for scoring).
+    /// `validation` (for choosing knobs), `validation-roam` (roaming neighborhoods, to tune
+    /// on) or `heldout` (for scoring).
     Suite(suite::SuiteArgs),
     /// Train the DQN shot-selection agent on a world and route (paper Algorithm 1).
     Train(train::TrainArgs),

@@ -35,6 +35,13 @@ pub const VALIDATION: Cells = &[
     ("neighborhood@903", &["test", "train", "roam"]),
 ];
 
+/// Where a director for roaming actors between houses is tuned: six more fresh neighborhood
+/// layouts of validation seeds (904–909), the roaming route only. The validation suite's one
+/// roaming neighborhood (903) turned out easier than most: the lookahead director reached
+/// 90 % of the oracle there and 81–92 % on these, like the held-out suite's 82–85 %
+/// (docs/results.md, "Fifth round").
+pub const VALIDATION_ROAM: Cells = &[("neighborhood@904", &["roam"]), ("neighborhood@905", &["roam"]), ("neighborhood@906", &["roam"]), ("neighborhood@907", &["roam"]), ("neighborhood@908", &["roam"]), ("neighborhood@909", &["roam"])];
+
 /// Where the chosen policy is scored: fresh layouts of generator seeds 1000–1999, which no
 /// training run may draw (`[mix]` refuses them), and Autzen's imported terrain when given.
 pub const HELDOUT: Cells = &[
@@ -48,7 +55,8 @@ pub const HELDOUT: Cells = &[
 
 #[derive(Args)]
 pub struct SuiteArgs {
-    /// The suite: validation (for choosing knobs) or heldout (for scoring, once).
+    /// The suite: validation (for choosing knobs), validation-roam (six roaming neighborhood
+    /// layouts, for tuning on the hardest kind of cell) or heldout (for scoring, once).
     #[arg(long)]
     pub suite: String,
     /// Policies separated by commas (trained models and built-ins); the oracle is always
@@ -136,8 +144,9 @@ pub struct SuiteResult {
 pub fn cells(name: &str) -> Result<Cells> {
     match name {
         "validation" => Ok(VALIDATION),
+        "validation-roam" => Ok(VALIDATION_ROAM),
         "heldout" => Ok(HELDOUT),
-        _ => anyhow::bail!("--suite {name}: unknown suite (validation, heldout)"),
+        _ => anyhow::bail!("--suite {name}: unknown suite (validation, validation-roam, heldout)"),
     }
 }
 
@@ -326,4 +335,35 @@ pub fn table(r: &SuiteResult) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The generator seed of a cell's world, `None` for a built-in world as it is.
+    fn seed(world: &str) -> Option<u64> {
+        world.split_once('@').map(|(_, s)| s.parse().expect("a numeric generator seed"))
+    }
+
+    /// The seed sets stay apart: tuning suites draw 900–999, the held-out suite 1000–1999,
+    /// and no layout is in two suites.
+    #[test]
+    fn the_suites_keep_to_their_generator_seeds() {
+        for (suite, cells, range) in [("validation", VALIDATION, 900..1000), ("validation-roam", VALIDATION_ROAM, 900..1000), ("heldout", HELDOUT, 1000..2000)] {
+            for (world, routes) in cells {
+                assert!(!routes.is_empty(), "{suite}: {world} has no route");
+                if let Some(s) = seed(world) {
+                    assert!(range.contains(&s), "{suite}: {world} is outside seeds {range:?}");
+                }
+            }
+        }
+        let mut layouts: Vec<&str> = VALIDATION.iter().chain(VALIDATION_ROAM).chain(HELDOUT).map(|(w, _)| *w).collect();
+        let n = layouts.len();
+        layouts.sort();
+        layouts.dedup();
+        assert_eq!(layouts.len(), n, "a layout is in two suites");
+        assert_eq!(cells("validation-roam").unwrap().len(), 6);
+        assert!(cells("test").is_err());
+    }
 }

@@ -254,5 +254,5 @@ fn the_suite_scores_against_the_oracle_and_caches() {
     let again = cinedrone(&args);
     assert_eq!(serde_json::from_str::<serde_json::Value>(&ok(&again)).unwrap(), v);
     assert!(!stderr(&again).contains("suite heldout:"), "{}", stderr(&again));
-    fails_with(&cinedrone(&["suite", "--suite", "test", "--policy", "back"]), &["--suite test: unknown suite (validation, heldout)"]);
+    fails_with(&cinedrone(&["suite", "--suite", "test", "--policy", "back"]), &["--suite test: unknown suite (validation, validation-roam, heldout)"]);
 }
