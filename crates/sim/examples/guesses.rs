@@ -1,10 +1,12 @@
 //! How close the lookahead's guesses of the actor come to where it really walks: at each
 //! decision of episodes flown with the back shot, the actor's true position 6 and 12 s on
 //! against that of each of 4 guesses ([`Forecast::guess`]) and of a constant-velocity
-//! forecast. The measurement behind the guess that walks straight on (docs/results.md,
-//! "Fourth round").
+//! forecast, over all decisions and split by whether the actor turned (its next 6 s leave the
+//! way it was walking by more than 20°). The measurement behind the guess that walks straight
+//! on (docs/results.md, "Fourth round") and the one that finishes a turn ("Fifth round").
 //!
 //! `cargo run --release -p cinedrone-sim --example guesses -- neighborhood@903 roam 30 9101`
+//! (WORLD may list several worlds, separated by commas.)
 
 use std::sync::Arc;
 
@@ -12,9 +14,15 @@ use cinedrone_sim::eval::{episode_seed, mix_seed};
 use cinedrone_sim::{Config, Env, Forecast, Geometry, Shot};
 use rayon::prelude::*;
 
-/// [[constant velocity at 6 s, at 12 s], [the guesses' mean at 6 s, at 12 s]] in metres, for
-/// every decision of the episode from `seed` that is followed by two more steps.
-fn errors(env0: &Env, seed: u64) -> Vec<[[f64; 2]; 2]> {
+/// One decision: the errors (m) of [constant velocity, the guesses' mean] at [6 s, 12 s], and
+/// whether the actor turned in the next 6 s.
+struct Row {
+    err: [[f64; 2]; 2],
+    turned: bool,
+}
+
+/// The rows of every decision of the episode from `seed` that is followed by two more steps.
+fn errors(env0: &Env, seed: u64) -> Vec<Row> {
     let mut env = env0.clone();
     env.reset(seed);
     let mut out = Vec::new();
@@ -26,16 +34,18 @@ fn errors(env0: &Env, seed: u64) -> Vec<[[f64; 2]; 2]> {
             truth.step(Shot::Back);
             let t12 = truth.actor().pos;
             let (now, v) = (env.actor().pos, env.actor().forecast_velocity());
-            let mut row = [[(now + v * 6.0 - t6).length(), (now + v * 12.0 - t12).length()], [0.0; 2]];
+            let ahead = t6 - now;
+            let turned = v.length() >= 0.3 && ahead.length() > 0.5 && v.normalize().dot(ahead.normalize()) < 20f64.to_radians().cos();
+            let mut err = [[(now + v * 6.0 - t6).length(), (now + v * 12.0 - t12).length()], [0.0; 2]];
             let forecast = Forecast::of(&env);
             for j in 0..4 {
                 let mut g = forecast.guess(mix_seed(seed ^ mix_seed(u64::from(env.step_index()) * 64 + j)));
                 g.step(Shot::Back);
-                row[1][0] += (g.actor().pos - t6).length() / 4.0;
+                err[1][0] += (g.actor().pos - t6).length() / 4.0;
                 g.step(Shot::Back);
-                row[1][1] += (g.actor().pos - t12).length() / 4.0;
+                err[1][1] += (g.actor().pos - t12).length() / 4.0;
             }
-            out.push(row);
+            out.push(Row { err, turned });
         }
         if env.step(Shot::Back).done() {
             return out;
@@ -45,19 +55,26 @@ fn errors(env0: &Env, seed: u64) -> Vec<[[f64; 2]; 2]> {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [world, route, episodes, seed] = args.as_slice() else {
-        eprintln!("usage: guesses WORLD ROUTE EPISODES SEED");
+    let [worlds, route, episodes, seed] = args.as_slice() else {
+        eprintln!("usage: guesses WORLD[,WORLD...] ROUTE EPISODES SEED");
         std::process::exit(2);
     };
     let (episodes, seed): (u64, u64) = (episodes.parse().expect("EPISODES: a whole number"), seed.parse().expect("SEED: a whole number"));
-    let cfg = Config::default();
-    let geo = Arc::new(Geometry::new(cinedrone_world::generate::builtin(world).expect("a built-in world"), &cfg));
-    let env0 = Env::new(geo, Arc::new(cfg), route).expect("a route of the world");
-    let rows: Vec<[[f64; 2]; 2]> = (0..episodes).into_par_iter().flat_map_iter(|i| errors(&env0, episode_seed(seed, i))).collect();
-    let n = rows.len() as f64;
-    println!("{world} / {route}, {episodes} episodes, seed {seed}, {} decisions: mean distance (m) from the actor's true position", rows.len());
+    let mut rows = Vec::new();
+    for world in worlds.split(',') {
+        let cfg = Config::default();
+        let geo = Arc::new(Geometry::new(cinedrone_world::generate::builtin(world).expect("a built-in world"), &cfg));
+        let env0 = Env::new(geo, Arc::new(cfg), route).expect("a route of the world");
+        rows.extend((0..episodes).into_par_iter().flat_map_iter(|i| errors(&env0, episode_seed(seed, i))).collect::<Vec<_>>());
+    }
+    println!("{worlds} / {route}, {episodes} episodes a world, seed {seed}, {} decisions: mean distance (m) from the actor's true position, 6 s / 12 s on", rows.len());
+    let turned: Vec<&Row> = rows.iter().filter(|r| r.turned).collect();
+    let straight: Vec<&Row> = rows.iter().filter(|r| !r.turned).collect();
+    let mean = |set: &[&Row], k: usize, t: usize| set.iter().map(|r| r.err[k][t]).sum::<f64>() / set.len().max(1) as f64;
+    println!("{:<20} {:>13} {:>19} {:>21}", "", "all", format!("turned ({})", turned.len()), format!("straight on ({})", straight.len()));
+    let all: Vec<&Row> = rows.iter().collect();
     for (k, name) in ["constant velocity", "a guess (mean of 4)"].iter().enumerate() {
-        let m = |t: usize| rows.iter().map(|r| r[k][t]).sum::<f64>() / n;
-        println!("{name:<20} 6 s: {:5.2}   12 s: {:5.2}", m(0), m(1));
+        let cell = |set: &[&Row]| format!("{:.2} / {:.2}", mean(set, k, 0), mean(set, k, 1));
+        println!("{name:<20} {:>13} {:>19} {:>21}", cell(&all), cell(&turned), cell(&straight));
     }
 }

@@ -201,8 +201,9 @@ impl Actor {
 
     /// A guess at how the actor walks on, from what an observer of it knows: where it
     /// stands, how it has moved over the last forecast window, and the walkable map; not its
-    /// route or its goal. An actor that walks is guessed to walk straight on, at its pace,
-    /// while the ground ahead is walkable, up to [`GUESS_STRAIGHT_M`] (about the next two
+    /// route or its goal. An actor that walks is guessed to walk straight on (the way its last
+    /// tick went, or, in a turn, the way the turn leads: [`going_on`]), at its pace, while
+    /// the ground ahead is walkable, up to [`GUESS_STRAIGHT_M`] (about the next two
     /// decisions), and then to roam as [`Actor::roaming`] does (shortest paths to random
     /// reachable places), its first path leaving the same way (within 60°; any way when no
     /// such path is found in 64 draws). One that stands still roams from where it stands.
@@ -214,7 +215,11 @@ impl Actor {
         // off the actor's true position 6 s later, where a walker that left at once on a
         // shortest path (the first guess, turning at the grid's diagonals) was 3.4–6.1 m off
         // (docs/results.md, "Fourth round").
-        let dir = if v.length() >= 0.3 { v.normalize() } else { DVec2::ZERO };
+        // A walker in a turn finishes it: the guess goes on the way the turn leads, not the
+        // way of the last second's mean, which lags behind it (on six roaming neighborhoods
+        // that took the guess's error 6 s on from 1.77 to 1.64 m, and in turns from 4.1 to
+        // 3.3 m: "Fifth round").
+        let dir = if v.length() >= 0.3 { going_on(v, self.vel) } else { DVec2::ZERO };
         let end = if dir == DVec2::ZERO { self.pos } else { straight_on(map, self.pos, dir, GUESS_STRAIGHT_M, cfg) };
         let along = |route: &Route| {
             if dir == DVec2::ZERO {
@@ -301,6 +306,38 @@ impl Actor {
 /// How far (m) a guess of a walking actor walks straight on before it roams (default 17: 12 s
 /// at 1.4 m/s, two decisions of 6 s; chosen on the validation suite).
 pub const GUESS_STRAIGHT_M: f64 = 17.0;
+
+/// How far (degrees) the last tick's direction must have turned from the forecast window's
+/// mean for a guess to take the actor as turning (default 5; chosen on the validation
+/// suites).
+pub const GUESS_TURN_DEG: f64 = 5.0;
+
+/// The unit direction a walker is guessed to go on in, from its mean velocity over the
+/// forecast window `mean` (at least 0.3 m/s) and its velocity over the last tick `now`: the
+/// last tick's direction; or, when that has turned from the mean's by [`GUESS_TURN_DEG`] or
+/// more, the first of the eight compass directions at or past it in the sense of the turn.
+/// Walkers on the walkable grid go in those eight directions between turns, so a turn is
+/// guessed to go on to the next of them and no further.
+fn going_on(mean: DVec2, now: DVec2) -> DVec2 {
+    let mean_dir = mean.normalize();
+    if now.length() < 0.3 {
+        return mean_dir;
+    }
+    let (a0, a1) = (mean_dir.y.atan2(mean_dir.x), now.y.atan2(now.x));
+    let mut turn = a1 - a0;
+    while turn > std::f64::consts::PI {
+        turn -= 2.0 * std::f64::consts::PI;
+    }
+    while turn < -std::f64::consts::PI {
+        turn += 2.0 * std::f64::consts::PI;
+    }
+    if turn.abs() < GUESS_TURN_DEG.to_radians() {
+        return now.normalize();
+    }
+    let q = std::f64::consts::FRAC_PI_4;
+    let to = if turn > 0.0 { (a1 / q).ceil() * q } else { (a1 / q).floor() * q };
+    DVec2::new(to.cos(), to.sin())
+}
 
 /// The farthest point up to `max` metres from `from` along the unit `dir` with walkable
 /// ground all the way (tested every quarter cell).
@@ -504,6 +541,48 @@ mod tests {
             let (stop, end) = (at_wall.unwrap(), w.pos);
             assert!(stop.x < 40.0 && (end - stop).length() > 5.0, "seed {seed}: stopped at {stop:?}, ended at {end:?}");
         }
+    }
+
+    /// A walker is guessed to go the way its last tick went, and one in a turn to go on to the
+    /// next compass direction the turn leads to, no further.
+    #[test]
+    fn a_turning_walker_is_guessed_to_finish_its_turn() {
+        let deg = |a: f64| DVec2::new(a.to_radians().cos(), a.to_radians().sin()) * 1.4;
+        let close = |a: DVec2, b: DVec2| (a - b.normalize()).length() < 1e-12;
+        assert!(close(going_on(deg(0.0), deg(0.0)), deg(0.0)));
+        // Under GUESS_TURN_DEG: the last tick's way, not snapped.
+        assert!(close(going_on(deg(0.0), deg(3.0)), deg(3.0)));
+        assert!(close(going_on(deg(0.0), deg(10.0)), deg(45.0)));
+        assert!(close(going_on(deg(0.0), deg(50.0)), deg(90.0)));
+        assert!(close(going_on(deg(0.0), deg(-20.0)), deg(-45.0)));
+        // Across the ±180° seam the turn's sense is still the short way round.
+        assert!(close(going_on(deg(175.0), deg(-170.0)), deg(-135.0)));
+        // A last tick too slow to say where it went: the mean's way.
+        assert!(close(going_on(deg(30.0), deg(90.0) * 0.1), deg(30.0)));
+
+        // An actor in a corner of its route, east then north, is guessed north, where it goes.
+        let map = HeightMap::flat(80, 80, 1.0);
+        let walk = Walkable::new(&map, 0.3);
+        let cfg = ActorConfig::default();
+        let route = Arc::new(Route { points: vec![DVec2::new(5.0, 10.0), DVec2::new(40.0, 10.0), DVec2::new(40.0, 75.0)] });
+        let mut a = Actor::on_route(route, 0.0, &cfg);
+        let mut i = 0;
+        while !(a.vel.y > 0.0 && a.vel.normalize().dot(DVec2::Y) > 45f64.to_radians().cos()) {
+            i += 1;
+            a.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
+            assert!(i < 400, "the actor never turned north");
+        }
+        let mean = a.forecast_velocity().normalize();
+        assert!(mean.dot(DVec2::Y) < 45f64.to_radians().cos(), "the window's mean still lags behind the turn: {mean:?}");
+        let (mut truth, mut g) = (a.clone(), a.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(1)));
+        let lagging = a.pos + mean * (cfg.speed * 6.0);
+        for k in 1..=60 {
+            let t = (i + k) as f64 * 0.1;
+            truth.step(&map, &walk, &cfg, t, 0.1);
+            g.step(&map, &walk, &cfg, t, 0.1);
+        }
+        let (err, lag) = ((g.pos - truth.pos).length(), (lagging - truth.pos).length());
+        assert!(err < 1.0 && lag > 4.0, "6 s on the guess is {err} m off, the window's mean {lag} m");
     }
 
     #[test]
