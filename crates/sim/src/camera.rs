@@ -32,15 +32,9 @@ impl Body {
 
 /// Points on the camera-facing half of the actor's body used for visibility tests: a grid of
 /// `samples_across × samples_up`, spread over the silhouette's width and the body's height,
-/// row by row from the feet up.
-pub fn visibility_samples(cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> Vec<DVec3> {
-    let (across, up) = sample_grid(cam, body, actor, camera);
-    up.iter().flat_map(|z| across.iter().map(move |xy| xy.extend(*z))).collect()
-}
-
-/// The grid of [`visibility_samples`] as its two axes: the points across the silhouette
-/// (x, y) and the heights up the body. Inline up to the default grid's size, since the
-/// shot-target search asks for it at every candidate.
+/// as its two axes: the points across the silhouette (x, y) and the heights up the body.
+/// Inline up to the default grid's size, since the shot-target search asks for it at every
+/// candidate.
 fn sample_grid(cam: DVec3, body: &Body, actor: &ActorConfig, camera: &CameraConfig) -> (SmallVec<[DVec2; 8]>, SmallVec<[f64; 16]>) {
     let to_cam = cam.truncate() - body.feet;
     let toward = if to_cam.length() > 1e-9 { to_cam.normalize() } else { DVec2::X };
