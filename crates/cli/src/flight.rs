@@ -186,7 +186,7 @@ pub fn fly(a: FlyArgs) -> Result<()> {
     let report = cinedrone_flight::fly::run(env, policy, &opts, a.log.as_deref(), &stop)?;
     let us = |v: Option<(f64, f64)>| v.map_or("-".into(), |(m, p)| format!("median {m:.0} µs, p99 {p:.0} µs"));
     println!("ended: {:?} after {:.1} s of filming; shots {}", report.ended, report.filmed_s, report.shots.join(","));
-    println!("decision (crop + policy): {}; plan (CHOMP + safety): {}", us(report.decision_us), us(report.plan_us));
+    println!("decision (crop + policy): {}, {} late (on the director's thread; the setpoints streamed on); plan (CHOMP + safety): {}", us(report.decision_us), report.late_decisions, us(report.plan_us));
     println!("setpoints {}, geofenced {}, safety rejections {}; link: {} received, {} lost, {} sent", report.setpoints, report.geofenced, report.safety_rejections, report.link.received, report.link.lost, report.link.sent);
     if let Some(d) = &a.log {
         println!("wrote {}/flight.jsonl, {}/summary.json", d.display(), d.display());

@@ -167,6 +167,36 @@ fn a_lookahead_director_flies_guesses_from_the_flight_state() {
 }
 
 #[test]
+fn a_slow_director_never_pauses_the_setpoints() {
+    // `lookahead-8-d3:greedy` flies every sequence of the next three shots through eight
+    // guesses: a decision takes longer than the 0.5 s of vehicle time (at sitl's 4×) that sitl's
+    // offboard failsafe, like PX4's, allows between setpoints. It runs on the director's thread:
+    // the setpoints stream on with the shot before, and the new shot takes effect when it comes.
+    let dir = tempfile::tempdir().unwrap();
+    let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));
+    let s = sitl(port, &["--speed", "4", "--record", rec.to_str().unwrap()]);
+    let f = fly_policy(port, &log, "lookahead-8-d3:greedy", &["--duration", "31"]).wait_output(Duration::from_secs(90));
+    assert!(f.status.success(), "fly: {}", text(&f.stderr));
+    assert!(text(&f.stdout).contains("ended: Duration"), "{}", text(&f.stdout));
+    assert!(s.wait_output(Duration::from_secs(30)).status.success());
+    let summary = read_json(&log.join("summary.json"));
+    let slowest = summary["report"]["decision_us"][1].as_f64().unwrap();
+    // The test means something only if a decision outlasts the failsafe.
+    assert!(slowest > 0.5e6 / 4.0, "the slowest decision took {slowest} µs, under the failsafe's 125 ms of wall time");
+    assert!(summary["report"]["late_decisions"].as_u64().unwrap() >= 1, "{}", summary["report"]);
+    let flown = read_json(&rec);
+    let ev = events(&flown);
+    assert!(!ev.iter().any(|e| e.1 == "failsafe"), "{ev:?}");
+    assert_eq!(flown["collision_rate"], 0.0);
+    assert!(flown["decisions"].as_u64().unwrap() >= 2, "{}", flown["decisions"]);
+    // The setpoints kept their rate on the vehicle's clock.
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(log.join("flight.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let t: Vec<f64> = rows.iter().filter(|r| r["phase"] == "film").map(|r| r["vehicle_t"].as_f64().unwrap()).collect();
+    let gap = t.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    assert!(gap < 0.5, "{gap} s between two setpoints");
+}
+
+#[test]
 fn killing_fly_mid_flight_makes_the_vehicle_hold_within_a_second() {
     let dir = tempfile::tempdir().unwrap();
     let (port, rec, log) = (free_port(), dir.path().join("rec.json"), dir.path().join("log"));

@@ -19,6 +19,7 @@
 //!    is an error.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use cinedrone_sim::drone::{Drone, collides};
@@ -192,6 +193,9 @@ pub struct FlyReport {
     pub shots: Vec<String>,
     /// Decision time (crop + policy): median and p99, in µs.
     pub decision_us: Option<(f64, f64)>,
+    /// Decisions that took longer than [`DECISION_WAIT`]: the setpoints went on with the shot
+    /// before, and the new shot took effect at the first tick after the director answered.
+    pub late_decisions: u32,
     /// Plan time (CHOMP + safety check): median and p99, in µs.
     pub plan_us: Option<(f64, f64)>,
     /// Plans the safety layer rejected.
@@ -218,9 +222,85 @@ struct VehicleState {
     last_msg: Option<Instant>,
 }
 
+/// How long the setpoint loop waits for a decision before it streams on without it (wall
+/// time). A network's decision takes microseconds and lands on the tick it was asked at, as in
+/// [`Env::step`]; a lookahead search takes 100 ms or more (over a second when deep, or on a
+/// loaded companion computer), longer than PX4's offboard timeout allows the setpoints to pause.
+pub const DECISION_WAIT: Duration = Duration::from_millis(10);
+
+/// The director on a thread of its own, so that no decision, however slow, holds up the
+/// setpoint stream. It is asked with a snapshot of the environment at the decision's tick (the
+/// policy observes and searches that, as it would have on the loop) and answers with the shot
+/// and the time it took. Dropping it lets the thread finish its decision and end, without the
+/// loop waiting for it: the pilot's takeover and the stop flag are never delayed by a search.
+struct Director {
+    ask: mpsc::Sender<Env>,
+    answers: mpsc::Receiver<(Shot, f64)>,
+    /// A decision is being taken.
+    busy: bool,
+}
+
+impl Director {
+    fn start(mut policy: Box<dyn Policy>) -> Result<Director, FlightError> {
+        let (ask, asked) = mpsc::channel::<Env>();
+        let (answer, answers) = mpsc::channel();
+        std::thread::Builder::new()
+            .name("director".into())
+            .spawn(move || {
+                for env in asked {
+                    let clock = Instant::now();
+                    let obs = env.observe();
+                    // A director that searches guessed futures (`lookahead:`) flies them from
+                    // the flight's own state: the map, the measured drone and the actor as
+                    // observed.
+                    let shot = policy.act_with_forecast(&obs, &Forecast::of(&env));
+                    if answer.send((shot, clock.elapsed().as_secs_f64() * 1e6)).is_err() {
+                        break;
+                    }
+                }
+            })
+            .map_err(|e| FlightError::Vehicle(format!("could not start the director's thread: {e}")))?;
+        Ok(Director { ask, answers, busy: false })
+    }
+
+    /// Asks for the decision on `env` and waits up to `wait` for it.
+    fn ask(&mut self, env: Env, wait: Duration) -> Result<Option<(Shot, f64)>, FlightError> {
+        self.ask.send(env).map_err(|_| Self::gone())?;
+        self.busy = true;
+        match self.answers.recv_timeout(wait) {
+            Ok(a) => {
+                self.busy = false;
+                Ok(Some(a))
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => Ok(None),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(Self::gone()),
+        }
+    }
+
+    /// The answer to the decision asked, if it has come.
+    fn answer(&mut self) -> Result<Option<(Shot, f64)>, FlightError> {
+        if !self.busy {
+            return Ok(None);
+        }
+        match self.answers.try_recv() {
+            Ok(a) => {
+                self.busy = false;
+                Ok(Some(a))
+            }
+            Err(mpsc::TryRecvError::Empty) => Ok(None),
+            Err(mpsc::TryRecvError::Disconnected) => Err(Self::gone()),
+        }
+    }
+
+    fn gone() -> FlightError {
+        FlightError::Vehicle("the director's thread stopped (its policy failed)".into())
+    }
+}
+
 struct Fly<'a> {
     env: Env,
-    policy: Box<dyn Policy>,
+    /// The policy until filming starts; then it lives on the director's thread.
+    policy: Option<Box<dyn Policy>>,
     opts: &'a FlyOptions,
     link: Link,
     veh: VehicleState,
@@ -258,7 +338,7 @@ pub fn run(env: Env, policy: Box<dyn Policy>, opts: &FlyOptions, log_dir: Option
     let log = FlightLog::create(log_dir)?;
     let mut f = Fly {
         env,
-        policy,
+        policy: Some(policy),
         opts,
         link,
         veh: VehicleState::default(),
@@ -266,7 +346,7 @@ pub fn run(env: Env, policy: Box<dyn Policy>, opts: &FlyOptions, log_dir: Option
         est: Estimator::new(opts.cfg.estimator),
         fix: None,
         log,
-        report: FlyReport { ended: Ended::Stopped, filmed_s: 0.0, shots: vec![], decision_us: None, plan_us: None, safety_rejections: 0, geofenced: 0, setpoints: 0, link: Default::default() },
+        report: FlyReport { ended: Ended::Stopped, filmed_s: 0.0, shots: vec![], decision_us: None, late_decisions: 0, plan_us: None, safety_rejections: 0, geofenced: 0, setpoints: 0, link: Default::default() },
         decisions: vec![],
         plans: vec![],
         stop,
@@ -694,7 +774,9 @@ impl Fly<'_> {
         let drone = self.drone().expect("a position");
         let heading = self.actor_heading(actor, drone.pos);
         self.env.begin_flight(actor, heading, drone);
-        self.policy.reset(cinedrone_sim::eval::policy_seed(self.opts.seed, 0));
+        let mut policy = self.policy.take().expect("filming starts once");
+        policy.reset(cinedrone_sim::eval::policy_seed(self.opts.seed, 0));
+        let mut director = Director::start(policy)?;
         let (dt_sp, step_s, plan_every) = (1.0 / cfg.setpoint_hz, sim.time.step_s, 1.0 / sim.planner.replan_hz);
         let (mut next_decision, mut next_plan, mut last_sp, mut next_gimbal) = (0.0, 0.0, f64::NEG_INFINITY, 0.0);
         let mut lost_since: Option<f64> = None;
@@ -760,19 +842,21 @@ impl Fly<'_> {
             }
             let (actor, _) = self.est.at(self.veh.t).expect("a fix");
             self.env.flight_tick(t, actor, drone);
+            // The decision: asked on the tick it is due, it takes effect on that tick when the
+            // director answers within DECISION_WAIT, else on the first tick after it answers.
+            let mut answer = director.answer()?;
+            if answer.is_none() && !director.busy && t >= next_decision - 1e-6 {
+                next_decision += step_s;
+                answer = director.ask(self.env.clone(), DECISION_WAIT)?;
+                self.report.late_decisions += answer.is_none() as u32;
+            }
             let mut row_decision = None;
-            if t >= next_decision - 1e-6 {
-                let clock = Instant::now();
-                let obs = self.env.observe();
-                // A director that searches guessed futures (`lookahead:`) flies them from the
-                // flight's own state: the map, the measured drone and the actor as observed.
-                let shot = self.policy.act_with_forecast(&obs, &Forecast::of(&self.env));
-                row_decision = Some(clock.elapsed().as_secs_f64() * 1e6);
-                self.decisions.push(row_decision.expect("set"));
+            if let Some((shot, us)) = answer {
+                row_decision = Some(us);
+                self.decisions.push(us);
                 self.env.decide(shot);
                 self.report.shots.push(shot.name().into());
                 self.announce(shot)?;
-                next_decision += step_s;
                 next_plan = t;
             }
             let mut row_plan = None;
