@@ -6,21 +6,23 @@
 //! next few seconds (a one-step greedy search with the true future reaches 89 % of the oracle
 //! on `neighborhood@903` roam, a two-step one 98 %, where the DQN reaches 77 %). The director
 //! cannot know the future, but it knows the map and has watched the actor:
-//! [`Forecast::guess`] replaces the actor's route and goals by a walker that walks straight on
-//! the way the actor walks while the ground allows (about the next two decisions), then goes
-//! on along shortest paths. Every guess is flown with the real planner and scored with the
+//! [`Forecast::guess_as`] replaces the actor's route and goals by a walker that goes the way
+//! the actor goes: on a shortest path to a goal that lies that way, as a roaming actor does,
+//! or straight on while the ground allows (about the next two decisions), as a route follower
+//! does, and then on along shortest paths. Every guess is flown with the real planner and scored with the
 //! real reward, so the simulated frames say what each shot would film if the actor went that
 //! way; the network's value of the state after the search says what the shots set up for
 //! later (the repetition count, where the drone ends up).
 //!
-//! `lookahead-K-dD` sets the number of guesses and the depth. The guesses of a decision are
+//! `lookahead-K-dD` sets the number of guesses (default 2, the two kinds in turn) and the
+//! depth. The guesses of a decision are
 //! drawn from the episode's policy seed and the decision's index, and are shared by all shot
 //! sequences (common random numbers, so the shots are compared on the same futures); their
 //! backups are averaged. Without a network the director is the plain greedy search over the
 //! guesses' rewards.
 
 use cinedrone_sim::eval::mix_seed;
-use cinedrone_sim::{Env, Forecast, Observation, Policy, Shot};
+use cinedrone_sim::{Env, Forecast, GuessKind, Observation, Policy, Shot};
 use rayon::prelude::*;
 
 use crate::policy::DqnPolicy;
@@ -28,8 +30,8 @@ use crate::policy::DqnPolicy;
 /// How a lookahead director searches: the `lookahead[-K][-dD][-qP]` head of a policy name.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Search {
-    /// Guesses of the actor per decision, 1–64 (default 1: a guess walks straight on for the
-    /// next two steps, so more guesses differ only after them).
+    /// Guesses of the actor per decision, 1–64 (default 2: one of each kind, [`guess_kind`];
+    /// the first is the goal guess alone).
     pub guesses: usize,
     /// Weight in [0, 1] of the network's own Q(s, a) in a shot's score, the rest on the
     /// guessed backup (default 0: the backup alone).
@@ -41,7 +43,7 @@ pub struct Search {
 
 impl Default for Search {
     fn default() -> Self {
-        Search { guesses: 1, q_weight: 0.0, depth: 2 }
+        Search { guesses: 2, q_weight: 0.0, depth: 2 }
     }
 }
 
@@ -137,7 +139,7 @@ impl Policy for LookaheadPolicy {
     }
     fn act_with_forecast(&mut self, obs: &Observation, forecast: &Forecast<'_>) -> Shot {
         let decision = mix_seed(self.seed ^ mix_seed(u64::from(forecast.step_index()) + 1));
-        let guesses: Vec<_> = (0..self.search.guesses as u64).map(|j| forecast.guess(mix_seed(decision ^ j))).collect();
+        let guesses: Vec<_> = (0..self.search.guesses as u64).map(|j| forecast.guess_as(guess_kind(j), mix_seed(decision ^ j))).collect();
         let q_now = self.net.as_ref().filter(|_| self.search.q_weight > 0.0).map(|net| net.q_values(obs));
         // Every (shot, guess) pair is flown on its own thread where there is one (a flight's
         // decision waits for the search); the backups are summed in a fixed order, so the
@@ -161,6 +163,15 @@ impl Policy for LookaheadPolicy {
         }
         best.1
     }
+}
+
+/// The kind of a decision's guess number `j`: they alternate, a walk to a goal the way the
+/// actor goes (what a roaming actor does), then a walk straight on (what a route follower
+/// does on a straight stretch). An observer cannot tell the two apart for sure, and the
+/// average over one of each did better on the roaming validation layouts than two of
+/// either (docs/results.md, "Sixth round").
+pub fn guess_kind(j: u64) -> GuessKind {
+    if j % 2 == 0 { GuessKind::Goal } else { GuessKind::Straight }
 }
 
 #[cfg(test)]

@@ -446,23 +446,146 @@ mod wide {
     }
 }
 
+/// The acting pass's layer for AVX2, the same plan as [`wide`] with 8-lane vectors: the
+/// non-zero inputs listed first (a compare, then their indices packed by a permutation
+/// from a table, AVX2 having no compress), then up to 64 outputs held in registers while
+/// the listed inputs' rows stream past. The arithmetic is [`Dense::forward`]'s (a multiply,
+/// then an add, in input order), so the bits are the same; the gain is in the loads and
+/// stores of the outputs, which [`Dense::forward`] makes once per four rows.
+#[cfg(target_arch = "x86_64")]
+mod narrow {
+    use super::Dense;
+    use std::arch::x86_64::*;
+
+    /// Room [`forward`] needs in `live` beyond the layer's inputs.
+    pub const LIVE_SLACK: usize = 8;
+
+    /// For each 8-bit mask, the indices of its set bits, packed to the front.
+    const PACK: [[u32; 8]; 256] = {
+        let mut t = [[0u32; 8]; 256];
+        let mut m = 0;
+        while m < 256 {
+            let (mut bit, mut n) = (0, 0);
+            while bit < 8 {
+                if m & (1 << bit) != 0 {
+                    t[m][n] = bit as u32;
+                    n += 1;
+                }
+                bit += 1;
+            }
+            m += 1;
+        }
+        t
+    };
+
+    /// `out[..d_out] = x·W + b` (ReLU'd when `relu`), `live` room for `d_in + LIVE_SLACK`
+    /// indices.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    pub fn forward(l: &Dense, x: &[f32], out: &mut [f32], relu: bool, live: &mut [u32]) {
+        let (d, n) = (l.d_in, l.d_out);
+        assert!(x.len() >= d && out.len() >= n && live.len() >= d + LIVE_SLACK && l.w.len() == d * n && l.b.len() == n);
+        let mut count = 0;
+        let mut k0 = 0;
+        // SAFETY: the assertion bounds the loads (full vectors only while 8 inputs are left)
+        // and the stores (`count <= k0 < d`, so `count + 8 <= d + LIVE_SLACK`).
+        unsafe {
+            while d - k0 >= 8 {
+                let v = _mm256_loadu_ps(x.as_ptr().add(k0));
+                // Not-equal (unordered) is true for NaN, as `v != 0.0` is.
+                let nonzero = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(v, _mm256_setzero_ps())) as usize;
+                let pack = _mm256_loadu_si256(PACK[nonzero].as_ptr().cast());
+                let idx = _mm256_add_epi32(pack, _mm256_set1_epi32(k0 as i32));
+                _mm256_storeu_si256(live.as_mut_ptr().add(count).cast(), idx);
+                count += nonzero.count_ones() as usize;
+                k0 += 8;
+            }
+        }
+        for k in k0..d {
+            if x[k] != 0.0 {
+                live[count] = k as u32;
+                count += 1;
+            }
+        }
+        let live = &live[..count];
+        let mut o0 = 0;
+        while n - o0 >= 8 {
+            let left = n - o0;
+            // SAFETY: the assertion above and `o0 + 8·Z <= n` bound every access.
+            o0 += unsafe {
+                if left >= 64 {
+                    tile::<8>(l, x, live, o0, out, relu)
+                } else if left >= 32 {
+                    tile::<4>(l, x, live, o0, out, relu)
+                } else if left >= 16 {
+                    tile::<2>(l, x, live, o0, out, relu)
+                } else {
+                    tile::<1>(l, x, live, o0, out, relu)
+                }
+            };
+        }
+        for (o, y) in out[..n].iter_mut().enumerate().skip(o0) {
+            let mut v = l.b[o];
+            for &k in live {
+                v += x[k as usize] * l.w[k as usize * n + o];
+            }
+            *y = if relu { v.max(0.0) } else { v };
+        }
+    }
+
+    /// Outputs `o0..o0 + 8·Z`. Returns `8·Z`.
+    ///
+    /// # Safety
+    /// `o0 + 8·Z <= d_out`, every `live` index below `d_in <= x.len()`, `out.len() >= d_out`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn tile<const Z: usize>(l: &Dense, x: &[f32], live: &[u32], o0: usize, out: &mut [f32], relu: bool) -> usize {
+        let n = l.d_out;
+        // SAFETY: per the function's contract.
+        unsafe {
+            let mut acc: [__m256; Z] = std::array::from_fn(|z| _mm256_loadu_ps(l.b.as_ptr().add(o0 + 8 * z)));
+            let wp = l.w.as_ptr().add(o0);
+            for &k in live {
+                let k = k as usize;
+                let v = _mm256_set1_ps(*x.get_unchecked(k));
+                let row = wp.add(k * n);
+                for (z, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_add_ps(*a, _mm256_mul_ps(v, _mm256_loadu_ps(row.add(8 * z))));
+                }
+            }
+            for (z, a) in acc.iter().enumerate() {
+                let a = if relu { _mm256_max_ps(*a, _mm256_setzero_ps()) } else { *a };
+                _mm256_storeu_ps(out.as_mut_ptr().add(o0 + 8 * z), a);
+            }
+        }
+        8 * Z
+    }
+}
+
+/// [`run_lane`]'s kernels: the portable [`Dense::forward`], [`narrow`] and [`wide`].
+const PORTABLE: u8 = 0;
+const AVX2: u8 = 1;
+const AVX512: u8 = 2;
+
 /// Runs a lane on the first `n` entries of `a`, leaving its output in `a`, and returns the
 /// output's length. A function, not a closure, so that it is inlined into every kernel and
 /// compiled with its features.
 #[inline(always)]
-fn run_lane<const WIDE: bool>(layers: &[Dense], mut n: usize, relu_last: bool, a: &mut Vec<f32>, b: &mut Vec<f32>, live: &mut [u32]) -> usize {
+fn run_lane<const V: u8>(layers: &[Dense], mut n: usize, relu_last: bool, a: &mut Vec<f32>, b: &mut Vec<f32>, live: &mut [u32]) -> usize {
     for (k, l) in layers.iter().enumerate() {
         let relu = relu_last || k + 1 < layers.len();
-        #[cfg(target_arch = "x86_64")]
-        if WIDE {
-            // SAFETY: `WIDE` runs only under `q_values_avx512`, where the CPU has AVX-512F.
-            unsafe { wide::forward(l, &a[..n], b, relu, live) };
-            n = l.d_out;
-            std::mem::swap(a, b);
-            continue;
+        match V {
+            // SAFETY: `V` is `AVX512` only under `q_values_avx512`, where the CPU has
+            // AVX-512F, and `AVX2` only under `q_values_avx2`, where it has AVX2.
+            #[cfg(target_arch = "x86_64")]
+            AVX512 => unsafe { wide::forward(l, &a[..n], b, relu, live) },
+            #[cfg(target_arch = "x86_64")]
+            AVX2 => unsafe { narrow::forward(l, &a[..n], b, relu, live) },
+            _ => {
+                let _ = &live;
+                l.forward(&a[..n], b, relu)
+            }
         }
-        let _ = &live;
-        l.forward(&a[..n], b, relu);
         n = l.d_out;
         std::mem::swap(a, b);
     }
@@ -527,54 +650,55 @@ impl FastNet {
             Kernel::Avx512 if kernel.available() => unsafe { self.q_values_avx512(s) },
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 if kernel.available() => unsafe { self.q_values_avx2(s) },
-            _ => self.q_values_portable::<false>(s),
+            _ => self.q_values_portable::<PORTABLE>(s),
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn q_values_avx512(&self, s: &State) -> [f32; ACTIONS] {
-        self.q_values_portable::<true>(s)
+        self.q_values_portable::<AVX512>(s)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn q_values_avx2(&self, s: &State) -> [f32; ACTIONS] {
-        self.q_values_portable::<false>(s)
+        self.q_values_portable::<AVX2>(s)
     }
 
     /// The pass itself, inlined into each kernel so each is compiled for its features.
-    /// `WIDE`: the layers run by [`wide::forward`] (AVX-512), else by [`Dense::forward`].
+    /// `V`: the layers run by [`wide::forward`] (AVX-512), [`narrow::forward`] (AVX2) or
+    /// [`Dense::forward`].
     #[inline(always)]
-    fn q_values_portable<const WIDE: bool>(&self, s: &State) -> [f32; ACTIONS] {
+    fn q_values_portable<const V: u8>(&self, s: &State) -> [f32; ACTIONS] {
         // Two scratch buffers the layers ping-pong between, the concatenation of the three
         // lanes' outputs, and room for the list of a layer's non-zero inputs.
         let mut a = vec![0.0f32; self.width];
         let mut b = vec![0.0f32; self.width];
         let mut cat = vec![0.0f32; self.width];
         #[cfg(target_arch = "x86_64")]
-        let mut live = vec![0u32; if WIDE { self.width + wide::LIVE_SLACK } else { 0 }];
+        let mut live = vec![0u32; if V == PORTABLE { 0 } else { self.width + wide::LIVE_SLACK.max(narrow::LIVE_SLACK) }];
         #[cfg(not(target_arch = "x86_64"))]
         let mut live: Vec<u32> = vec![];
         for (x, &g) in a.iter_mut().zip(&s.crop) {
             *x = g as f32 / 255.0;
         }
-        let mut m = run_lane::<WIDE>(&self.lanes[0], CROP_CELLS, true, &mut a, &mut b, &mut live);
+        let mut m = run_lane::<V>(&self.lanes[0], CROP_CELLS, true, &mut a, &mut b, &mut live);
         cat[..m].copy_from_slice(&a[..m]);
         a[..ACTIONS].fill(0.0);
         a[s.shot as usize % ACTIONS] = 1.0;
-        let n = run_lane::<WIDE>(&self.lanes[1], ACTIONS, true, &mut a, &mut b, &mut live);
+        let n = run_lane::<V>(&self.lanes[1], ACTIONS, true, &mut a, &mut b, &mut live);
         cat[m..m + n].copy_from_slice(&a[..n]);
         m += n;
         let width = self.lanes[2].first().map_or(1, |l| l.d_in);
         for (x, v) in a.iter_mut().zip(s.count_inputs(width)) {
             *x = v;
         }
-        let n = run_lane::<WIDE>(&self.lanes[2], width, true, &mut a, &mut b, &mut live);
+        let n = run_lane::<V>(&self.lanes[2], width, true, &mut a, &mut b, &mut live);
         cat[m..m + n].copy_from_slice(&a[..n]);
         m += n;
         std::mem::swap(&mut a, &mut cat);
-        run_lane::<WIDE>(&self.lanes[3], m, false, &mut a, &mut b, &mut live);
+        run_lane::<V>(&self.lanes[3], m, false, &mut a, &mut b, &mut live);
         [a[0], a[1], a[2], a[3]]
     }
 }

@@ -3,7 +3,8 @@
 //! against that of each of 4 guesses ([`Forecast::guess`]) and of a constant-velocity
 //! forecast, over all decisions and split by whether the actor turned (its next 6 s leave the
 //! way it was walking by more than 20°). The measurement behind the guess that walks straight
-//! on (docs/results.md, "Fourth round") and the one that finishes a turn ("Fifth round").
+//! on (docs/results.md, "Fourth round"), the one that finishes a turn ("Fifth round") and
+//! the one that walks to a goal the way the walker goes ("Sixth round").
 //!
 //! `cargo run --release -p cinedrone-sim --example guesses -- neighborhood@903 roam 30 9101`
 //! (WORLD may list several worlds, separated by commas.)

@@ -201,14 +201,23 @@ impl Actor {
 
     /// A guess at how the actor walks on, from what an observer of it knows: where it
     /// stands, how it has moved over the last forecast window, and the walkable map; not its
-    /// route or its goal. An actor that walks is guessed to walk straight on (the way its last
-    /// tick went, or, in a turn, the way the turn leads: [`going_on`]), at its pace, while
-    /// the ground ahead is walkable, up to [`GUESS_STRAIGHT_M`] (about the next two
-    /// decisions), and then to roam as [`Actor::roaming`] does (shortest paths to random
-    /// reachable places), its first path leaving the same way (within 60°; any way when no
-    /// such path is found in 64 draws). One that stands still roams from where it stands.
-    /// Drawn with `rng`, so several guesses sample where the actor may go after the straight.
-    pub fn guess(&self, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, mut rng: ChaCha8Rng) -> Actor {
+    /// route or its goal. An actor that walks goes on the way its last tick went, or, in a
+    /// turn, the way the turn leads ([`going_on`]). It is guessed to roam as
+    /// [`Actor::roaming`] does (shortest paths to random reachable places), from where it
+    /// stands, on the first drawn path that heads that way (within
+    /// [`GUESS_GOAL_CONE_DEG`], in [`GUESS_GOAL_TRIES`] draws). When none does, it walks
+    /// straight on at its pace while the ground ahead is walkable, up to
+    /// [`GUESS_STRAIGHT_M`] (about the next two decisions), and then roams, its first path
+    /// leaving the same way (within 60°; any way when no such path is found in 64 draws).
+    /// One that stands still roams from where it stands. Drawn with `rng`, so several
+    /// guesses sample where the actor may go.
+    pub fn guess(&self, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, rng: ChaCha8Rng) -> Actor {
+        self.guess_as(GuessKind::Goal, map, walk, cfg, rng)
+    }
+
+    /// [`Actor::guess`] of the given kind: [`GuessKind::Straight`] skips the path to a goal
+    /// and walks straight on first.
+    pub fn guess_as(&self, kind: GuessKind, map: &HeightMap, walk: &Walkable, cfg: &ActorConfig, mut rng: ChaCha8Rng) -> Actor {
         let label = map.cell_of(self.pos).and_then(|(r, c)| walk.label(r, c)).or_else(|| walk.largest()).unwrap_or(0);
         let v = self.forecast_velocity();
         // A walker carries on the way it goes: on `neighborhood@903` that guess is 0.9–1.8 m
@@ -220,6 +229,27 @@ impl Actor {
         // that took the guess's error 6 s on from 1.77 to 1.64 m, and in turns from 4.1 to
         // 3.3 m: "Fifth round").
         let dir = if v.length() >= 0.3 { going_on(v, self.vel) } else { DVec2::ZERO };
+        // A roaming walker walks a shortest path to a goal it drew, so where it goes on is
+        // best guessed by such a path from where it stands that leaves the way it is going:
+        // a goal drawn as the actor draws its goals, kept when its path heads within
+        // `GUESS_GOAL_CONE_DEG` of that way. Such a path turns where the grid's paths turn,
+        // round the next corner, where the straight walks into it (on six roaming
+        // neighborhoods that took the guess's error 6 s / 12 s on from 1.64 / 5.17 m to
+        // 1.35 / 4.23 m, and in turns from 3.27 / 8.04 to 2.32 / 6.10 m: "Sixth round").
+        if dir != DVec2::ZERO && kind == GuessKind::Goal {
+            let (pos, cos) = (self.pos, GUESS_GOAL_CONE_DEG.to_radians().cos());
+            let heads_on = |route: &Route| {
+                let ahead = route.point_at(cfg.lookahead_m) - pos;
+                ahead.length() > 1e-9 && ahead.normalize().dot(dir) > cos
+            };
+            if let Some(route) = roam_path_where(map, walk, pos, label, &mut rng, cfg, GUESS_GOAL_TRIES, heads_on) {
+                let length = route.length();
+                let mode = Mode::Roam { path: Arc::new(route), length, s: cfg.lookahead_m.min(length), along: 0.0, stuck: 0, rng, label };
+                return Actor { pos: self.pos, vel: self.vel, heading: self.heading, mode, history: self.history.clone() };
+            }
+        }
+        // No such path in `GUESS_GOAL_TRIES` draws (a walker heading for a wall, or off its
+        // last path's way): straight on, then roaming.
         let end = if dir == DVec2::ZERO { self.pos } else { straight_on(map, self.pos, dir, GUESS_STRAIGHT_M, cfg) };
         let along = |route: &Route| {
             if dir == DVec2::ZERO {
@@ -311,6 +341,24 @@ pub const GUESS_STRAIGHT_M: f64 = 17.0;
 /// mean for a guess to take the actor as turning (default 5; chosen on the validation
 /// suites).
 pub const GUESS_TURN_DEG: f64 = 5.0;
+
+/// What a guess of a walking actor takes it to do first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GuessKind {
+    /// Walk a shortest path to a goal that lies the way it goes (what a roaming actor does).
+    Goal,
+    /// Walk straight on up to [`GUESS_STRAIGHT_M`] (what a route follower on a straight
+    /// stretch does), then roam.
+    Straight,
+}
+
+/// How far (degrees) the way a guessed path heads, `lookahead_m` along it, may be from the
+/// way the walker goes on (default 25; chosen on the validation suites).
+pub const GUESS_GOAL_CONE_DEG: f64 = 25.0;
+
+/// How many goals a guess draws for a path that heads the walker's way before it falls back
+/// to walking straight on (default 128).
+pub const GUESS_GOAL_TRIES: usize = 128;
 
 /// The unit direction a walker is guessed to go on in, from its mean velocity over the
 /// forecast window `mean` (at least 0.3 m/s) and its velocity over the last tick `now`: the
@@ -507,7 +555,7 @@ mod tests {
     }
 
     #[test]
-    fn a_walking_actor_is_guessed_to_walk_straight_on_and_round_what_blocks_it() {
+    fn a_walking_actor_is_guessed_to_go_its_way_and_round_what_blocks_it() {
         let mut map = HeightMap::flat(80, 80, 1.0);
         map.fill_rect(40.0, 20.0, 50.0, 60.0, 8.0, ObjectClass::Building);
         let walk = Walkable::new(&map, 0.3);
@@ -519,27 +567,35 @@ mod tests {
             a.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
             toward_wall.step(&map, &walk, &cfg, i as f64 * 0.1, 0.1);
         }
-        for seed in 0..8 {
-            // On the open street the guess walks where the actor walks for the next 10 s.
-            let (mut truth, mut g) = (a.clone(), a.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed)));
-            let mut w = toward_wall.guess(&map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed));
+        for (seed, kind) in (0..8).flat_map(|seed| [(seed, GuessKind::Goal), (seed, GuessKind::Straight)]) {
+            let (mut truth, mut g) = (a.clone(), a.guess_as(kind, &map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed)));
+            let mut w = toward_wall.guess_as(kind, &map, &walk, &cfg, ChaCha8Rng::seed_from_u64(seed));
             let mut at_wall = None;
             for i in 101..=400 {
                 let t = i as f64 * 0.1;
                 truth.step(&map, &walk, &cfg, t, 0.1);
                 g.step(&map, &walk, &cfg, t, 0.1);
                 w.step(&map, &walk, &cfg, t, 0.1);
-                if i <= 200 {
+                // On the open street the straight guess walks where the actor walks for the
+                // next 10 s. The goal guess heads the way it walks, on a path to a goal that
+                // way, which need not stay on its line: 1.5 s on it has gone within the cone
+                // of its path (plus the half cell between the actor's line and the grid's
+                // cell centres), at its pace.
+                if kind == GuessKind::Straight && i <= 200 {
                     assert!((g.pos - truth.pos).length() < 0.3, "seed {seed}, tick {i}: {:?} against {:?}", g.pos, truth.pos);
                 }
-                assert!(map.walkable_at(w.pos, 0.3), "seed {seed}, tick {i}: the guess walked into the wall");
+                if kind == GuessKind::Goal && i == 115 {
+                    let d = g.pos - a.pos;
+                    assert!(d.length() > 1.9 && d.y.atan2(d.x).abs() < 35f64.to_radians(), "seed {seed}: {d:?} 1.5 s on");
+                }
+                assert!(map.walkable_at(w.pos, 0.3), "seed {seed}, {kind:?}, tick {i}: the guess walked into the wall");
                 if i == 250 {
                     at_wall = Some(w.pos);
                 }
             }
             // Toward the wall it stops short of it and goes on elsewhere, never stuck there.
             let (stop, end) = (at_wall.unwrap(), w.pos);
-            assert!(stop.x < 40.0 && (end - stop).length() > 5.0, "seed {seed}: stopped at {stop:?}, ended at {end:?}");
+            assert!(stop.x < 40.0 && (end - stop).length() > 5.0, "seed {seed}, {kind:?}: stopped at {stop:?}, ended at {end:?}");
         }
     }
 

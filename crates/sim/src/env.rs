@@ -15,7 +15,7 @@ use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::actor::Actor;
+use crate::actor::{Actor, GuessKind};
 use crate::camera::{Body, frame_metrics, occlusion_below};
 use crate::config::Config;
 use crate::drone::{Drone, collides};
@@ -453,8 +453,13 @@ impl Env {
     /// ([`Actor::guess`]): what a director that knows the map and has watched the actor, but
     /// not where it is going, can simulate.
     pub fn with_actor_guess(&self, seed: u64) -> Env {
+        self.with_actor_guess_as(GuessKind::Goal, seed)
+    }
+
+    /// [`Env::with_actor_guess`] with a guess of the given kind ([`Actor::guess_as`]).
+    pub fn with_actor_guess_as(&self, kind: GuessKind, seed: u64) -> Env {
         let mut env = self.clone();
-        env.st.actor = self.st.actor.guess(&self.geo.world.map, &self.geo.walk, &self.cfg.actor, ChaCha8Rng::seed_from_u64(seed));
+        env.st.actor = self.st.actor.guess_as(kind, &self.geo.world.map, &self.geo.walk, &self.cfg.actor, ChaCha8Rng::seed_from_u64(seed));
         env
     }
 

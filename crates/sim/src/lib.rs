@@ -14,6 +14,7 @@ pub mod safety;
 pub mod shot;
 mod target;
 
+pub use actor::GuessKind;
 pub use config::{Config, ConfigError};
 pub use env::{Env, FrameRecord, MOTION_LATERAL, MOTION_LEN, Observation, OwnedPlanRequest, StepInfo, StepOutcome};
 pub use eval::{EvalRecord, evaluate, run_episode};

@@ -20,6 +20,7 @@ use std::sync::Mutex;
 use cinedrone_reward::alpha;
 use rayon::prelude::*;
 
+use crate::actor::GuessKind;
 use crate::env::{Env, Observation};
 use crate::shot::Shot;
 
@@ -60,6 +61,10 @@ impl<'a> Forecast<'a> {
     /// One guess of how the next seconds go, drawn from `seed`.
     pub fn guess(&self, seed: u64) -> Env {
         self.env.with_actor_guess(seed)
+    }
+    /// One guess of the given kind, drawn from `seed`.
+    pub fn guess_as(&self, kind: GuessKind, seed: u64) -> Env {
+        self.env.with_actor_guess_as(kind, seed)
     }
     /// The index of the decision about to be taken (0 for the first).
     pub fn step_index(&self) -> u32 {
