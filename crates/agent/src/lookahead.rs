@@ -171,7 +171,7 @@ impl Policy for LookaheadPolicy {
 /// average over one of each did better on the roaming validation layouts than two of
 /// either (docs/results.md, "Sixth round").
 pub fn guess_kind(j: u64) -> GuessKind {
-    if j % 2 == 0 { GuessKind::Goal } else { GuessKind::Straight }
+    if j.is_multiple_of(2) { GuessKind::Goal } else { GuessKind::Straight }
 }
 
 #[cfg(test)]

@@ -347,12 +347,75 @@ impl Dense {
     }
 }
 
+/// The outputs of an explicit-vector layer, once its non-zero inputs are listed: tiles of
+/// `Z` vectors of `$lanes` outputs held in registers while the listed inputs' rows stream
+/// past (the widest tile that fits first, `$z` from widest to 1), the last outputs by
+/// scalars. [`Dense::forward`]'s arithmetic: each output the bias plus `x[k]·W[k]` for the
+/// listed inputs in order, a multiply then an add, so the same bits.
+#[cfg(target_arch = "x86_64")]
+macro_rules! output_tiles {
+    ($feature:literal, $lanes:literal, [$($z:literal),+], $vec:ty, $load:ident, $store:ident, $set1:ident, $add:ident, $mul:ident, $max:ident, $zero:ident) => {
+        /// `out[..d_out] = b + Σ x[k]·W[k]` over the `live` inputs, ReLU'd when `relu`.
+        ///
+        /// # Safety
+        /// The CPU has the feature; every `live` index is below `d_in <= x.len()`,
+        /// `out.len() >= d_out`, and the layer's weights are `d_in × d_out`.
+        #[target_feature(enable = $feature)]
+        #[inline]
+        unsafe fn outputs(l: &Dense, x: &[f32], live: &[u32], out: &mut [f32], relu: bool) {
+            let n = l.d_out;
+            let mut o0 = 0;
+            while n - o0 >= $lanes {
+                let left = n - o0;
+                // SAFETY: per the contract, and `o0 + lanes·Z <= n` for the tile chosen (the
+                // last `$z` is 1, and `left >= lanes`).
+                o0 += unsafe { $(if left >= $z * $lanes { tile::<$z>(l, x, live, o0, out, relu) } else)+ { unreachable!() } };
+            }
+            for (o, y) in out[..n].iter_mut().enumerate().skip(o0) {
+                let mut v = l.b[o];
+                for &k in live {
+                    v += x[k as usize] * l.w[k as usize * n + o];
+                }
+                *y = if relu { v.max(0.0) } else { v };
+            }
+        }
+
+        /// Outputs `o0..o0 + lanes·Z`. Returns `lanes·Z`.
+        ///
+        /// # Safety
+        /// `o0 + lanes·Z <= d_out`, every `live` index below `d_in <= x.len()`,
+        /// `out.len() >= d_out`.
+        #[target_feature(enable = $feature)]
+        #[inline]
+        unsafe fn tile<const Z: usize>(l: &Dense, x: &[f32], live: &[u32], o0: usize, out: &mut [f32], relu: bool) -> usize {
+            let n = l.d_out;
+            // SAFETY: per the function's contract.
+            unsafe {
+                let mut acc: [$vec; Z] = std::array::from_fn(|z| $load(l.b.as_ptr().add(o0 + $lanes * z)));
+                let wp = l.w.as_ptr().add(o0);
+                for &k in live {
+                    let k = k as usize;
+                    let v = $set1(*x.get_unchecked(k));
+                    let row = wp.add(k * n);
+                    for (z, a) in acc.iter_mut().enumerate() {
+                        *a = $add(*a, $mul(v, $load(row.add($lanes * z))));
+                    }
+                }
+                for (z, a) in acc.iter().enumerate() {
+                    let a = if relu { $max(*a, $zero()) } else { *a };
+                    $store(out.as_mut_ptr().add(o0 + $lanes * z), a);
+                }
+            }
+            $lanes * Z
+        }
+    };
+}
+
 /// The acting pass's layer for AVX-512, with explicit vectors: [`Dense::forward`]'s
-/// arithmetic (each output the bias plus `x[k]·W[k]` for the non-zero inputs in order, a
-/// multiply then an add, no fused multiply-add), so the same bits, but with up to 256
-/// outputs held in registers while the non-zero inputs' rows stream past, and the non-zero
-/// inputs listed first, 16 at a time by a vector compress. (LLVM kept `Dense::forward`'s outputs in memory,
-/// loading and storing them once per four rows.)
+/// arithmetic, so the same bits, but with the non-zero inputs listed first, 16 at a time by
+/// a vector compress, and then up to 256 outputs held in registers while their rows stream
+/// past ([`output_tiles`]). (LLVM kept `Dense::forward`'s outputs in memory, loading and
+/// storing them once per four rows.)
 #[cfg(target_arch = "x86_64")]
 mod wide {
     use super::Dense;
@@ -389,69 +452,19 @@ mod wide {
                 k0 += 16;
             }
         }
-        let live = &live[..count];
-        let mut o0 = 0;
-        while n - o0 >= 16 {
-            let left = n - o0;
-            // SAFETY: the assertion above and `o0 + 16·Z <= n` bound every access.
-            o0 += unsafe {
-                if left >= 256 {
-                    tile::<16>(l, x, live, o0, out, relu)
-                } else if left >= 128 {
-                    tile::<8>(l, x, live, o0, out, relu)
-                } else if left >= 64 {
-                    tile::<4>(l, x, live, o0, out, relu)
-                } else if left >= 32 {
-                    tile::<2>(l, x, live, o0, out, relu)
-                } else {
-                    tile::<1>(l, x, live, o0, out, relu)
-                }
-            };
-        }
-        for (o, y) in out[..n].iter_mut().enumerate().skip(o0) {
-            let mut v = l.b[o];
-            for &k in live {
-                v += x[k as usize] * l.w[k as usize * n + o];
-            }
-            *y = if relu { v.max(0.0) } else { v };
-        }
+        // SAFETY: the assertion above; the listed indices are below `d`.
+        unsafe { outputs(l, x, &live[..count], out, relu) }
     }
 
-    /// Outputs `o0..o0 + 16·Z`. Returns `16·Z`.
-    ///
-    /// # Safety
-    /// `o0 + 16·Z <= d_out`, every `live` index below `d_in <= x.len()`, `out.len() >= d_out`.
-    #[target_feature(enable = "avx512f")]
-    #[inline]
-    unsafe fn tile<const Z: usize>(l: &Dense, x: &[f32], live: &[u32], o0: usize, out: &mut [f32], relu: bool) -> usize {
-        let n = l.d_out;
-        // SAFETY: per the function's contract.
-        unsafe {
-            let mut acc: [__m512; Z] = std::array::from_fn(|z| _mm512_loadu_ps(l.b.as_ptr().add(o0 + 16 * z)));
-            let wp = l.w.as_ptr().add(o0);
-            for &k in live {
-                let k = k as usize;
-                let v = _mm512_set1_ps(*x.get_unchecked(k));
-                let row = wp.add(k * n);
-                for (z, a) in acc.iter_mut().enumerate() {
-                    *a = _mm512_add_ps(*a, _mm512_mul_ps(v, _mm512_loadu_ps(row.add(16 * z))));
-                }
-            }
-            for (z, a) in acc.iter().enumerate() {
-                let a = if relu { _mm512_max_ps(*a, _mm512_setzero_ps()) } else { *a };
-                _mm512_storeu_ps(out.as_mut_ptr().add(o0 + 16 * z), a);
-            }
-        }
-        16 * Z
-    }
+    output_tiles!("avx512f", 16, [16, 8, 4, 2, 1], __m512, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_set1_ps, _mm512_add_ps, _mm512_mul_ps, _mm512_max_ps, _mm512_setzero_ps);
 }
 
-/// The acting pass's layer for AVX2, the same plan as [`wide`] with 8-lane vectors: the
-/// non-zero inputs listed first (a compare, then their indices packed by a permutation
-/// from a table, AVX2 having no compress), then up to 64 outputs held in registers while
-/// the listed inputs' rows stream past. The arithmetic is [`Dense::forward`]'s (a multiply,
-/// then an add, in input order), so the bits are the same; the gain is in the loads and
-/// stores of the outputs, which [`Dense::forward`] makes once per four rows.
+/// The acting pass's layer for AVX2, the plan of [`wide`] with 8-lane vectors: the non-zero
+/// inputs listed first (a compare, then their indices packed by a permutation from a table,
+/// AVX2 having no compress), then up to 64 outputs held in registers while the listed
+/// inputs' rows stream past ([`output_tiles`]). The same bits as [`Dense::forward`]; the
+/// gain is in the loads and stores of the outputs, which [`Dense::forward`] makes once per
+/// four rows.
 #[cfg(target_arch = "x86_64")]
 mod narrow {
     use super::Dense;
@@ -501,65 +514,17 @@ mod narrow {
                 k0 += 8;
             }
         }
-        for k in k0..d {
-            if x[k] != 0.0 {
+        for (k, &v) in x.iter().enumerate().take(d).skip(k0) {
+            if v != 0.0 {
                 live[count] = k as u32;
                 count += 1;
             }
         }
-        let live = &live[..count];
-        let mut o0 = 0;
-        while n - o0 >= 8 {
-            let left = n - o0;
-            // SAFETY: the assertion above and `o0 + 8·Z <= n` bound every access.
-            o0 += unsafe {
-                if left >= 64 {
-                    tile::<8>(l, x, live, o0, out, relu)
-                } else if left >= 32 {
-                    tile::<4>(l, x, live, o0, out, relu)
-                } else if left >= 16 {
-                    tile::<2>(l, x, live, o0, out, relu)
-                } else {
-                    tile::<1>(l, x, live, o0, out, relu)
-                }
-            };
-        }
-        for (o, y) in out[..n].iter_mut().enumerate().skip(o0) {
-            let mut v = l.b[o];
-            for &k in live {
-                v += x[k as usize] * l.w[k as usize * n + o];
-            }
-            *y = if relu { v.max(0.0) } else { v };
-        }
+        // SAFETY: the assertion above; the listed indices are below `d`.
+        unsafe { outputs(l, x, &live[..count], out, relu) }
     }
 
-    /// Outputs `o0..o0 + 8·Z`. Returns `8·Z`.
-    ///
-    /// # Safety
-    /// `o0 + 8·Z <= d_out`, every `live` index below `d_in <= x.len()`, `out.len() >= d_out`.
-    #[target_feature(enable = "avx2")]
-    #[inline]
-    unsafe fn tile<const Z: usize>(l: &Dense, x: &[f32], live: &[u32], o0: usize, out: &mut [f32], relu: bool) -> usize {
-        let n = l.d_out;
-        // SAFETY: per the function's contract.
-        unsafe {
-            let mut acc: [__m256; Z] = std::array::from_fn(|z| _mm256_loadu_ps(l.b.as_ptr().add(o0 + 8 * z)));
-            let wp = l.w.as_ptr().add(o0);
-            for &k in live {
-                let k = k as usize;
-                let v = _mm256_set1_ps(*x.get_unchecked(k));
-                let row = wp.add(k * n);
-                for (z, a) in acc.iter_mut().enumerate() {
-                    *a = _mm256_add_ps(*a, _mm256_mul_ps(v, _mm256_loadu_ps(row.add(8 * z))));
-                }
-            }
-            for (z, a) in acc.iter().enumerate() {
-                let a = if relu { _mm256_max_ps(*a, _mm256_setzero_ps()) } else { *a };
-                _mm256_storeu_ps(out.as_mut_ptr().add(o0 + 8 * z), a);
-            }
-        }
-        8 * Z
-    }
+    output_tiles!("avx2", 8, [8, 4, 2, 1], __m256, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_set1_ps, _mm256_add_ps, _mm256_mul_ps, _mm256_max_ps, _mm256_setzero_ps);
 }
 
 /// [`run_lane`]'s kernels: the portable [`Dense::forward`], [`narrow`] and [`wide`].
