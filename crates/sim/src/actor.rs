@@ -243,9 +243,7 @@ impl Actor {
                 ahead.length() > 1e-9 && ahead.normalize().dot(dir) > cos
             };
             if let Some(route) = roam_path_where(map, walk, pos, label, &mut rng, cfg, GUESS_GOAL_TRIES, heads_on) {
-                let length = route.length();
-                let mode = Mode::Roam { path: Arc::new(route), length, s: cfg.lookahead_m.min(length), along: 0.0, stuck: 0, rng, label };
-                return Actor { pos: self.pos, vel: self.vel, heading: self.heading, mode, history: self.history.clone() };
+                return self.roaming_on(route, rng, label, cfg);
             }
         }
         // No such path in `GUESS_GOAL_TRIES` draws (a walker heading for a wall, or off its
@@ -265,7 +263,12 @@ impl Actor {
         }
         // `rest` has two points at least (a goal's path, or the fallback's [end, end]).
         points.extend(rest.points.iter().skip(1).copied());
-        let path = Route { points };
+        self.roaming_on(Route { points }, rng, label, cfg)
+    }
+
+    /// This actor, as it stands and has moved, roaming on from the start of `path` (which
+    /// starts where it stands), its next goals drawn with `rng` within component `label`.
+    fn roaming_on(&self, path: Route, rng: ChaCha8Rng, label: u32, cfg: &ActorConfig) -> Actor {
         let length = path.length();
         let mode = Mode::Roam { path: Arc::new(path), length, s: cfg.lookahead_m.min(length), along: 0.0, stuck: 0, rng, label };
         Actor { pos: self.pos, vel: self.vel, heading: self.heading, mode, history: self.history.clone() }
