@@ -118,7 +118,7 @@ fn bench_sim(a: &BenchArgs) -> Result<()> {
 
 /// What a lookahead director's search costs: wall time per decision of
 /// `lookahead-K-dD:greedy` (the network's forward pass adds microseconds) for K guesses and
-/// depth D (the default is K = 1, D = 2), its K·(4 + … + 4^D) flown steps spread over every core, against a decision of a policy that does not search (the step
+/// depth D (the default is K = 2, D = 2), its K·(4 + … + 4^D) flown steps spread over every core, against a decision of a policy that does not search (the step
 /// itself, one thread), on the same episodes. A flight makes one decision every 6 s.
 fn bench_lookahead(a: &BenchArgs) -> Result<()> {
     use cinedrone_agent::lookahead::{LookaheadPolicy, Search};
