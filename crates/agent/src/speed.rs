@@ -1,5 +1,8 @@
 //! Speed measurements of the network (for `cinedrone bench agent` and the Criterion
-//! benches): one minibatch update and one single-state forward pass on synthetic states.
+//! benches): one minibatch update and one single-state forward pass, on synthetic states or
+//! on states the caller captured from episodes (the kernels skip inputs that are zero, so
+//! what a state holds changes what a pass costs), and the batches written for the PyTorch
+//! twin to time the same work.
 
 use std::time::{Duration, Instant};
 
@@ -50,35 +53,47 @@ fn median(mut v: Vec<Duration>) -> Duration {
 /// backward, Adam step), over `iters` updates after a warm-up, with denormals flushed as a
 /// training run flushes them by default.
 pub fn update_time(learner: LearnerKind, batch: usize, iters: usize) -> Duration {
+    update_time_on(learner, &[random_transitions(batch, 2)], iters)
+}
+
+/// [`update_time`] on a pool of minibatches, taken in turn (as the PyTorch twin takes its
+/// pool): what an update costs on the batches a training run draws.
+pub fn update_time_on(learner: LearnerKind, pool: &[Vec<Transition>], iters: usize) -> Duration {
     let _flush = crate::denormals::FlushDenormals::new(true);
     let (mut dqn, target) = update_fixture(learner);
-    let data = random_transitions(batch, 2);
-    for _ in 0..10 {
-        dqn.update(&data, &target);
-    }
-    median(
-        (0..iters.max(1))
-            .map(|_| {
-                let t = Instant::now();
-                std::hint::black_box(dqn.update(&data, &target));
-                t.elapsed()
-            })
-            .collect(),
-    )
+    let mut i = 0;
+    let mut run = || {
+        i += 1;
+        dqn.update(&pool[i % pool.len()], &target)
+    };
+    timed_updates(&mut run, iters)
 }
 
 /// [`update_time`] of the fused learner with a chosen kernel (the baseline if the CPU lacks
 /// it): what the update costs on a CPU with fewer vector features than this one.
 pub fn fused_update_time_with(batch: usize, iters: usize, kernel: Kernel) -> Duration {
+    fused_update_time_on(&[random_transitions(batch, 2)], iters, kernel)
+}
+
+/// [`fused_update_time_with`] on a pool of minibatches, taken in turn.
+pub fn fused_update_time_on(pool: &[Vec<Transition>], iters: usize, kernel: Kernel) -> Duration {
     let _flush = crate::denormals::FlushDenormals::new(true);
     let cfg = AgentConfig::default();
     let mut f = Fused::new(FastNet::of(&QNet::new(&NetShape::of(&cfg), 1, &infer_device())));
     let target = f.net.clone();
     let adam = Adam { lr: cfg.learning_rate as f32, beta1: cfg.adam_beta1, beta2: cfg.adam_beta2, epsilon: cfg.adam_epsilon };
-    let data = random_transitions(batch, 2);
-    let mut run = || f.update_with(&data, &target, cfg.gamma, cfg.huber_delta, &adam, kernel);
+    let mut i = 0;
+    let mut run = || {
+        i += 1;
+        f.update_with(&pool[i % pool.len()], &target, cfg.gamma, cfg.huber_delta, &adam, kernel)
+    };
+    timed_updates(&mut run, iters)
+}
+
+/// The median of `iters` timed calls of `run`, after ten untimed ones.
+fn timed_updates<T>(run: &mut impl FnMut() -> T, iters: usize) -> Duration {
     for _ in 0..10 {
-        run();
+        std::hint::black_box(run());
     }
     median(
         (0..iters.max(1))
@@ -118,11 +133,22 @@ pub fn fast_forward_time(iters: usize) -> Duration {
 
 /// [`fast_forward_time`] with a chosen kernel.
 pub fn fast_forward_time_with(iters: usize, kernel: Kernel) -> Duration {
+    fast_forward_time_on(&[random_transitions(1, 3)[0].s], iters, kernel)
+}
+
+/// [`fast_forward_time_with`] over `states`, taken in turn: what a decision costs on the
+/// states a flight meets. Each block of the median passes over the states from where the
+/// last block stopped.
+pub fn fast_forward_time_on(states: &[State], iters: usize, kernel: Kernel) -> Duration {
     let (dqn, _) = update_fixture(LearnerKind::Fused);
     let net = dqn.actor();
-    let s = random_transitions(1, 3)[0].s;
+    let mut i = 0;
+    let mut pass = || {
+        i = (i + 1) % states.len();
+        std::hint::black_box(net.q_values_with(std::hint::black_box(&states[i]), kernel));
+    };
     for _ in 0..200 {
-        std::hint::black_box(net.q_values_with(std::hint::black_box(&s), kernel));
+        pass();
     }
     let per_block = (iters / 20).max(1);
     median(
@@ -130,10 +156,67 @@ pub fn fast_forward_time_with(iters: usize, kernel: Kernel) -> Duration {
             .map(|_| {
                 let t = Instant::now();
                 for _ in 0..per_block {
-                    std::hint::black_box(net.q_values_with(std::hint::black_box(&s), kernel));
+                    pass();
                 }
                 t.elapsed() / per_block as u32
             })
             .collect(),
     )
+}
+
+/// `count` minibatches of `batch` transitions drawn uniformly (with replacement, as the
+/// replay buffer draws) from `data`, with seed `seed`.
+pub fn draw_batches(data: &[Transition], batch: usize, count: usize, seed: u64) -> Vec<Vec<Transition>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..count).map(|_| (0..batch).map(|_| data[rng.random_range(0..data.len())]).collect()).collect()
+}
+
+/// The share of map inputs (crop cells) that are zero over `states`.
+pub fn zero_share(states: &[State]) -> f64 {
+    let zeros: usize = states.iter().map(|s| s.crop.iter().filter(|&&g| g == 0).count()).sum();
+    zeros as f64 / (states.len().max(1) * CROP_CELLS) as f64
+}
+
+/// The minibatches of `pool` as one SafeTensors file for the PyTorch twin
+/// (`scripts/torch-bench-batches.py`): per batch `i` of `b` transitions, `{b}.{i}.h`
+/// `[b, 576]` (grey / 255), `.shot` `[b, 4]` (one-hot), `.rep` `[b, 1]` (the count), `.act`
+/// `[b]` (i64), `.rew` `[b]`, `.nd` `[b]` (1 − done), and `.h2`, `.shot2`, `.rep2` of the
+/// next state: the names and layouts of its `make_batch`. Written atomically.
+pub fn write_batches(path: &std::path::Path, pools: &[Vec<Vec<Transition>>]) -> Result<(), crate::error::AgentError> {
+    let mut tensors: Vec<(String, &'static str, Vec<usize>, Vec<u8>)> = vec![];
+    let f32s = |v: Vec<f32>| v.into_iter().flat_map(f32::to_le_bytes).collect::<Vec<u8>>();
+    let crops = |s: &mut dyn Iterator<Item = &State>| f32s(s.flat_map(|s| s.crop.iter().map(|&g| g as f32 / 255.0)).collect());
+    let hots = |s: &mut dyn Iterator<Item = &State>| f32s(s.flat_map(|s| (0..4).map(move |k| if k == s.shot as usize % 4 { 1.0 } else { 0.0 })).collect());
+    for pool in pools {
+        for (i, batch) in pool.iter().enumerate() {
+            let b = batch.len();
+            let name = |t: &str| format!("{b}.{i}.{t}");
+            tensors.push((name("h"), "F32", vec![b, CROP_CELLS], crops(&mut batch.iter().map(|t| &t.s))));
+            tensors.push((name("shot"), "F32", vec![b, 4], hots(&mut batch.iter().map(|t| &t.s))));
+            tensors.push((name("rep"), "F32", vec![b, 1], f32s(batch.iter().map(|t| t.s.count_norm).collect())));
+            tensors.push((name("act"), "I64", vec![b], batch.iter().flat_map(|t| (t.a as i64).to_le_bytes()).collect()));
+            tensors.push((name("rew"), "F32", vec![b], f32s(batch.iter().map(|t| t.r).collect())));
+            tensors.push((name("nd"), "F32", vec![b], f32s(batch.iter().map(|t| if t.done { 0.0 } else { 1.0 }).collect())));
+            tensors.push((name("h2"), "F32", vec![b, CROP_CELLS], crops(&mut batch.iter().map(|t| &t.s2))));
+            tensors.push((name("shot2"), "F32", vec![b, 4], hots(&mut batch.iter().map(|t| &t.s2))));
+            tensors.push((name("rep2"), "F32", vec![b, 1], f32s(batch.iter().map(|t| t.s2.count_norm).collect())));
+        }
+    }
+    // SafeTensors: a little-endian u64 header length, the JSON header, then the data.
+    let mut header = serde_json::Map::new();
+    let mut offset = 0;
+    for (name, dtype, shape, bytes) in &tensors {
+        header.insert(name.clone(), serde_json::json!({ "dtype": dtype, "shape": shape, "data_offsets": [offset, offset + bytes.len()] }));
+        offset += bytes.len();
+    }
+    let mut head = serde_json::to_vec(&header).expect("a JSON map serialises");
+    while head.len() % 8 != 0 {
+        head.push(b' ');
+    }
+    let mut out = (head.len() as u64).to_le_bytes().to_vec();
+    out.extend(head);
+    for (_, _, _, bytes) in tensors {
+        out.extend(bytes);
+    }
+    crate::weights::atomic_write(path, &out)
 }

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use cinedrone_planner::PlannerKind;
 use cinedrone_sim::Config;
 use cinedrone_sim::eval::{episode_seed, run_episode};
@@ -32,6 +32,10 @@ pub struct BenchArgs {
     /// Planner.
     #[arg(long, default_value = "direct")]
     planner: String,
+    /// `bench agent`: also write the minibatches it timed on episode states to this
+    /// SafeTensors file, for the PyTorch twin (`scripts/torch-bench-batches.py`).
+    #[arg(long)]
+    batches_out: Option<std::path::PathBuf>,
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
@@ -39,7 +43,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "sim" => bench_sim(&a),
         "planner" => bench_planner(&a),
         "render" => crate::film::bench_render(),
-        "agent" => bench_agent(),
+        "agent" => bench_agent(&a),
         #[cfg(feature = "web")]
         "rate" => crate::rate::bench_rate(a.raters.max(1), a.ratings.max(1)),
         #[cfg(not(feature = "web"))]
@@ -147,14 +151,45 @@ fn bench_lookahead(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Transitions and states of `episodes` random-policy episodes on each of the three
+/// built-in worlds' main routes (seeds from 13): what training stores and a flight decides
+/// on, with the crops' ground (zero) as the worlds have it.
+fn episode_transitions(episodes: u64) -> Result<Vec<cinedrone_agent::replay::Transition>> {
+    use cinedrone_agent::net::State;
+    use cinedrone_agent::replay::Transition;
+    let mut out = vec![];
+    for (w, r) in [("blockworld-train", "path"), ("bigmap", "long"), ("neighborhood", "train")] {
+        let mut env = make_env(load_world(w)?, Config::default(), Some(r))?;
+        let mut policy = RandomPolicy::default();
+        for i in 0..episodes {
+            let mut s = State::from(&env.reset(episode_seed(13, i)));
+            cinedrone_sim::Policy::reset(&mut policy, i);
+            loop {
+                let shot = cinedrone_sim::Policy::act(&mut policy, &env.observe());
+                let o = env.step(shot);
+                let s2 = State::from(&o.obs);
+                out.push(Transition { s, a: shot.index() as u8, r: o.reward as f32, s2, done: o.done() });
+                s = s2;
+                if o.done() {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// The DQN's speed on one thread: one minibatch update (batch 32 and 256) by each learner
-/// (and by each vector kernel of the fused one) and one single-state forward pass: updates the median of 200 timed updates, forward
-/// passes the mean over 20,000 (one pass is too short to time alone).
-fn bench_agent() -> Result<()> {
+/// (and by each vector kernel of the fused one) and one single-state forward pass, first on
+/// synthetic states, then on states from episodes (the kernels skip zero inputs, and a
+/// world's crops are mostly ground). Updates: the median of 200 timed updates; forward
+/// passes: the median of 20 blocks of 1,000 (one pass is too short to time alone).
+fn bench_agent(a: &BenchArgs) -> Result<()> {
     use cinedrone_agent::config::LearnerKind;
     use cinedrone_agent::net::Kernel;
     use cinedrone_agent::speed;
     println!("DQN speed, one thread, default network ({} parameters)", speed::num_params());
+    println!("synthetic states (crop cells non-zero with probability 0.3):");
     for batch in [32, 256] {
         for (learner, name) in [(LearnerKind::Fused, "fused, the default"), (LearnerKind::Burn, "burn Flex CPU backend")] {
             println!("update, batch {batch:<4} {:>10.3} ms  ({name})", speed::update_time(learner, batch, 200).as_secs_f64() * 1e3);
@@ -169,6 +204,28 @@ fn bench_agent() -> Result<()> {
     println!("forward, 1 state     {:>10.2} us  (plain Rust copy of the weights: what the policy uses)", speed::fast_forward_time(20_000).as_secs_f64() * 1e6);
     for k in [Kernel::Baseline, Kernel::Avx2, Kernel::Avx512].into_iter().filter(|k| k.available()) {
         println!("forward, 1 state     {:>10.2} us  (plain Rust, {} kernel)", speed::fast_forward_time_with(20_000, k).as_secs_f64() * 1e6, k.name());
+    }
+    let data = episode_transitions(a.episodes)?;
+    let states: Vec<_> = data.iter().map(|t| t.s).collect();
+    println!(
+        "episode states ({} transitions of {} random-policy episodes on each of blockworld-train, bigmap, neighborhood; {:.0} % of crop cells zero); 16 minibatches drawn with seed 17:",
+        data.len(),
+        a.episodes,
+        speed::zero_share(&states) * 100.0
+    );
+    let pools: Vec<_> = [32, 256].iter().map(|&b| speed::draw_batches(&data, b, 16, 17)).collect();
+    for pool in &pools {
+        let batch = pool[0].len();
+        for (learner, name) in [(LearnerKind::Fused, "fused, the default"), (LearnerKind::Burn, "burn Flex CPU backend")] {
+            println!("update, batch {batch:<4} {:>10.3} ms  ({name})", speed::update_time_on(learner, pool, 200).as_secs_f64() * 1e3);
+        }
+    }
+    for k in [Kernel::Baseline, Kernel::Avx2, Kernel::Avx512].into_iter().filter(|k| k.available()) {
+        println!("forward, 1 state     {:>10.2} us  (plain Rust, {} kernel)", speed::fast_forward_time_on(&states, 20_000, k).as_secs_f64() * 1e6, k.name());
+    }
+    if let Some(path) = &a.batches_out {
+        speed::write_batches(path, &pools).with_context(|| format!("writing the minibatches to {}", path.display()))?;
+        println!("minibatches written to {}", path.display());
     }
     Ok(())
 }
@@ -230,7 +287,7 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
     println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", "all", "", plans_total, secs_total / plans_total as f64 * 1e6, plans_total as f64 / secs_total);
     println!();
     for planner in ["direct", "chomp"] {
-        bench_sim(&BenchArgs { what: "sim".into(), episodes: a.episodes, planner: planner.into(), raters: 0, ratings: 0 })?;
+        bench_sim(&BenchArgs { what: "sim".into(), episodes: a.episodes, planner: planner.into(), raters: 0, ratings: 0, batches_out: None })?;
         println!();
     }
     Ok(())
