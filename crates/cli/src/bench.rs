@@ -237,7 +237,7 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
     use cinedrone_sim::Shot;
     let cases = [("blockworld-train", "path"), ("bigmap", "long"), ("neighborhood", "train")];
     println!("CHOMP plans on one thread: requests and warm starts captured every decision step of {} random-policy episodes per world", a.episodes);
-    println!("{:<18} {:<6} {:>8} {:>12} {:>12} {:>11} {:>11}", "world", "route", "plans", "µs per plan", "plans per s", "iterations", "evaluations");
+    println!("{:<18} {:<6} {:>8} {:>12} {:>12} {:>11} {:>11} {:>10}", "world", "route", "plans", "µs per plan", "plans per s", "iterations", "evaluations", "final J");
     let (mut plans_total, mut secs_total) = (0usize, 0.0f64);
     for (w, r) in cases {
         let mut env = make_env(load_world(w)?, Config::default(), Some(r))?;
@@ -267,22 +267,24 @@ fn bench_planner(a: &BenchArgs) -> Result<()> {
             }
         }
         let secs = t.elapsed().as_secs_f64();
-        // What a plan took, counted on one more pass outside the timing: iterations, and
-        // evaluations of J that read the distance field.
-        let (mut iterations, mut evaluations) = (0u64, 0u64);
+        // What a plan took, counted on one more pass outside the timing: iterations,
+        // evaluations of J that read the distance field, and the mean J it ended at (the
+        // line search's quality on the same requests).
+        let (mut iterations, mut evaluations, mut final_cost) = (0u64, 0u64, 0.0f64);
         for (planner, req) in &captured {
             if let cinedrone_planner::AnyPlanner::Chomp(p) = planner {
                 let mut p = p.clone();
                 p.plan(&scene, &req.as_request());
                 iterations += p.stats().iterations as u64;
                 evaluations += p.stats().evaluations as u64;
+                final_cost += p.stats().final_cost;
             }
         }
         let per = |v: u64| v as f64 / captured.len().max(1) as f64;
         let n = captured.len() * reps;
         plans_total += n;
         secs_total += secs;
-        println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0} {:>11.2} {:>11.2}", w, r, n, secs / n as f64 * 1e6, n as f64 / secs, per(iterations), per(evaluations));
+        println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0} {:>11.2} {:>11.2} {:>10.2}", w, r, n, secs / n as f64 * 1e6, n as f64 / secs, per(iterations), per(evaluations), final_cost / captured.len().max(1) as f64);
     }
     println!("{:<18} {:<6} {:>8} {:>12.1} {:>12.0}", "all", "", plans_total, secs_total / plans_total as f64 * 1e6, plans_total as f64 / secs_total);
     println!();

@@ -22,7 +22,9 @@
 //! Each iteration takes ξ ← ξ − (1/η)·M⁻¹∇J with M = A + λ_shot·I, factored once per
 //! configuration (banded Cholesky), shortened where needed so that no waypoint moves more
 //! than a trust radius and J decreases (Armijo backtracking): the obstacle costs are steep
-//! enough that a full step can diverge. Plans warm-start from the previous plan shifted in time,
+//! enough that a full step can diverge. A rejected trial's step is shortened to the minimum
+//! of the parabola through J, its slope and the trial's J (safeguarded to 10–50 % of the
+//! trial's step), not merely halved, so most iterations need one trial fewer. Plans warm-start from the previous plan shifted in time,
 //! stop at an iteration cap or when the largest waypoint update is below a threshold, are
 //! kept inside the map, and are finally re-timed along their geometric path within a
 //! fraction of the drone's speed and acceleration limits (`retime`), so what the controller
@@ -71,6 +73,11 @@ pub struct ChompConfig {
     pub max_iterations: u32,
     /// Stop when no waypoint moves more than this in an iteration, in m (default 0.02).
     pub tolerance_m: f64,
+    /// How the line search shortens a rejected trial's step (default `quadratic`):
+    /// `quadratic` to the minimum of the parabola through J, its slope along the step and
+    /// the trial's J, kept within 10–50 % of the rejected step; `halve` by half, the rule
+    /// of the records before 2026-12-25 (more trials a plan, for the same or a higher J).
+    pub backtrack: Backtrack,
     /// Points per segment at which the obstacle cost is evaluated (default 2).
     pub obs_substeps: u32,
     /// Samples along each line of sight (default 6).
@@ -112,6 +119,7 @@ impl Default for ChompConfig {
             max_step_m: 2.0,
             max_iterations: 15,
             tolerance_m: 0.02,
+            backtrack: Backtrack::Quadratic,
             obs_substeps: 2,
             occ_samples: 6,
             actor_gap_m: 0.5,
@@ -156,6 +164,39 @@ impl ChompConfig {
             return Err(err("occ_samples", format!("must be 1-256, got {}", self.occ_samples)));
         }
         Ok(())
+    }
+}
+
+/// How CHOMP's line search shortens a rejected step (`[planner.chomp] backtrack`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backtrack {
+    /// The minimum of the quadratic model through J(0), J'(0) and the trial's J, within
+    /// 10–50 % of the rejected step (Nocedal & Wright's safeguarded interpolation).
+    #[default]
+    Quadratic,
+    /// Half the rejected step.
+    Halve,
+}
+
+impl Backtrack {
+    /// The next trial's step after a rejected trial at step `t`: `cost` is J at the current
+    /// point, `slope` the decrease of J per unit step there (∇J·d > 0), and `seen` J at the
+    /// trial or a lower bound of it above the acceptance threshold (what an evaluation that
+    /// stopped early returns). A lower bound only makes the step longer than the model's
+    /// minimum, never shorter.
+    pub fn shorten(self, t: f64, cost: f64, slope: f64, seen: f64) -> f64 {
+        match self {
+            Backtrack::Halve => 0.5 * t,
+            Backtrack::Quadratic => {
+                // J(τ) ≈ cost − slope·τ + a·τ², through J(t) = seen; its minimum is at
+                // slope / 2a. A rejected trial has seen > cost − 10⁻⁴·slope·t, so a > 0
+                // whenever the step descends; anything else (NaN, no descent) halves.
+                let a = (seen - cost + slope * t) / (t * t);
+                let next = slope / (2.0 * a);
+                if a > 0.0 && slope > 0.0 && next.is_finite() { next.clamp(0.1 * t, 0.5 * t) } else { 0.5 * t }
+            }
+        }
     }
 }
 
@@ -711,8 +752,8 @@ impl ChompPlanner {
             // max_step_m in one iteration...
             let largest = step.iter().map(|v| v.length()).fold(0.0f64, f64::max);
             let mut scale = if largest > cfg.max_step_m { cfg.max_step_m / largest } else { 1.0 };
-            // ...and the step is halved until J decreases enough (Armijo), which makes every
-            // iteration a descent step.
+            // ...and the step is shortened until J decreases enough (Armijo), which makes
+            // every iteration a descent step.
             let slope: f64 = grad.iter().zip(&step).map(|(g, d)| g.dot(*d)).sum();
             let mut accepted = false;
             for _ in 0..10 {
@@ -724,18 +765,19 @@ impl ChompPlanner {
                 // A trial whose smoothness and shot terms alone exceed the threshold fails
                 // whatever its obstacle and occlusion terms (they are non-negative): it is
                 // rejected without reading the field, with the decision the full cost makes.
-                if problem.field_free_cost(&trial) <= threshold {
+                let mut seen = problem.field_free_cost(&trial);
+                if seen <= threshold {
                     // The trial's gradient comes with its cost: most trials that get this far
                     // are accepted.
-                    let c = problem.evaluate_below(&trial, Some(&mut trial_grad), threshold).total;
+                    seen = problem.evaluate_below(&trial, Some(&mut trial_grad), threshold).total;
                     evaluations += 1;
-                    if c <= threshold {
+                    if seen <= threshold {
                         accepted = true;
-                        cost = c;
+                        cost = seen;
                         break;
                     }
                 }
-                scale *= 0.5;
+                scale = cfg.backtrack.shorten(scale, cost, slope, seen);
             }
             if !accepted {
                 break;

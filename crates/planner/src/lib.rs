@@ -13,7 +13,7 @@ pub mod retime;
 use cinedrone_world::{DVec3, DistanceField, HeightMap, Range};
 use serde::{Deserialize, Serialize};
 
-pub use chomp::{ChompConfig, ChompPlanner};
+pub use chomp::{Backtrack, ChompConfig, ChompPlanner};
 pub use direct::{DirectConfig, DirectPlanner};
 
 /// The geometry a planner may look at.

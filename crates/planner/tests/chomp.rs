@@ -1,7 +1,8 @@
 //! CHOMP's contract: exact gradients, clearance from walls, lines of sight kept where the
-//! direct planner loses them, flyable accelerations, and plans that stay on the map.
+//! direct planner loses them, flyable accelerations, plans that stay on the map, and a line
+//! search that backtracks to the minimum of its model.
 
-use cinedrone_planner::chomp::{ChompConfig, ChompPlanner, Problem, clearance_cost};
+use cinedrone_planner::chomp::{Backtrack, ChompConfig, ChompPlanner, Problem, clearance_cost};
 use cinedrone_planner::{DirectConfig, DirectPlanner, Limits, PlanRequest, Planner, Scene};
 use cinedrone_world::raycast::line_of_sight;
 use cinedrone_world::{DVec3, DistanceField, HeightMap, ObjectClass};
@@ -219,4 +220,58 @@ fn the_field_free_cost_is_the_first_terms_of_j_and_a_lower_bound() {
         assert!(free <= costs.total, "{free} > {}", costs.total);
         assert!(costs.obs >= 0.0 && costs.occ >= 0.0);
     }
+}
+
+/// A rejected step is shortened to the minimum of the parabola through J, its slope and the
+/// trial's J, within 10–50 % of the step; halving halves; what is not a descent halves.
+#[test]
+fn backtracking_goes_to_the_parabolas_minimum_within_its_safeguards() {
+    // J(τ) = 10 − 4τ + aτ²: the minimum is at 2/a.
+    let j = |a: f64, t: f64| 10.0 - 4.0 * t + a * t * t;
+    let q = Backtrack::Quadratic;
+    for (a, t, want) in [(5.0, 1.0, 0.4), (2.5, 2.0, 0.8), (100.0, 1.0, 0.1), (2.05, 1.0, 0.5)] {
+        let got = q.shorten(t, 10.0, 4.0, j(a, t));
+        assert!((got - want).abs() < 1e-12, "a {a} t {t}: {got}, want {want}");
+    }
+    // A lower bound of the trial's J (an evaluation that stopped early) gives a step no
+    // shorter than the exact J would.
+    assert!(q.shorten(1.0, 10.0, 4.0, j(5.0, 1.0) - 1.0) >= q.shorten(1.0, 10.0, 4.0, j(5.0, 1.0)));
+    assert_eq!(Backtrack::Halve.shorten(0.8, 10.0, 4.0, 50.0), 0.4);
+    for seen in [f64::NAN, f64::INFINITY] {
+        let got = q.shorten(1.0, 10.0, 4.0, seen);
+        assert!((0.1..=0.5).contains(&got), "{seen}: {got}");
+    }
+    assert_eq!(q.shorten(1.0, 10.0, 0.0, 20.0), 0.5, "no descent: halve");
+    assert_eq!(q.shorten(1.0, 10.0, f64::NAN, 20.0), 0.5);
+}
+
+/// Over replanning sequences around the pillar and a wall, the quadratic backtracking reads
+/// the field fewer times than halving did and ends no higher in J.
+#[test]
+fn quadratic_backtracking_reads_the_field_less_for_no_higher_cost() {
+    let mut wall = HeightMap::flat(60, 60, 1.0);
+    wall.fill_rect(16.0, 10.0, 19.0, 50.0, 4.5, ObjectClass::Building);
+    let maps = [pillar_map(), wall];
+    let (mut evals, mut cost) = ([0u32; 2], [0.0f64; 2]);
+    for map in &maps {
+        let df = DistanceField::new(map, 8.0);
+        let scene = Scene { map, df: &df };
+        for case in 0..12 {
+            let c = case as f64;
+            let shot: Vec<DVec3> = (0..=40).map(|k| DVec3::new(8.0 + 0.5 * k as f64, 12.0 + 2.0 * c, 3.8)).collect();
+            let actor: Vec<DVec3> = (0..=40).map(|k| DVec3::new(14.0 + 0.5 * k as f64, 14.0 + 2.0 * c, 0.9)).collect();
+            let req = request(DVec3::new(6.0 + c, 10.0 + 2.5 * c, 3.0 + 0.1 * c), DVec3::new(1.0, 0.3 * (c - 6.0), 0.0), &shot, &actor);
+            for (i, backtrack) in [Backtrack::Halve, Backtrack::Quadratic].into_iter().enumerate() {
+                let mut chomp = ChompPlanner::new(ChompConfig { backtrack, ..ChompConfig::default() });
+                for _ in 0..4 {
+                    chomp.plan(&scene, &req);
+                    evals[i] += chomp.stats().evaluations;
+                    cost[i] += chomp.stats().final_cost;
+                }
+            }
+        }
+    }
+    assert!(evals[1] < evals[0], "evaluations: quadratic {} against halving {}", evals[1], evals[0]);
+    assert!(cost[1] <= cost[0] * 1.001, "J: quadratic {} against halving {}", cost[1], cost[0]);
+    eprintln!("evaluations {evals:?}, J {cost:?}");
 }
