@@ -210,7 +210,7 @@ pub fn write_batches(path: &std::path::Path, pools: &[Vec<Vec<Transition>>]) -> 
         offset += bytes.len();
     }
     let mut head = serde_json::to_vec(&header).expect("a JSON map serialises");
-    while head.len() % 8 != 0 {
+    while !head.len().is_multiple_of(8) {
         head.push(b' ');
     }
     let mut out = (head.len() as u64).to_le_bytes().to_vec();
