@@ -220,3 +220,46 @@ pub fn write_batches(path: &std::path::Path, pools: &[Vec<Vec<Transition>>]) -> 
     }
     crate::weights::atomic_write(path, &out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The file holds every tensor the PyTorch twin reads, with its shape, and the values of
+    /// the transitions at the offsets its header names.
+    #[test]
+    fn written_batches_hold_every_tensor_with_its_shape_and_values() {
+        let data = random_transitions(64, 3);
+        let pools = vec![draw_batches(&data, 4, 2, 17), draw_batches(&data, 8, 1, 17)];
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("batches.safetensors");
+        write_batches(&path, &pools).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let shapes: std::collections::HashMap<_, _> = crate::weights::tensor_shapes(&bytes, &path).unwrap().into_iter().collect();
+        assert_eq!(shapes.len(), 3 * 9);
+        assert_eq!(shapes["4.1.h"], vec![4, CROP_CELLS]);
+        assert_eq!(shapes["8.0.shot2"], vec![8, 4]);
+        assert_eq!(shapes["4.0.rep"], vec![4, 1]);
+        assert_eq!(shapes["8.0.act"], vec![8]);
+        // The data block starts after the 8-byte length and the header.
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0, "the header is padded to 8 bytes");
+        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let data_of = |name: &str| {
+            let o = &header[name]["data_offsets"];
+            &bytes[8 + n + o[0].as_u64().unwrap() as usize..8 + n + o[1].as_u64().unwrap() as usize]
+        };
+        let f32_at = |b: &[u8], i: usize| f32::from_le_bytes(b[4 * i..4 * i + 4].try_into().unwrap());
+        let batch = &pools[0][1];
+        let (act, rew, nd, h2, shot) = (data_of("4.1.act"), data_of("4.1.rew"), data_of("4.1.nd"), data_of("4.1.h2"), data_of("4.1.shot"));
+        for (j, t) in batch.iter().enumerate() {
+            assert_eq!(i64::from_le_bytes(act[8 * j..8 * j + 8].try_into().unwrap()), t.a as i64);
+            assert_eq!(f32_at(rew, j), t.r);
+            assert_eq!(f32_at(nd, j), if t.done { 0.0 } else { 1.0 });
+            assert_eq!(f32_at(h2, j * CROP_CELLS + 5), t.s2.crop[5] as f32 / 255.0);
+            let hot: Vec<f32> = (0..4).map(|k| f32_at(shot, 4 * j + k)).collect();
+            assert_eq!(hot.iter().sum::<f32>(), 1.0);
+            assert_eq!(hot[t.s.shot as usize % 4], 1.0);
+        }
+    }
+}
