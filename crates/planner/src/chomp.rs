@@ -24,8 +24,9 @@
 //! than a trust radius and J decreases (Armijo backtracking): the obstacle costs are steep
 //! enough that a full step can diverge. A rejected trial's step is shortened to the minimum
 //! of the parabola through J, its slope and the trial's J (safeguarded to 10–50 % of the
-//! trial's step), not merely halved, so most iterations need one trial fewer. Plans warm-start from the previous plan shifted in time,
-//! stop at an iteration cap or when the largest waypoint update is below a threshold, are
+//! trial's step), not merely halved, so most iterations need one trial fewer. Plans
+//! warm-start from the previous plan shifted in time, stop at an iteration cap or when the
+//! largest waypoint update is below a threshold, are
 //! kept inside the map, and are finally re-timed along their geometric path within a
 //! fraction of the drone's speed and acceleration limits (`retime`), so what the controller
 //! receives is flyable with authority to spare (the re-timing and the map bounds are in
