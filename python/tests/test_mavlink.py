@@ -645,7 +645,9 @@ def test_pilot_mode_switch_wins(cli, tmp_path):
         last_hb = 0.0
         while ack is None:
             assert time.monotonic() < deadline, "no OFFBOARD or no answer to the pilot's mode switch"
-            assert sitl.poll() is None and fly.poll() is None, f"sitl {sitl.poll()}, fly {fly.poll()}"
+            # Once the pilot has switched, fly may end (as it should) before the vehicle's
+            # answer reaches us: on a loaded machine it did.
+            assert sitl.poll() is None and (switched or fly.poll() is None), f"sitl {sitl.poll()}, fly {fly.poll()}"
             if time.monotonic() - last_hb > 1.0:
                 gcs_heartbeat(gcs)
                 last_hb = time.monotonic()
