@@ -3,11 +3,13 @@ started by the test on 127.0.0.1, a 2x2 sweep whose results equal a serial run's
 task whose worker is killed mid-way and which Ray retries."""
 
 import os
+import pathlib
 import secrets
 import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
@@ -25,9 +27,11 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def cluster(tmp_path_factory):
+def cluster():
     port = free_port()
-    temp = tmp_path_factory.mktemp("ray")
+    # Ray's sockets live under its temp dir, and a Unix socket's path is at most 107 bytes:
+    # pytest's own temp dirs are too deep for it under pytest-xdist (popen-gwN/...).
+    temp = pathlib.Path(tempfile.mkdtemp(prefix="cd-ray-"))
     marker = str(temp / "killed")
     # Ray (>= 2.61) requires a cluster token on every node and the driver.
     token = secrets.token_hex(32)
@@ -37,14 +41,20 @@ def cluster(tmp_path_factory):
     os.environ.update(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=token)
     ray_cli = shutil.which("ray", path=BIN) or "ray"
     common = ["--num-cpus=1", "--disable-usage-stats"]
-    subprocess.run([ray_cli, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}", *common], check=True, env=env, capture_output=True)
+
+    def start(*args):
+        done = subprocess.run([ray_cli, "start", *args, *common], env=env, capture_output=True, text=True)
+        assert done.returncode == 0, f"ray start {' '.join(args)}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
+
+    start("--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}")
     try:
-        subprocess.run([ray_cli, "start", f"--address=127.0.0.1:{port}", "--node-ip-address=127.0.0.1", *common], check=True, env=env, capture_output=True)
+        start(f"--address=127.0.0.1:{port}", "--node-ip-address=127.0.0.1")
         yield f"127.0.0.1:{port}", marker
     finally:
         if ray.is_initialized():
             ray.shutdown()
         subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True)
+        shutil.rmtree(temp, ignore_errors=True)
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
