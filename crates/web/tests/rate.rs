@@ -382,7 +382,9 @@ fn slow_clients_are_cut_off_and_huge_declared_bodies_refused_at_once() {
 fn a_flood_of_made_up_rater_names_changes_nothing() {
     // Issue 22, item 6: 5,000 calls to /api/status?rater=floodN grew the status message from
     // 6 KB to 321 KB, listed 302 strangers on every page and made steps wait for the window.
-    let mut run = start(quick_config(30.0), 1, 50.0);
+    // On the manual clock: the 400 hellos below are present raters, whom the last step waits
+    // for until its 30 s window passes (the test moves the clock rather than waiting).
+    let mut run = start_manual(quick_config(30.0), 1, 50.0);
     let id = run.next_open(0);
     for k in 0..500 {
         assert_eq!(run.get(&format!("/api/status?rater=flood{k}")).0, 200);
@@ -410,5 +412,6 @@ fn a_flood_of_made_up_rater_names_changes_nothing() {
     assert!(listed <= cinedrone_web::rate::hub::STATUS_PRESENT && count <= cinedrone_web::rate::hub::MAX_PRESENT, "{listed} listed, {count} present");
     assert!(body.len() < 8 * 1024, "status message of {} bytes", body.len());
     assert_eq!(run.rate(next, 4, "ana").0, 200);
+    run.hub.advance(Duration::from_secs(31));
     run.finish();
 }
