@@ -26,11 +26,11 @@
 //! of the parabola through J, its slope and the trial's J (safeguarded to 10–50 % of the
 //! trial's step), not merely halved, so most iterations need one trial fewer. Plans
 //! warm-start from the previous plan shifted in time, stop at an iteration cap or when the
-//! largest waypoint update is below a threshold, are
-//! kept inside the map, and are finally re-timed along their geometric path within a
-//! fraction of the drone's speed and acceleration limits (`retime`), so what the controller
-//! receives is flyable with authority to spare (the re-timing and the map bounds are in
-//! `limits`, shared with the simulator's safety layer). With `braking_clearance` (off by
+//! largest waypoint update is below a threshold, are kept inside the map, and are finally
+//! re-timed along their geometric path within a fraction of the drone's speed and
+//! acceleration limits (`retime`), so what the controller receives is flyable with
+//! authority to spare (the re-timing and the map bounds are in `limits`, shared with the
+//! simulator's safety layer). With `braking_clearance` (off by
 //! default), each segment also pays the obstacle cost at its stopping point, its braking
 //! distance ahead. The distance field is read with its measured error against the exact
 //! geometry subtracted.
